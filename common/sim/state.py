@@ -1,0 +1,191 @@
+"""What the world hands to the env every step: plain, frozen data, no simulator handles.
+
+The world (``common.sim.world``) produces these; the raster (``bev``), the reward and the pictures
+consume them. All positions are in the world frame of the loaded SUMO net: x east, y north, metres;
+yaw counter-clockwise from +x in radians. Boxes are centre-based.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+import numpy as np
+
+TerminalEvent = Literal["collision", "red_light", "stop_sign", "route_deviation", "blocked"]
+"""Events that end a training episode; the PPO exploration prior is keyed by these names."""
+
+SignalState = Literal["green", "yellow", "red", "stop", "off"]
+"""A traffic light's colour, or a stop sign: "stop" while the ego still owes a stop, "off" after."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Boxes:
+    """Oriented boxes of the agents of one kind at one instant."""
+
+    ids: tuple[str, ...]
+    xy: np.ndarray
+    """(N, 2) box centres [m]."""
+    yaw: np.ndarray
+    """(N,) headings [rad]."""
+    speed: np.ndarray
+    """(N,) speeds [m/s]."""
+    length: np.ndarray
+    """(N,) [m]."""
+    width: np.ndarray
+    """(N,) [m]."""
+    on_road: np.ndarray | None = None
+    """(N,) bool, pedestrians only: on a car lane or crossing (Roach ignores those on sidewalks)."""
+
+    @staticmethod
+    def empty() -> Boxes:
+        zeros = np.zeros(0)
+        return Boxes((), np.zeros((0, 2)), zeros, zeros, zeros, zeros)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+
+@dataclasses.dataclass(frozen=True)
+class EgoState:
+    """The ego vehicle after a step."""
+
+    x: float
+    """Box centre [m]."""
+    y: float
+    yaw: float
+    """[rad]."""
+    speed: float
+    """Longitudinal speed, never negative (no reverse gear) [m/s]."""
+    lateral_speed: float
+    """Body-frame lateral speed, left + [m/s]."""
+    accel: float
+    """Longitudinal acceleration [m/s²]."""
+    lateral_accel: float
+    """Body-frame lateral acceleration, left + [m/s²]."""
+    yaw_rate: float
+    """[rad/s]."""
+    steer_angle: float
+    """Road-wheel angle actually reached, left + [rad]."""
+    throttle: float
+    """Applied (after actuator lag) throttle ∈ [0, 1]."""
+    steer: float
+    """Applied steer ∈ [−1, 1]."""
+    brake: float
+    """Applied brake ∈ [0, 1]."""
+    gear: int
+    """1 while moving forward, 0 when stopped."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Signal:
+    """A traffic light's stop line, or a stop sign's stop line, as seen this step."""
+
+    kind: Literal["light", "stop_sign"]
+    line: np.ndarray
+    """(2, 2) end points of the stop line across the lane(s) it controls [m]."""
+    state: SignalState
+    affects_ego: bool
+    """It controls the lane the ego is on or is about to enter on its route."""
+    distance: float
+    """Distance from the ego to the stop line along the ego's route; inf when not ahead [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StepEvents:
+    """Infractions and route events detected during one step (each fires once, on the step it happens)."""
+
+    collision_vehicle: tuple[str, ...] = ()
+    """Ids of vehicles the ego touched."""
+    collision_pedestrian: tuple[str, ...] = ()
+    collision_static: bool = False
+    """The ego's box left the drivable area (kerb, building, off-road)."""
+    red_light: bool = False
+    stop_sign: bool = False
+    route_deviation: bool = False
+    blocked: bool = False
+    route_completed: bool = False
+    timeout: bool = False
+
+    @property
+    def collided(self) -> bool:
+        return bool(self.collision_vehicle or self.collision_pedestrian or self.collision_static)
+
+    def terminal_event(self) -> TerminalEvent | None:
+        """The event that ends a training episode, most severe first; None when none fired."""
+        if self.collided:
+            return "collision"
+        if self.red_light:
+            return "red_light"
+        if self.stop_sign:
+            return "stop_sign"
+        if self.route_deviation:
+            return "route_deviation"
+        if self.blocked:
+            return "blocked"
+        return None
+
+
+@dataclasses.dataclass(frozen=True)
+class RouteProgress:
+    """Where the ego is relative to its route."""
+
+    distance_along: float
+    """Metres of route passed so far."""
+    completion: float
+    """distance_along / route length ∈ [0, 1]."""
+    lateral_distance: float
+    """Unsigned distance from the ego centre to the route line [m]."""
+    heading_error: float
+    """Ego yaw minus the route heading at the nearest point, wrapped to (−π, π] [rad]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Snapshot:
+    """The whole world as one step leaves it."""
+
+    time: float
+    """Simulated seconds since reset."""
+    ego: EgoState
+    vehicles: Boxes
+    """NPC vehicles near the ego (the ego excluded)."""
+    pedestrians: Boxes
+    signals: tuple[Signal, ...]
+    """Lights and stop signs near the ego."""
+    events: StepEvents
+    progress: RouteProgress
+
+
+@dataclasses.dataclass(frozen=True)
+class RoadMap:
+    """The static geometry of a town, enough to draw it: built once per town by the world."""
+
+    name: str
+    drivable: tuple[np.ndarray, ...]
+    """Polygons (K, 2) of every surface a car may drive on: car lanes and junction areas."""
+    solid_lines: tuple[np.ndarray, ...]
+    """Polylines (K, 2) of solid lane boundaries (road edges, centre lines between directions)."""
+    dashed_lines: tuple[np.ndarray, ...]
+    """Polylines (K, 2) of broken lane boundaries between lanes of one direction."""
+    bounds: tuple[float, float, float, float]
+    """x_min, y_min, x_max, y_max of everything above [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Route:
+    """A drivable route: lane-centre points about 1 m apart, from start to goal."""
+
+    points: np.ndarray
+    """(N, 2) [m]."""
+    lanes: tuple[str, ...]
+    """SUMO lane ids the route drives through, in order (internal junction lanes included)."""
+
+    @property
+    def arc_length(self) -> np.ndarray:
+        """(N,) cumulative distance along the points [m]."""
+        steps = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        return np.concatenate([[0.0], np.cumsum(steps)])
+
+    @property
+    def length(self) -> float:
+        return float(self.arc_length[-1])

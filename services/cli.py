@@ -1,0 +1,48 @@
+"""The ``planrl`` command: one entry point, one sub-command per capability.
+
+    planrl --help
+    planrl <command> --help
+
+Sub-commands are imported only when chosen, so ``planrl --help`` stays instant and a command never pays
+for another's imports (torch, SUMO, zenoh). Each command module has ``main(argv) -> int``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+# name -> (module with main(argv) -> int, one line of help)
+COMMANDS: dict[str, tuple[str, str]] = {}
+
+
+def usage() -> str:
+    width = max((len(name) for name in COMMANDS), default=0)
+    lines = [
+        "usage: planrl <command> [options]",
+        "",
+        "PlanRL trains reinforcement-learning driving experts that plan trajectories.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in COMMANDS.items()]
+    lines += ["", "Run 'planrl <command> --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help", "help"):
+        print(usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in COMMANDS:
+        print(f"planrl: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
