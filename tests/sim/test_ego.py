@@ -34,7 +34,8 @@ def test_full_throttle_reaches_the_acceleration_limit_after_the_lag() -> None:
     # Throttle follows 1 − e^(−t/τ), so v(t) = a·(t − τ(1 − e^(−t/τ))); 0.01 s substeps err by ~a·h/2.
     assert states[-1].speed == pytest.approx(accel * (5.0 - tau * (1 - math.exp(-5.0 / tau))), abs=0.03)
     assert states[-1].accel == pytest.approx(accel, rel=1e-6)
-    assert states[-1].x == pytest.approx(sum(s.speed for s in states) * DT, rel=0.02)
+    distance = accel * (5.0**2 / 2 - tau * 5.0 + tau**2 * (1 - math.exp(-5.0 / tau)))
+    assert states[-1].x == pytest.approx(distance, abs=0.15)
     assert states[-1].y == 0.0 and states[-1].yaw == 0.0 and states[-1].gear == 1
 
 
