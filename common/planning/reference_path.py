@@ -108,14 +108,14 @@ class ReferencePath:
         chord_knots = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(resampled, axis=0).T))])
 
         # Fit by chord length, then refit with the chord spline's true arc lengths as the parameter.
-        spline = CubicSpline(chord_knots, resampled, bc_type="natural")
+        spline = CubicSpline(chord_knots, resampled, bc_type="not-a-knot")
         nodes, weights = np.polynomial.legendre.leggauss(5)
         widths = np.diff(chord_knots)
         mids = chord_knots[:-1] + 0.5 * widths
         velocity = spline(mids[:, None] + 0.5 * widths[:, None] * nodes[None, :], 1)
         segment_lengths = 0.5 * widths * (np.hypot(velocity[..., 0], velocity[..., 1]) @ weights)
         knots = np.concatenate([[0.0], np.cumsum(segment_lengths)])
-        spline = CubicSpline(knots, resampled, bc_type="natural")
+        spline = CubicSpline(knots, resampled, bc_type="not-a-knot")
         # spline.c is (4, K−1, 2): cubic to constant term of each segment, per coordinate.
         coefficients = np.concatenate([spline.c[:, :, 0].T, spline.c[:, :, 1].T], axis=1)
         return cls(knots, coefficients)
