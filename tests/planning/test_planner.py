@@ -1,0 +1,79 @@
+"""The planner end to end on known cases: command scaling, straight road, KF on and off."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.planning import PlannerConfig, ReferencePath, plan_trajectory, scale_command
+from common.sim.state import EgoState
+
+STRAIGHT = ReferencePath.from_points(np.array([[0.0, 0.0], [200.0, 0.0]]))
+
+
+def ego(x=10.0, y=0.0, yaw=0.0, speed=5.0, lateral_accel=0.0) -> EgoState:
+    return EgoState(x, y, yaw, speed, 0.0, 0.0, lateral_accel, 0.0, 0.0, 0.0, 0.0, 0.0, 1)
+
+
+def test_scale_command_maps_the_unit_square_onto_the_papers_ranges() -> None:
+    config = PlannerConfig()
+    assert scale_command(0.0, 0.0, config) == (-3.2, -3.5)
+    assert scale_command(1.0, 1.0, config) == pytest.approx((3.5, 3.5))
+    assert scale_command(0.5, 0.5, config) == pytest.approx((0.15, 0.0))
+    with pytest.raises(ValueError, match="unit lateral_offset"):
+        scale_command(0.5, 1.5, config)
+
+
+def test_straight_road_keeping_the_offset_stays_put() -> None:
+    trajectory = plan_trajectory(STRAIGHT, ego(y=1.0), 0.0, 1.0)
+    assert len(trajectory) == 11
+    np.testing.assert_allclose(trajectory.t, np.linspace(0, 1, 11), atol=1e-12)
+    np.testing.assert_allclose(trajectory.x, 10.0 + 5.0 * trajectory.t, atol=1e-9)
+    np.testing.assert_allclose(trajectory.y, 1.0, atol=1e-12)
+    np.testing.assert_allclose(trajectory.d, 1.0, atol=1e-12)
+    np.testing.assert_allclose(trajectory.yaw, 0.0, atol=1e-12)
+    np.testing.assert_allclose(trajectory.v, 5.0, atol=1e-12)
+    np.testing.assert_allclose(trajectory.curvature, 0.0, atol=1e-12)
+
+
+def test_braking_plan_stops_without_reversing() -> None:
+    trajectory = plan_trajectory(STRAIGHT, ego(speed=1.0), -3.2, 0.0)
+    assert np.all(np.diff(trajectory.s) >= 0) and trajectory.v.min() == 0.0
+    assert trajectory.s[-1] == pytest.approx(10.0 + 1.0 / (2 * 3.2))
+
+
+def test_kf_limits_a_long_lateral_command_and_off_goes_all_the_way() -> None:
+    on = plan_trajectory(STRAIGHT, ego(), 0.0, 3.5, PlannerConfig(feasibility=True))
+    off = plan_trajectory(STRAIGHT, ego(), 0.0, 3.5, PlannerConfig(feasibility=False))
+    assert on.d[-1] == pytest.approx(1.5)  # Δd_max = ½·3·1²
+    assert off.d[-1] == pytest.approx(3.5)
+    assert np.abs(off.lateral_accel).max() > np.abs(on.lateral_accel).max()
+
+
+def test_plan_on_a_curve_follows_the_reference() -> None:
+    angles = np.linspace(-math.pi / 2, math.pi / 2, 64)
+    arc = ReferencePath.from_points(np.column_stack([20 * np.cos(angles), 20 + 20 * np.sin(angles)]))
+    start = arc.pose(10.0)
+    trajectory = plan_trajectory(arc, ego(start.x, start.y, start.yaw, 6.0, lateral_accel=6.0**2 / 20), 0.0, 0.0)
+    radii = np.hypot(trajectory.x, trajectory.y - 20)
+    np.testing.assert_allclose(radii, 20.0, atol=5e-3)
+    np.testing.assert_allclose(trajectory.v, 6.0, atol=1e-3)
+    np.testing.assert_allclose(trajectory.curvature, 1 / 20, rtol=0.02)
+
+
+def test_out_of_range_commands_are_refused_and_float32_rounding_is_clipped() -> None:
+    with pytest.raises(ValueError, match="lateral_offset command"):
+        plan_trajectory(STRAIGHT, ego(), 0.0, 4.0)
+    with pytest.raises(ValueError, match="accel_lon command"):
+        plan_trajectory(STRAIGHT, ego(), math.nan, 0.0)
+    trajectory = plan_trajectory(STRAIGHT, ego(), float(np.float32(-3.2)), float(np.float32(3.5)))
+    assert trajectory.d[-1] == pytest.approx(1.5)
+
+
+def test_config_is_validated() -> None:
+    with pytest.raises(ValueError, match="whole number"):
+        PlannerConfig(horizon=1.0, dt=0.3)
+    with pytest.raises(ValueError, match="accel_lon_range"):
+        PlannerConfig(accel_lon_range=(1.0, -1.0))
