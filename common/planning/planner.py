@@ -7,6 +7,7 @@ in the order one control step runs them; DESIGN.md §2.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import numpy as np
@@ -53,7 +54,7 @@ class PlannerConfig:
             if not (math.isfinite(low) and math.isfinite(high) and low < high):
                 raise ValueError(f"PlannerConfig.{name} must be (low, high) with low < high, got {(low, high)}")
 
-    @property
+    @functools.cached_property
     def sample_times(self) -> tuple[float, ...]:
         """t of the trajectory samples: 0, dt, ..., horizon."""
         return tuple(k * self.dt for k in range(round(self.horizon / self.dt) + 1))
@@ -101,11 +102,12 @@ def plan_trajectory(
         terminal = (lateral_offset, 0.0, 0.0)
     coefficients = quintic_coefficients((start.d, start.d_dot, start.d_ddot), terminal, horizon)
 
-    columns = []
+    flat: list[float] = []  # one flat list and one array conversion: the cheapest way to 8 arrays
+    to_world = reference.to_world
     for t in config.sample_times:
         s, s_dot = longitudinal_state(start.s, start.s_dot, accel_lon, t)
         d, d_dot, d_ddot = quintic_state(coefficients, t)
-        point = reference.to_world(s, d, s_dot, d_dot, accel_lon if s_dot > 0.0 else 0.0, d_ddot)
-        columns.append((t, point.x, point.y, point.yaw, point.speed, s, d, point.curvature))
-    t, x, y, yaw, v, s, d, curvature = np.array(columns).T
+        point = to_world(s, d, s_dot, d_dot, accel_lon if s_dot > 0.0 else 0.0, d_ddot)
+        flat += (t, point.x, point.y, point.yaw, point.speed, s, d, point.curvature)
+    t, x, y, yaw, v, s, d, curvature = np.array(flat, dtype=float).reshape(-1, 8).T
     return Trajectory(t=t, x=x, y=y, yaw=yaw, v=v, s=s, d=d, curvature=curvature)

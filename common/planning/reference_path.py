@@ -67,6 +67,11 @@ class WorldState(NamedTuple):
     """Curvature of the point's path, left turn + [1/m]."""
 
 
+# NamedTuple's generated __new__ runs Python code; building through tuple.__new__ halves the cost
+# of the states made for every trajectory sample.
+_new_tuple = tuple.__new__
+
+
 class ReferencePath:
     """A cubic spline r(s) through route waypoints, parameterised by arc length; build with from_points."""
 
@@ -79,6 +84,8 @@ class ReferencePath:
         # Samples at the knots, for the coarse nearest-point search and for drawing the line.
         self.s_samples = knots
         self.xy_samples = np.array([[c[3], c[7]] for c in self._coefficients] + [self._end_point()])
+        self._knot_x = self.xy_samples[:, 0].tolist()
+        self._knot_y = self.xy_samples[:, 1].tolist()
         self._start = self._tangent_extension(0.0)
         self._end = self._tangent_extension(self.length)
 
@@ -122,11 +129,11 @@ class ReferencePath:
 
     # --- evaluation of r(s) and its derivatives ---------------------------------------------------
 
-    def _derivatives(self, s: float) -> tuple[float, float, float, float, float, float, float, float]:
-        """x, y and their first three derivatives by s, straight beyond the ends."""
+    def _derivatives(self, s: float) -> tuple[float, float, float, float, float, float]:
+        """x, y and their first two derivatives by s, straight beyond the ends."""
         if s < 0.0 or s > self.length:
             x0, y0, tx, ty, s0 = self._start if s < 0.0 else self._end
-            return x0 + tx * (s - s0), y0 + ty * (s - s0), tx, ty, 0.0, 0.0, 0.0, 0.0
+            return x0 + tx * (s - s0), y0 + ty * (s - s0), tx, ty, 0.0, 0.0
         index = min(bisect.bisect_right(self._knots, s) - 1, len(self._coefficients) - 1)
         u = s - self._knots[index]
         a3, a2, a1, a0, b3, b2, b1, b0 = self._coefficients[index]
@@ -137,8 +144,6 @@ class ReferencePath:
             (3.0 * b3 * u + 2.0 * b2) * u + b1,
             6.0 * a3 * u + 2.0 * a2,
             6.0 * b3 * u + 2.0 * b2,
-            6.0 * a3,
-            6.0 * b3,
         )
 
     def _end_point(self) -> list[float]:
@@ -153,13 +158,25 @@ class ReferencePath:
 
     def _frame(self, s: float) -> tuple[float, float, float, float, float, float, float, float]:
         """x, y, unit tangent (tx, ty), speed of the parameter g = |r′|, its derivative g′, κ and κ′ = dκ/ds."""
-        x, y, dx, dy, ddx, ddy, dddx, dddy = self._derivatives(s)
-        g = math.hypot(dx, dy)
+        if s < 0.0 or s > self.length:
+            x0, y0, tx, ty, s0 = self._start if s < 0.0 else self._end
+            return x0 + tx * (s - s0), y0 + ty * (s - s0), tx, ty, 1.0, 0.0, 0.0, 0.0
+        # The cubic evaluation of _derivatives, inlined: this runs for every trajectory sample.
+        index = min(bisect.bisect_right(self._knots, s) - 1, len(self._coefficients) - 1)
+        u = s - self._knots[index]
+        a3, a2, a1, a0, b3, b2, b1, b0 = self._coefficients[index]
+        dx = (3.0 * a3 * u + 2.0 * a2) * u + a1
+        dy = (3.0 * b3 * u + 2.0 * b2) * u + b1
+        ddx = 6.0 * a3 * u + 2.0 * a2
+        ddy = 6.0 * b3 * u + 2.0 * b2
+        g = math.sqrt(dx * dx + dy * dy)
         cross = dx * ddy - dy * ddx
         g_dot = (dx * ddx + dy * ddy) / g
-        kappa = cross / g**3
-        kappa_dot = (dx * dddy - dy * dddx) / g**3 - 3.0 * cross * g_dot / g**4
-        return x, y, dx / g, dy / g, g, g_dot, kappa, kappa_dot
+        g3 = g * g * g
+        kappa = cross / g3
+        kappa_dot = (6.0 * (dx * b3 - dy * a3) - 3.0 * cross * g_dot / g) / g3
+        return (((a3 * u + a2) * u + a1) * u + a0, ((b3 * u + b2) * u + b1) * u + b0,
+                dx / g, dy / g, g, g_dot, kappa, kappa_dot)
 
     def pose(self, s: float) -> WorldState:
         """The reference point at arc length s: position, heading, curvature (speed 0)."""
@@ -171,30 +188,43 @@ class ReferencePath:
     def project(self, x: float, y: float, s_hint: float | None = None, window: float = 15.0) -> float:
         """Arc length of the reference point nearest to (x, y); beyond an end, along the end tangent.
 
-        With ``s_hint`` (e.g. the previous step's s) only knots within ``window`` metres of it are
-        searched, which is faster on long routes and keeps a route that passes near itself from
-        jumping to its other branch; the whole line is searched when the best knot lies on the
-        window's edge.
+        With ``s_hint`` (e.g. the previous step's s) the search walks from the knot at the hint to the
+        nearest knot downhill, which is fast on long routes and keeps a route that passes near itself
+        from jumping to its other branch; the whole line is searched when the walk leaves ``window``
+        metres around the hint.
         """
         knots = self._knots
         last = len(knots) - 1
-        if s_hint is not None:
-            low = max(bisect.bisect_left(knots, s_hint - window), 0)
-            high = min(bisect.bisect_right(knots, s_hint + window), last + 1)
-            samples = self.xy_samples[low:high]
-        if s_hint is None or len(samples) == 0:
-            low, samples = 0, self.xy_samples
-        offsets = samples - (x, y)
-        index = low + int(np.argmin(np.einsum("ij,ij->i", offsets, offsets)))
-        if s_hint is not None and ((index == low > 0) or (index == low + len(samples) - 1 < last)):
-            return self.project(x, y)
+        if s_hint is None:
+            index = self._nearest_knot(x, y)
+        else:
+            xs, ys = self._knot_x, self._knot_y
+            index = min(max(bisect.bisect_left(knots, s_hint), 0), last)
+            distance = (xs[index] - x) ** 2 + (ys[index] - y) ** 2
+            for direction in (1, -1):
+                while 0 <= index + direction <= last:
+                    candidate = (xs[index + direction] - x) ** 2 + (ys[index + direction] - y) ** 2
+                    if candidate >= distance:
+                        break
+                    index, distance = index + direction, candidate
+            if abs(knots[index] - s_hint) > window:
+                index = self._nearest_knot(x, y)
 
-        # Newton on (r(s) − p)·r′(s) = 0, kept within the knots either side of the nearest one.
-        s = knots[index]
+        # Newton on (r(s) − p)·r′(s) = 0, kept within the knots either side of the nearest one, from
+        # the projection onto the chord to the neighbouring knot on the point's side.
         s_low = knots[index - 1] if index > 0 else -math.inf
         s_high = knots[index + 1] if index < last else math.inf
+        xs, ys = self._knot_x, self._knot_y
+        neighbour = index + 1 if index < last else index - 1
+        chord_x, chord_y = xs[neighbour] - xs[index], ys[neighbour] - ys[index]
+        along = ((x - xs[index]) * chord_x + (y - ys[index]) * chord_y) / (chord_x * chord_x + chord_y * chord_y)
+        if along < 0.0 and index > 0 and neighbour > index:
+            neighbour = index - 1
+            chord_x, chord_y = xs[neighbour] - xs[index], ys[neighbour] - ys[index]
+            along = ((x - xs[index]) * chord_x + (y - ys[index]) * chord_y) / (chord_x**2 + chord_y**2)
+        s = knots[index] + max(along, 0.0) * (knots[neighbour] - knots[index])
         for _ in range(8):
-            rx, ry, dx, dy, ddx, ddy = self._derivatives(s)[:6]
+            rx, ry, dx, dy, ddx, ddy = self._derivatives(s)
             ex, ey = rx - x, ry - y
             slope = ex * dx + ey * dy
             curvature_term = dx * dx + dy * dy + ex * ddx + ey * ddy
@@ -205,6 +235,10 @@ class ReferencePath:
             if abs(step) < 1e-10:
                 break
         return s
+
+    def _nearest_knot(self, x: float, y: float) -> int:
+        offsets = self.xy_samples - (x, y)
+        return int(np.argmin(np.einsum("ij,ij->i", offsets, offsets)))
 
     # --- world ⇄ Frenet ---------------------------------------------------------------------------
 
@@ -252,17 +286,18 @@ class ReferencePath:
         velocity_tangent = s_dot * stretch
         speed = math.hypot(velocity_tangent, d_dot)
         if speed < 1e-6:
-            return WorldState(x, y, math.atan2(ty, tx), 0.0, kappa / scale)
+            return _new_tuple(WorldState, (x, y, math.atan2(ty, tx), 0.0, kappa / scale))
         stretch_rate = g_dot * scale - g * kappa_dot * d
         accel_tangent = s_ddot * stretch + stretch_rate * s_dot * s_dot - 2.0 * g * kappa * s_dot * d_dot
         accel_normal = kappa * g * stretch * s_dot * s_dot + d_ddot
         # Path curvature (v × a)/|v|³ in the (t, n) frame; at a crawl the offset line's own curvature.
         if speed > 0.1:
-            curvature = (velocity_tangent * accel_normal - d_dot * accel_tangent) / speed**3
+            curvature = (velocity_tangent * accel_normal - d_dot * accel_tangent) / (speed * speed * speed)
         else:
             curvature = kappa / scale
-        heading = math.atan2(ty, tx) + math.atan2(d_dot, velocity_tangent)
-        return WorldState(x, y, math.atan2(math.sin(heading), math.cos(heading)), speed, curvature)
+        # Direction of motion: the velocity velocity_tangent·t + ḋ·n in world axes.
+        yaw = math.atan2(velocity_tangent * ty + d_dot * tx, velocity_tangent * tx - d_dot * ty)
+        return _new_tuple(WorldState, (x, y, yaw, speed, curvature))
 
 
 def _even_out(points: np.ndarray, spacing: float) -> np.ndarray:
