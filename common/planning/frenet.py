@@ -16,15 +16,18 @@ def longitudinal_state(s0: float, s0_dot: float, accel_lon: float, t: float) -> 
     braking profile stops and holds its position. This deviates from the paper's literal
     s(t) = max(s(t), 0), which would still let a decelerating profile roll backwards (DESIGN.md §2).
     """
+    # Plain comparisons instead of min/max: this runs for every trajectory sample.
+    speed = s0_dot + accel_lon * t
+    if speed < 0.0:
+        speed = 0.0
     if accel_lon == 0.0:
-        speed = max(s0_dot, 0.0)
         return s0 + speed * t, speed
     zero_crossing = -s0_dot / accel_lon
     if accel_lon > 0.0:  # moves from when the speed turns positive (at once if it already is)
-        start = min(max(zero_crossing, 0.0), t)
-        return s0 + s0_dot * (t - start) + 0.5 * accel_lon * (t * t - start * start), max(s0_dot + accel_lon * t, 0.0)
-    end = min(max(zero_crossing, 0.0), t)  # braking: moves until the speed reaches 0
-    return s0 + s0_dot * end + 0.5 * accel_lon * end * end, max(s0_dot + accel_lon * t, 0.0)
+        start = 0.0 if zero_crossing < 0.0 else (zero_crossing if zero_crossing < t else t)
+        return s0 + s0_dot * (t - start) + 0.5 * accel_lon * (t * t - start * start), speed
+    end = 0.0 if zero_crossing < 0.0 else (zero_crossing if zero_crossing < t else t)  # braking: until it stops
+    return s0 + s0_dot * end + 0.5 * accel_lon * end * end, speed
 
 
 def longitudinal_profile(s0: float, s0_dot: float, accel_lon: float, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

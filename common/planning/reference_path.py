@@ -78,6 +78,7 @@ class ReferencePath:
     def __init__(self, knots: np.ndarray, coefficients: np.ndarray) -> None:
         """Use ``from_points``; this takes the spline's knots (K,) and its (K−1, 8) cubic coefficients."""
         self._knots = knots.tolist()
+        self._segment_starts = self._knots[:-1]  # bisect here lands on a segment for any s in [0, length]
         self._coefficients = [tuple(row) for row in coefficients.tolist()]
         self.length = float(knots[-1])
         """Arc length from the first to the last waypoint [m]."""
@@ -134,7 +135,7 @@ class ReferencePath:
         if s < 0.0 or s > self.length:
             x0, y0, tx, ty, s0 = self._start if s < 0.0 else self._end
             return x0 + tx * (s - s0), y0 + ty * (s - s0), tx, ty, 0.0, 0.0
-        index = min(bisect.bisect_right(self._knots, s) - 1, len(self._coefficients) - 1)
+        index = bisect.bisect_right(self._segment_starts, s) - 1
         u = s - self._knots[index]
         a3, a2, a1, a0, b3, b2, b1, b0 = self._coefficients[index]
         return (
@@ -162,7 +163,7 @@ class ReferencePath:
             x0, y0, tx, ty, s0 = self._start if s < 0.0 else self._end
             return x0 + tx * (s - s0), y0 + ty * (s - s0), tx, ty, 1.0, 0.0, 0.0, 0.0
         # The cubic evaluation of _derivatives, inlined: this runs for every trajectory sample.
-        index = min(bisect.bisect_right(self._knots, s) - 1, len(self._coefficients) - 1)
+        index = bisect.bisect_right(self._segment_starts, s) - 1
         u = s - self._knots[index]
         a3, a2, a1, a0, b3, b2, b1, b0 = self._coefficients[index]
         dx = (3.0 * a3 * u + 2.0 * a2) * u + a1
@@ -281,7 +282,9 @@ class ReferencePath:
         """World position, direction of motion, speed and path curvature of a Frenet state."""
         rx, ry, tx, ty, g, g_dot, kappa, kappa_dot = self._frame(s)
         x, y = rx - d * ty, ry + d * tx
-        scale = max(1.0 - kappa * d, _MIN_SCALE)
+        scale = 1.0 - kappa * d
+        if scale < _MIN_SCALE:
+            scale = _MIN_SCALE
         stretch = g * scale
         velocity_tangent = s_dot * stretch
         speed = math.hypot(velocity_tangent, d_dot)
