@@ -1,5 +1,5 @@
 """Low-level control: tracking a planned trajectory with PID loops (throttle, steer, brake)."""
 
-from common.control.pid import PidConfig, PidGains, TrajectoryTracker
+from common.control.pid import PidConfig, TrajectoryTracker
 
-__all__ = ["PidConfig", "PidGains", "TrajectoryTracker"]
+__all__ = ["PidConfig", "TrajectoryTracker"]

@@ -5,7 +5,7 @@ The paper tracks its trajectories with a PID controller (§III-A) without giving
 - Lateral: aim at the point of the trajectory ``lookahead`` metres from the box centre (further at
   speed). α is the angle between the centre's direction of motion and the direction to that point;
   the circle through both has curvature κ = 2·sin α / l. The proportional term is the road-wheel
-  angle that makes the centre drive that circle, scaled by ``lateral.kp`` (1 = pure pursuit, which
+  angle that makes the centre drive that circle, scaled by ``lateral_kp`` (1 = pure pursuit, which
   follows a circle exactly in steady state); integral and derivative act on the curvature error.
 - Longitudinal: a PID on the speed error toward the planned speed ``speed_lookahead`` seconds ahead
   (the actuators lag), plus the planned acceleration as feedforward; the result is a desired
@@ -26,31 +26,25 @@ from common.vehicle import VehicleControl, VehicleGeometry
 
 
 @dataclasses.dataclass(frozen=True)
-class PidGains:
-    """Gains of one PID loop."""
-
-    kp: float
-    ki: float
-    kd: float
-    integral_limit: float
-    """Largest magnitude of the error integral (anti-windup), in error units × s."""
-
-    def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd", "integral_limit"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"PidGains.{name} must be a non-negative number, got {value}")
-
-
-@dataclasses.dataclass(frozen=True)
 class PidConfig:
     """Settings of the trajectory tracker; every gain of both loops is here."""
 
-    lateral: PidGains = PidGains(kp=1.0, ki=0.3, kd=0.0, integral_limit=0.5)
-    """Road-wheel angle [rad]: kp × the pure-pursuit angle, plus ki [rad·m/s] and kd [rad·m·s] on the
-    curvature error (pursuit curvature minus the car's yaw rate / speed) [1/m]."""
-    longitudinal: PidGains = PidGains(kp=1.5, ki=0.3, kd=0.0, integral_limit=3.0)
-    """On the speed error [m/s], giving a desired acceleration: kp [1/s], ki [1/s²], kd [–]."""
+    lateral_kp: float = 1.0
+    """Multiple of the pure-pursuit road-wheel angle (1 = pure pursuit) [–]."""
+    lateral_ki: float = 0.3
+    """Road-wheel angle per integrated curvature error (pursuit curvature − yaw rate / speed) [rad·m/s]."""
+    lateral_kd: float = 0.0
+    """Road-wheel angle per rate of the curvature error [rad·m·s]."""
+    lateral_integral_limit: float = 0.5
+    """Largest magnitude of the integrated curvature error (anti-windup) [s/m]."""
+    speed_kp: float = 1.5
+    """Desired acceleration per speed error [1/s]."""
+    speed_ki: float = 0.3
+    """Desired acceleration per integrated speed error [1/s²]."""
+    speed_kd: float = 0.0
+    """Desired acceleration per rate of the speed error [–]."""
+    speed_integral_limit: float = 3.0
+    """Largest magnitude of the integrated speed error (anti-windup) [m]."""
     lookahead_min: float = 4.0
     """Distance from the rear axle to the aim point at low speed [m]."""
     lookahead_time: float = 0.6
@@ -76,7 +70,9 @@ class PidConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"PidConfig.{name} must be a positive number, got {value}")
-        for name in ("lookahead_time", "speed_lookahead", "accel_feedforward", "coast_decel"):
+        gains = ("lateral_kp", "lateral_ki", "lateral_kd", "lateral_integral_limit",
+                 "speed_kp", "speed_ki", "speed_kd", "speed_integral_limit")
+        for name in gains + ("lookahead_time", "speed_lookahead", "accel_feedforward", "coast_decel"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"PidConfig.{name} must be a non-negative number, got {value}")
@@ -85,10 +81,10 @@ class PidConfig:
 
 
 class _Pid:
-    """One PID loop with a clamped, conditionally frozen integral; the caller supplies dt."""
+    """The I and D state of one PID loop (the caller shapes the P term), clamped and frozen at saturation."""
 
-    def __init__(self, gains: PidGains) -> None:
-        self.gains = gains
+    def __init__(self, ki: float, kd: float, integral_limit: float) -> None:
+        self.ki, self.kd, self.integral_limit = ki, kd, integral_limit
         self.reset()
 
     def reset(self) -> None:
@@ -97,14 +93,13 @@ class _Pid:
 
     def update(self, error: float, dt: float, proportional: float, low: float, high: float) -> float:
         """Output clipped to [low, high]; ``proportional`` is the P term (the caller may shape it)."""
-        g = self.gains
         derivative = 0.0 if self.previous_error is None else (error - self.previous_error) / dt
         self.previous_error = error
-        integral = min(max(self.integral + error * dt, -g.integral_limit), g.integral_limit)
-        output = proportional + g.ki * integral + g.kd * derivative
+        integral = min(max(self.integral + error * dt, -self.integral_limit), self.integral_limit)
+        output = proportional + self.ki * integral + self.kd * derivative
         # Anti-windup: keep the old integral when the output saturates and the error pushes further.
         if (output > high and error > 0) or (output < low and error < 0):
-            output = proportional + g.ki * self.integral + g.kd * derivative
+            output = proportional + self.ki * self.integral + self.kd * derivative
         else:
             self.integral = integral
         return min(max(output, low), high)
@@ -121,8 +116,8 @@ class TrajectoryTracker:
         self.geometry = geometry
         self.dt = dt
         """Control period the derivative and integral terms assume [s]."""
-        self._lateral = _Pid(config.lateral)
-        self._longitudinal = _Pid(config.longitudinal)
+        self._lateral = _Pid(config.lateral_ki, config.lateral_kd, config.lateral_integral_limit)
+        self._longitudinal = _Pid(config.speed_ki, config.speed_kd, config.speed_integral_limit)
 
     def reset(self) -> None:
         """Forget the integrals and previous errors (a new episode)."""
@@ -152,7 +147,7 @@ class TrajectoryTracker:
         error = target_speed - ego.speed
         feedforward = cfg.accel_feedforward * planned_accel + (cfg.coast_decel if target_speed > 0 else 0.0)
         accel = self._longitudinal.update(
-            error, self.dt, cfg.longitudinal.kp * error + feedforward, -cfg.full_brake_decel, cfg.full_throttle_accel
+            error, self.dt, cfg.speed_kp * error + feedforward, -cfg.full_brake_decel, cfg.full_throttle_accel
         )
         if accel >= 0.0:
             return VehicleControl(throttle=accel / cfg.full_throttle_accel, steer=steer, brake=0.0)
@@ -197,7 +192,7 @@ class TrajectoryTracker:
         path_curvature = ego.yaw_rate / ego.speed if ego.speed > 0.5 else math.tan(ego.steer_angle) / wheelbase
         curvature_error = 2.0 * math.sin(alpha) / math.hypot(forward, left) - path_curvature
         max_angle = self.geometry.max_steer_angle
-        angle = self._lateral.update(curvature_error, self.dt, cfg.lateral.kp * pursuit_angle, -max_angle, max_angle)
+        angle = self._lateral.update(curvature_error, self.dt, cfg.lateral_kp * pursuit_angle, -max_angle, max_angle)
         return angle / max_angle
 
 

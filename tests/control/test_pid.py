@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from common.control import PidConfig, PidGains, TrajectoryTracker
+from common.config import from_dict
+from common.control import PidConfig, TrajectoryTracker
 from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_trajectory
 from common.sim.ego import EgoModel
 from common.sim.state import EgoState
@@ -48,7 +49,7 @@ def test_standing_still_holds_the_brake() -> None:
 
 
 def test_integral_is_clamped_and_reset_clears_it() -> None:
-    config = PidConfig(longitudinal=PidGains(kp=0.1, ki=1.0, kd=0.0, integral_limit=0.5))
+    config = PidConfig(speed_kp=0.1, speed_ki=1.0, speed_integral_limit=0.5)
     tracker = TrajectoryTracker(config)
     for _ in range(200):  # a speed error that is never made up
         tracker.control(state(speed=5.0), straight_trajectory(5.2))
@@ -60,10 +61,16 @@ def test_integral_is_clamped_and_reset_clears_it() -> None:
 
 
 def test_saturated_output_does_not_wind_up() -> None:
-    tracker = TrajectoryTracker(PidConfig(longitudinal=PidGains(kp=1.5, ki=1.0, kd=0.0, integral_limit=100.0)))
+    tracker = TrajectoryTracker(PidConfig(speed_ki=1.0, speed_integral_limit=100.0))
     for _ in range(50):  # throttle pinned at 1 by a 20 m/s error
         tracker.control(state(speed=0.5), straight_trajectory(20.0))
     assert tracker._longitudinal.integral == 0.0
+
+
+def test_config_loads_from_plain_data_and_rejects_bad_gains() -> None:
+    assert from_dict(PidConfig, {"speed_ki": 0.5}) == PidConfig(speed_ki=0.5)
+    with pytest.raises(ValueError, match="lateral_kp"):
+        PidConfig(lateral_kp=-1.0)
 
 
 def arc_points(center, start_angle, end_angle, count):
