@@ -1,6 +1,6 @@
 """Time per control step of the planner and of the PID tracker, beside the paper's figures.
 
-Run: python benchmarks/bench_planning.py [--steps 5000]
+Run from the checkout root: python -m benchmarks.bench_planning [--steps 5000]
 
 Planning = Frenet projection of the ego + KF + both polynomials + sampling the 11 trajectory points
 back to the world (paper Table II "Planning", 1.100 ms); control = one tracker call (paper "Control",

@@ -46,7 +46,7 @@ class PidConfig:
     speed_integral_limit: float = 3.0
     """Largest magnitude of the integrated speed error (anti-windup) [m]."""
     lookahead_min: float = 4.0
-    """Distance from the rear axle to the aim point at low speed [m]."""
+    """Distance from the box centre to the aim point at low speed [m]."""
     lookahead_time: float = 0.6
     """Aim-point distance grows as speed × this [s]."""
     speed_lookahead: float = 0.2
