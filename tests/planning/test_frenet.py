@@ -48,6 +48,17 @@ def test_profile_never_reverses(s0: float, s0_dot: float, accel_lon: float) -> N
     assert np.all(np.diff(s) >= -1e-12) and np.all(s_dot >= 0.0)
 
 
+@settings(max_examples=100, deadline=None)
+@given(st.floats(-5, 5), st.floats(-3, 20), st.floats(-3.2, 3.5))
+def test_closed_form_profile_equals_integrating_the_clamped_speed(s0, s0_dot, accel_lon) -> None:
+    fine = np.linspace(0.0, 1.0, 20001)
+    speed = np.maximum(s0_dot + accel_lon * fine, 0.0)
+    integral = s0 + np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(fine))])
+    s, s_dot = longitudinal_profile(s0, s0_dot, accel_lon, fine[::2000])
+    np.testing.assert_allclose(s, integral[::2000], atol=1e-6)
+    np.testing.assert_allclose(s_dot, speed[::2000], atol=1e-12)
+
+
 @settings(max_examples=300, deadline=None)
 @given(finite, finite, finite, finite, finite, finite, st.floats(0.2, 5.0))
 def test_quintic_meets_all_six_boundary_conditions(d0, v0, a0, d_f, v_f, a_f, horizon) -> None:

@@ -49,7 +49,10 @@ def test_kf_limits_a_long_lateral_command_and_off_goes_all_the_way() -> None:
     off = plan_trajectory(STRAIGHT, ego(), 0.0, 3.5, PlannerConfig(feasibility=False))
     assert on.d[-1] == pytest.approx(1.5)  # Δd_max = ½·3·1²
     assert off.d[-1] == pytest.approx(3.5)
-    assert np.abs(off.lateral_accel).max() > np.abs(on.lateral_accel).max()
+    # The KF bounds the terminal state, not the quintic's interior: the plan peaks near 4 m/s² with it
+    # (the quintic to (1.5, 3, 3) peaks at 4.1 m/s²) and near 18 m/s² without (3.5 m in 1 s).
+    assert np.abs(on.lateral_accel).max() < 4.5
+    assert np.abs(off.lateral_accel).max() > 3 * np.abs(on.lateral_accel).max()
 
 
 def test_plan_on_a_curve_follows_the_reference() -> None:
