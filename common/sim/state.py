@@ -179,6 +179,8 @@ class Route:
     """(N, 2) [m]."""
     lanes: tuple[str, ...]
     """SUMO lane ids the route drives through, in order (internal junction lanes included)."""
+    lane_ends: tuple[float, ...] = ()
+    """Arc length along ``points`` at which the route leaves each of ``lanes`` [m]; empty if unknown."""
 
     @property
     def arc_length(self) -> np.ndarray:

@@ -1,0 +1,118 @@
+"""A town's static geometry from its SUMO net: drivable polygons, lane markings, and a raster to test
+whether points are on the road.
+
+SUMO has no painted markings (``../shared/notes/sumo.md`` A5), so they are inferred per road: the right
+border of the rightmost car lane and the left border of the leftmost one are solid (kerb and centre
+line); borders between car lanes of one direction are dashed (the generated towns restrict no lane
+changes, and sumolib does not read ``changeLeft``/``changeRight``). The drivable area is every car lane, internal
+junction lanes included, widened to its lane width. SUMO's junction polygons are not used: they take in
+the corners of the walking areas, so a car cutting a corner over the kerb would count as on the road.
+The raster closes the slivers left between internal lanes in the middle of a junction.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+import sumolib
+
+from common.sim.state import RoadMap
+
+
+def read_net(net_path) -> sumolib.net.Net:
+    return sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True)
+
+
+def is_car_lane(lane) -> bool:
+    return lane.allows("passenger") and lane.getEdge().getFunction() in ("", "internal")
+
+
+def offset_polyline(points: np.ndarray, offset: float) -> np.ndarray:
+    """The polyline moved ``offset`` metres to its left (right when negative), mitred at the joints."""
+    points = np.asarray(points, dtype=float)
+    if len(points) < 2:
+        return points.copy()
+    direction = np.diff(points, axis=0)
+    direction /= np.maximum(np.linalg.norm(direction, axis=1, keepdims=True), 1e-9)
+    normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1)
+    vertex_normal = np.concatenate([normal[:1], normal[:-1] + normal[1:], normal[-1:]])
+    vertex_normal /= np.maximum(np.linalg.norm(vertex_normal, axis=1, keepdims=True), 1e-9)
+    # Mitre so the offset lines stay parallel to each segment; capped where a joint is almost a U-turn.
+    cos_half = np.ones(len(points))
+    cos_half[1:-1] = np.clip(np.einsum("ij,ij->i", normal[:-1], vertex_normal[1:-1]), 0.5, 1.0)
+    return points + vertex_normal * (offset / cos_half)[:, None]
+
+
+def lane_polygon(shape: np.ndarray, width: float) -> np.ndarray:
+    left = offset_polyline(shape, width / 2)
+    right = offset_polyline(shape, -width / 2)
+    return np.concatenate([left, right[::-1]])
+
+
+def build_road_map(net: sumolib.net.Net, name: str) -> RoadMap:
+    drivable: list[np.ndarray] = []
+    solid: list[np.ndarray] = []
+    dashed: list[np.ndarray] = []
+    for edge in net.getEdges():
+        lanes = [lane for lane in edge.getLanes() if is_car_lane(lane)]
+        for lane in lanes:
+            drivable.append(lane_polygon(np.asarray(lane.getShape()), lane.getWidth()))
+        if edge.getFunction() != "" or not lanes:
+            continue
+        for k, lane in enumerate(lanes):
+            shape = np.asarray(lane.getShape())
+            if k == 0:
+                solid.append(offset_polyline(shape, -lane.getWidth() / 2))
+            if k == len(lanes) - 1:
+                solid.append(offset_polyline(shape, lane.getWidth() / 2))
+            else:
+                dashed.append(offset_polyline(shape, lane.getWidth() / 2))
+    everything = np.concatenate(drivable + solid) if drivable else np.zeros((1, 2))
+    bounds = (*everything.min(axis=0).tolist(), *everything.max(axis=0).tolist())
+    return RoadMap(name, tuple(drivable), tuple(solid), tuple(dashed), tuple(float(b) for b in bounds))
+
+
+@dataclasses.dataclass(frozen=True)
+class DrivableArea:
+    """The drivable polygons rasterised once, for fast point-in-road tests (collision_static)."""
+
+    mask: np.ndarray
+    """(H, W) uint8, 1 on the road (grown by the tolerance); row 0 is y_min."""
+    origin: tuple[float, float]
+    resolution: float
+    """[m/px]."""
+
+    @staticmethod
+    def from_road_map(road_map: RoadMap, resolution: float = 0.2, tolerance: float = 0.3) -> DrivableArea:
+        """``tolerance`` [m] grows the road so grazing a kerb by a few centimetres does not count."""
+        x_min, y_min, x_max, y_max = road_map.bounds
+        margin = 5.0
+        origin = (x_min - margin, y_min - margin)
+        width = int(np.ceil((x_max - x_min + 2 * margin) / resolution))
+        height = int(np.ceil((y_max - y_min + 2 * margin) / resolution))
+        mask = np.zeros((height, width), np.uint8)
+        shift = 3  # fixed-point sub-pixel vertices
+        scale = (1 << shift) / resolution
+        polygons = [
+            np.round((polygon - origin) * scale).astype(np.int32).reshape(-1, 1, 2) for polygon in road_map.drivable
+        ]
+        for polygon in polygons:  # one call per polygon: a single call would XOR overlapping ones
+            cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=shift)
+        sliver = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, sliver)
+        grow = int(round(tolerance / resolution))
+        if grow > 0:
+            mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1)))
+        return DrivableArea(mask, origin, resolution)
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: each (x, y) point lies on the road."""
+        points = np.asarray(points, dtype=float).reshape(-1, 2)
+        col = np.floor((points[:, 0] - self.origin[0]) / self.resolution).astype(int)
+        row = np.floor((points[:, 1] - self.origin[1]) / self.resolution).astype(int)
+        inside = (row >= 0) & (row < self.mask.shape[0]) & (col >= 0) & (col < self.mask.shape[1])
+        result = np.zeros(len(points), bool)
+        result[inside] = self.mask[row[inside], col[inside]] > 0
+        return result
