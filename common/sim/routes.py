@@ -1,0 +1,337 @@
+"""Routes on a town's lane graph: A* between points, random long routes that grow as they are driven.
+
+The graph's nodes are car lanes of normal edges; an arc is either a junction connection (to a lane of
+the next edge, through the internal lanes that cross the junction) or a change to the neighbouring lane
+of the same edge, which costs a fixed penalty so routes change lanes only when a turn needs it. A route
+is a chain of lane pieces (lane, from, to); its points follow the lane centres, internal junction lanes
+included, resampled about 1 m apart (CARLA's route planner uses the same 1 m hop). A lane change is the
+straight blend from one lane's centre to the next over the middle third of the piece of road.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+
+import numpy as np
+
+from common.sim.road_map import is_car_lane
+from common.sim.state import Route
+
+
+class RouteError(ValueError):
+    """No drivable route exists between the points asked for, or a point is too far from any lane."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RoutesConfig:
+    """How routes are planned and sampled."""
+
+    spacing: float = 1.0
+    """Distance between route points [m] (CARLA's 1 m hop)."""
+    lane_change_cost: float = 30.0
+    """Extra cost of a lane change in the search, in metres of driving."""
+    max_snap_distance: float = 10.0
+    """A start, goal or waypoint further than this from every car lane is an error [m]."""
+    random_route_length: float = 1000.0
+    """Length of a random training route, and of each extension (Roach: at least 1000 m) [m]."""
+
+    def __post_init__(self) -> None:
+        if not 0.1 <= self.spacing <= 5.0:
+            raise ValueError(f"spacing must be in [0.1, 5] m, got {self.spacing}")
+        if self.lane_change_cost < 0 or self.max_snap_distance <= 0 or self.random_route_length <= 0:
+            raise ValueError("lane_change_cost must be >= 0, max_snap_distance and random_route_length > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class LanePiece:
+    lane: str
+    start: float
+    """[m] along the lane."""
+    end: float
+
+
+@dataclasses.dataclass(frozen=True)
+class _Connection:
+    to_lane: str
+    internal: tuple[str, ...]
+    """Internal junction lanes crossed on the way, in order."""
+    length: float
+    """Length of the internal lanes [m]."""
+
+
+class LaneGraph:
+    """Car lanes of a net and how they connect; built once per town."""
+
+    def __init__(self, net) -> None:
+        self.shapes: dict[str, np.ndarray] = {}
+        self.lengths: dict[str, float] = {}
+        self.edge_of: dict[str, str] = {}
+        self.connections: dict[str, list[_Connection]] = {}
+        self.neighbours: dict[str, list[str]] = {}
+        for edge in net.getEdges():
+            for lane in edge.getLanes():
+                if is_car_lane(lane):
+                    self.shapes[lane.getID()] = np.asarray(lane.getShape(), dtype=float)
+                    self.lengths[lane.getID()] = _polyline_length(self.shapes[lane.getID()])
+                    self.edge_of[lane.getID()] = edge.getID()
+        self.lanes = tuple(lane for lane in self.shapes if not lane.startswith(":"))
+        for edge in net.getEdges():
+            if edge.getFunction() != "":
+                continue
+            car = [lane.getID() for lane in edge.getLanes() if is_car_lane(lane)]
+            for k, lane_id in enumerate(car):
+                self.neighbours[lane_id] = [car[j] for j in (k - 1, k + 1) if 0 <= j < len(car)]
+            for lane in edge.getLanes():
+                if not is_car_lane(lane):
+                    continue
+                found = []
+                for connection in lane.getOutgoing():
+                    target = connection.getToLane()
+                    if not is_car_lane(target) or target.getEdge().getFunction() != "":
+                        continue
+                    internal = self._internal_chain(net, connection.getViaLaneID(), target.getID())
+                    length = sum(self.lengths.get(i, 0.0) for i in internal)
+                    found.append(_Connection(target.getID(), internal, length))
+                self.connections[lane.getID()] = found
+        starts = [self.shapes[lane][:-1] for lane in self.lanes]
+        ends = [self.shapes[lane][1:] for lane in self.lanes]
+        self._segment_start = np.concatenate(starts)
+        self._segment_end = np.concatenate(ends)
+        self._segment_lane = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)])
+        along = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.shapes[lane], axis=0), axis=1))[:-1]])
+                 for lane in self.lanes]
+        self._segment_offset = np.concatenate(along)
+
+    @staticmethod
+    def _internal_chain(net, via: str, destination: str) -> tuple[str, ...]:
+        chain = []
+        while via and via != destination and via.startswith(":") and len(chain) < 8:
+            chain.append(via)
+            outgoing = net.getLane(via).getOutgoing()
+            via = (outgoing[0].getViaLaneID() or outgoing[0].getToLane().getID()) if outgoing else ""
+        return tuple(chain)
+
+    # --- where a point is ------------------------------------------------------------------------
+
+    def locate(self, xy, heading: float | None = None, max_distance: float = 10.0) -> tuple[str, float]:
+        """Nearest car lane to (x, y) and the distance along it [m].
+
+        With ``heading`` [rad], lanes running against it by more than 90° are passed over, so a point on
+        a two-way road picks the lane of its travel direction.
+        """
+        point = np.asarray(xy, dtype=float)
+        segment = self._segment_end - self._segment_start
+        squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
+        t = np.clip(np.einsum("ij,ij->i", point - self._segment_start, segment) / squared, 0.0, 1.0)
+        foot = self._segment_start + t[:, None] * segment
+        distance = np.linalg.norm(foot - point, axis=1)
+        if heading is not None:
+            direction = np.array([math.cos(heading), math.sin(heading)])
+            against = segment @ direction < 0
+            distance = np.where(against, distance + 1e6, distance)
+        best = int(np.argmin(distance))
+        if distance[best] > max_distance:
+            raise RouteError(
+                f"point ({point[0]:.1f}, {point[1]:.1f}) is {min(distance[best], float(np.min(np.linalg.norm(foot - point, axis=1)))):.1f} m "
+                f"from the nearest car lane{' in its direction' if heading is not None else ''} "
+                f"(at most {max_distance} m allowed)"
+            )
+        lane = self.lanes[self._segment_lane[best]]
+        along = self._segment_offset[best] + t[best] * math.sqrt(squared[best])
+        return lane, float(along)
+
+    # --- search ----------------------------------------------------------------------------------
+
+    def shortest_path(
+        self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float = 30.0
+    ) -> list[LanePiece]:
+        """A* from (lane, s) to (lane, s); the pieces to drive, lane changes as separate pieces."""
+        start_lane, start_s = start
+        goal_lane, goal_s = goal
+        if start_lane == goal_lane and goal_s >= start_s:
+            return [LanePiece(start_lane, start_s, goal_s)]
+        goal_point = _point_at(self.shapes[goal_lane], goal_s)
+
+        def heuristic(lane: str) -> float:
+            return float(np.linalg.norm(self.shapes[lane][-1] - goal_point))
+
+        # A node is (lane, entered by a lane change?); cost is metres driven to the lane's end.
+        best: dict[str, float] = {start_lane: 0.0}
+        parent: dict[str, tuple[str, str]] = {}
+        queue = [(heuristic(start_lane), 0.0, start_lane)]
+        first_length = self.lengths[start_lane] - start_s
+        reached = None
+        while queue:
+            _, cost, lane = heapq.heappop(queue)
+            if cost > best.get(lane, math.inf):
+                continue
+            if lane == goal_lane and lane != start_lane:
+                reached = lane
+                break
+            leave = cost + (first_length if lane == start_lane else self.lengths[lane])
+            steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])]
+            steps += [(n, cost + lane_change_cost, "change") for n in self.neighbours.get(lane, [])]
+            for nxt, nxt_cost, how in steps:
+                if how == "change" and lane in parent and parent[lane][1] == "change":
+                    continue  # one change at a time keeps the geometry simple; chains go via parents
+                if nxt_cost < best.get(nxt, math.inf):
+                    best[nxt] = nxt_cost
+                    parent[nxt] = (lane, how)
+                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, nxt))
+        if reached is None:
+            raise RouteError(f"no drivable route from lane {start_lane} to lane {goal_lane}")
+        chain = [(goal_lane, "")]
+        while chain[-1][0] != start_lane:
+            chain.append(parent[chain[-1][0]])
+        chain.reverse()  # [(lane, how it is left), ...]
+        return self._pieces(chain, start_s, goal_s)
+
+    def _pieces(self, chain: list[tuple[str, str]], start_s: float, goal_s: float) -> list[LanePiece]:
+        """Turn a lane chain into pieces, splitting each road among its lane changes."""
+        pieces: list[LanePiece] = []
+        k = 0
+        entry = start_s
+        while k < len(chain):
+            run = [chain[k][0]]
+            while chain[k][1] == "change":
+                k += 1
+                run.append(chain[k][0])
+            last = k == len(chain) - 1
+            exit_s = goal_s if last else self.lengths[run[-1]]
+            span = max(exit_s - entry, 0.0)
+            part = span / (2 * len(run) - 1)
+            for j, lane in enumerate(run):
+                begin = entry if j == 0 else entry + 2 * j * part
+                end = exit_s if j == len(run) - 1 else entry + (2 * j + 1) * part
+                pieces.append(LanePiece(lane, begin, end))
+            k += 1
+            entry = 0.0
+        return pieces
+
+    def random_pieces(self, start: tuple[str, float], length: float, rng: np.random.Generator) -> list[LanePiece]:
+        """A random drive of at least ``length`` metres from (lane, s), turning at random at junctions."""
+        lane, s = start
+        pieces = [LanePiece(lane, s, self.lengths[lane])]
+        total = self.lengths[lane] - s
+        while total < length:
+            options = self.connections.get(lane, [])
+            if not options:
+                raise RouteError(f"lane {lane} is a dead end with no way on; the town has a one-way trap")
+            lane = options[int(rng.integers(len(options)))].to_lane
+            pieces.append(LanePiece(lane, 0.0, self.lengths[lane]))
+            total += self.lengths[lane]
+        return pieces
+
+    def random_start(self, rng: np.random.Generator, margin: float = 10.0) -> tuple[str, float]:
+        """A lane and a distance along it, lanes weighted by length, away from their ends."""
+        lanes = [lane for lane in self.lanes if self.lengths[lane] > 2 * margin + 5.0]
+        weights = np.array([self.lengths[lane] for lane in lanes])
+        lane = lanes[int(rng.choice(len(lanes), p=weights / weights.sum()))]
+        return lane, float(rng.uniform(margin, self.lengths[lane] - margin))
+
+    # --- geometry --------------------------------------------------------------------------------
+
+    def route(self, pieces: list[LanePiece], spacing: float = 1.0) -> Route:
+        """Points along the pieces, internal junction lanes filled in, resampled every ``spacing`` m."""
+        polylines: list[np.ndarray] = []
+        lanes: list[str] = []
+        for k, piece in enumerate(pieces):
+            polylines.append(_cut(self.shapes[piece.lane], piece.start, piece.end))
+            lanes.append(piece.lane)
+            if k + 1 < len(pieces) and pieces[k + 1].lane not in self.neighbours.get(piece.lane, []):
+                connection = self._connection(piece.lane, pieces[k + 1].lane)
+                for internal in connection.internal:
+                    polylines.append(self.shapes[internal])
+                    lanes.append(internal)
+        raw = []
+        ends = []
+        length = 0.0
+        for polyline in polylines:
+            if raw and np.linalg.norm(raw[-1][-1] - polyline[0]) < 1e-6:
+                polyline = polyline[1:]
+            if len(polyline):
+                start = raw[-1][-1] if raw else polyline[0]
+                length += float(np.linalg.norm(polyline[0] - start)) + _polyline_length(polyline)
+                raw.append(polyline)
+            ends.append(length)
+        points = _resample(np.concatenate(raw), spacing)
+        return Route(points, tuple(lanes), tuple(ends))
+
+    def _connection(self, lane: str, to_lane: str) -> _Connection:
+        for connection in self.connections.get(lane, []):
+            if connection.to_lane == to_lane:
+                return connection
+        raise RouteError(f"lane {lane} does not lead to lane {to_lane}")
+
+
+def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(), headings=None) -> tuple[Route, list[LanePiece]]:
+    """The shortest drivable route through the (N ≥ 2, 2) waypoints in order (optional headings [rad])."""
+    waypoints = np.asarray(waypoints, dtype=float)
+    if waypoints.ndim != 2 or waypoints.shape[1] != 2 or len(waypoints) < 2:
+        raise RouteError(f"a route needs at least two (x, y) waypoints, got shape {waypoints.shape}")
+    stops = [
+        graph.locate(point, None if headings is None else headings[k], config.max_snap_distance)
+        for k, point in enumerate(waypoints)
+    ]
+    pieces: list[LanePiece] = []
+    for a, b in zip(stops[:-1], stops[1:]):
+        for piece in graph.shortest_path(a, b, config.lane_change_cost):
+            if pieces and pieces[-1].lane == piece.lane and abs(pieces[-1].end - piece.start) < 1e-6:
+                pieces[-1] = LanePiece(piece.lane, pieces[-1].start, piece.end)
+            else:
+                pieces.append(piece)
+    pieces = [p for p in pieces if p.end - p.start > 1e-6 or len(pieces) == 1]
+    return graph.route(pieces, config.spacing), pieces
+
+
+def random_route(
+    graph: LaneGraph, rng: np.random.Generator, config: RoutesConfig = RoutesConfig()
+) -> tuple[Route, list[LanePiece]]:
+    pieces = graph.random_pieces(graph.random_start(rng), config.random_route_length, rng)
+    return graph.route(pieces, config.spacing), pieces
+
+
+def extend_route(
+    graph: LaneGraph, pieces: list[LanePiece], rng: np.random.Generator, config: RoutesConfig = RoutesConfig()
+) -> tuple[Route, list[LanePiece]]:
+    """The route ``pieces`` make, followed by a random continuation from its last lane's end."""
+    last = pieces[-1]
+    options = graph.connections.get(last.lane, [])
+    if not options:
+        raise RouteError(f"route ends on lane {last.lane}, a dead end; it cannot be extended")
+    nxt = options[int(rng.integers(len(options)))].to_lane
+    more = graph.random_pieces((nxt, 0.0), config.random_route_length, rng)
+    if last.end < graph.lengths[last.lane] - 1e-6:
+        pieces = pieces[:-1] + [LanePiece(last.lane, last.start, graph.lengths[last.lane])]
+    pieces = pieces + more
+    return graph.route(pieces, config.spacing), pieces
+
+
+# --- polyline helpers ------------------------------------------------------------------------------
+
+
+def _polyline_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def _point_at(points: np.ndarray, s: float) -> np.ndarray:
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
+
+
+def _cut(points: np.ndarray, start: float, end: float) -> np.ndarray:
+    """The part of a polyline between arc lengths ``start`` and ``end``."""
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    inner = points[(along > start) & (along < end)]
+    return np.concatenate([_point_at(points, start)[None], inner, _point_at(points, end)[None]])
+
+
+def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(along) > 1e-9])
+    points, along = points[keep], along[keep]
+    count = max(int(math.ceil(along[-1] / spacing)), 1)
+    s = np.linspace(0.0, along[-1], count + 1)
+    return np.stack([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])], axis=1)
