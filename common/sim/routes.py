@@ -152,7 +152,7 @@ class LaneGraph:
         goal_lane, goal_s = goal
         if start_lane == goal_lane and goal_s >= start_s:
             return [LanePiece(start_lane, start_s, goal_s)]
-        goal_point = _point_at(self.shapes[goal_lane], goal_s)
+        goal_point = point_at(self.shapes[goal_lane], goal_s)
 
         def heuristic(lane: str) -> float:
             return float(np.linalg.norm(self.shapes[lane][-1] - goal_point))
@@ -316,7 +316,7 @@ def _polyline_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
-def _point_at(points: np.ndarray, s: float) -> np.ndarray:
+def point_at(points: np.ndarray, s: float) -> np.ndarray:
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
 
@@ -325,7 +325,7 @@ def _cut(points: np.ndarray, start: float, end: float) -> np.ndarray:
     """The part of a polyline between arc lengths ``start`` and ``end``."""
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     inner = points[(along > start) & (along < end)]
-    return np.concatenate([_point_at(points, start)[None], inner, _point_at(points, end)[None]])
+    return np.concatenate([point_at(points, start)[None], inner, point_at(points, end)[None]])
 
 
 def _resample(points: np.ndarray, spacing: float) -> np.ndarray:

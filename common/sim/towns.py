@@ -185,7 +185,8 @@ def import_opendrive(xodr: Path, cache_dir: Path | None = None) -> Town:
             _run(
                 [
                     sumo_binary("netconvert"), "--opendrive-files", str(xodr), "--no-turnarounds",
-                    "--junctions.corner-detail", "5", "--no-warnings", "-o", str(work / "town.net.xml"),
+                    # netconvert imports only driving lanes; guessed sidewalks give pedestrians a place.
+                    "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings", "-o", str(work / "town.net.xml"),
                 ],
                 f"importing {xodr}",
             )

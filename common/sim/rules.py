@@ -1,0 +1,314 @@
+"""Infractions and route events, computed in Python from boxes and stop lines (CARLA Leaderboard style).
+
+SUMO's own collision detection does not see our ego properly (``../shared/notes/sumo.md`` A3), so every
+check is ours, following ``../shared/notes/roach_facts.md`` §3 and §6:
+
+- collision with a vehicle or pedestrian: oriented boxes overlap (separating-axis test); one agent counts
+  again only after ``collision_repeat_time`` (CARLA ignores the same actor for 5 s);
+- static collision: a corner or side midpoint of the ego box leaves the drivable area; it counts again
+  only after the box has been wholly back on the road;
+- red light: the ego's rear point (0.8 half-lengths behind its centre, as Roach) crosses the stop line of
+  a red light while heading along its lane;
+- stop sign: the ego's front crosses a stop line without having been below ``stop_speed`` inside the
+  ``stop_zone_length`` before it;
+- route deviation: lateral distance to the route beyond ``route_deviation_distance``;
+- blocked: speed below ``blocked_speed`` for ``blocked_time``;
+- route completion (> 99 % and within ``completion_distance`` of the goal) and timeout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from common.sim.road_map import DrivableArea
+from common.sim.state import Boxes, EgoState, Route, RouteProgress
+
+
+@dataclasses.dataclass(frozen=True)
+class RulesConfig:
+    """Thresholds of the rules; training (paper, Roach) and leaderboard evaluation differ."""
+
+    route_deviation_distance: float = 3.5
+    """Lateral distance to the route that counts as deviation [m]; training 3.5 (paper §III-E), LB 30."""
+    blocked_speed: float = 0.1
+    """Below this the ego counts as standing [m/s]."""
+    blocked_time: float = 90.0
+    """Standing this long is 'blocked' [s]; Roach 90, current LB 180."""
+    max_time: float | None = None
+    """Episode time limit [s]; None: no limit (training). Roach eval: 1200."""
+    route_timeout: bool = False
+    """Add the leaderboard route timeout, 0.8 s per metre of route + 5 s (route length at reset)."""
+    completion_distance: float = 10.0
+    """The route is complete past 99 % and within this distance of its goal [m]."""
+    collision_repeat_time: float = 5.0
+    """The same agent counts as a new collision only after this long [s]."""
+    offroad_tolerance: float = 0.3
+    """The road is grown by this much before the off-road test, so grazing a kerb does not count [m]."""
+    stop_zone_length: float = 8.0
+    """Stretch before a stop line where the ego must stand once [m]."""
+    stop_speed: float = 0.1
+    """Speed that counts as standing at a stop sign [m/s]."""
+    red_light_rear_fraction: float = 0.8
+    """The red-light test point sits this many half-lengths behind the ego's centre (Roach: 0.8)."""
+    progress_window: float = 40.0
+    """Route progress only searches this far ahead of the last matched point [m] (self-crossing routes)."""
+
+    def __post_init__(self) -> None:
+        positive = {
+            "route_deviation_distance": self.route_deviation_distance, "blocked_time": self.blocked_time,
+            "completion_distance": self.completion_distance, "stop_zone_length": self.stop_zone_length,
+            "progress_window": self.progress_window,
+        }
+        for name, value in positive.items():
+            if not value > 0:
+                raise ValueError(f"{name} must be positive, got {value}")
+        if self.max_time is not None and self.max_time <= 0:
+            raise ValueError(f"max_time must be positive or None, got {self.max_time}")
+        if self.blocked_speed < 0 or self.stop_speed < 0 or self.offroad_tolerance < 0:
+            raise ValueError("blocked_speed, stop_speed and offroad_tolerance must be non-negative")
+        if self.collision_repeat_time < 0:
+            raise ValueError("collision_repeat_time must be non-negative")
+
+
+# --- geometry ---------------------------------------------------------------------------------------
+
+
+def box_corners(x, y, yaw, length, width) -> np.ndarray:
+    """(N, 4, 2) corners of centre-based oriented boxes (scalars or (N,) arrays)."""
+    x, y, yaw, length, width = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float)) for v in (x, y, yaw, length, width)))
+    c, s = np.cos(yaw), np.sin(yaw)
+    forward = np.stack([c, s], axis=-1) * (length / 2)[:, None]
+    left = np.stack([-s, c], axis=-1) * (width / 2)[:, None]
+    centre = np.stack([x, y], axis=-1)
+    return np.stack([centre + forward + left, centre - forward + left, centre - forward - left, centre + forward - left], axis=1)
+
+
+def boxes_overlap(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
+    """(N,) bool: the ego's (4, 2) corners overlap each of ``others`` (N, 4, 2), by separating axes."""
+    if len(others) == 0:
+        return np.zeros(0, bool)
+    ego_axes = np.stack([ego[1] - ego[0], ego[3] - ego[0]])  # (2, 2)
+    other_axes = np.stack([others[:, 1] - others[:, 0], others[:, 3] - others[:, 0]], axis=1)  # (N, 2, 2)
+    axes = np.concatenate([np.broadcast_to(ego_axes, (len(others), 2, 2)), other_axes], axis=1)  # (N, 4, 2)
+    ego_proj = np.einsum("nak,ck->nac", axes, ego)  # (N, 4 axes, 4 corners)
+    other_proj = np.einsum("nak,nck->nac", axes, others)
+    separated = (ego_proj.max(-1) < other_proj.min(-1)) | (other_proj.max(-1) < ego_proj.min(-1))
+    return ~separated.any(axis=1)
+
+
+def segments_cross(a0, a1, b0, b1) -> bool:
+    """The segments a0–a1 and b0–b1 intersect (touching counts)."""
+
+    def side(p, q, r) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    d1, d2 = side(b0, b1, a0), side(b0, b1, a1)
+    d3, d4 = side(a0, a1, b0), side(a0, a1, b1)
+    return (d1 * d2 <= 0) and (d3 * d4 <= 0) and not (d1 == d2 == 0)
+
+
+# --- route progress ---------------------------------------------------------------------------------
+
+
+class RouteTracker:
+    """Where the ego is along its route: distance passed (never decreasing), lateral and heading error."""
+
+    def __init__(self, route: Route, window: float) -> None:
+        self.window = window
+        self.index = 0
+        self.replace(route)
+
+    def replace(self, route: Route) -> None:
+        """Swap in a route that starts with the same points (an extension); the progress carries over."""
+        self.route = route
+        self.points = route.points
+        self.arc = route.arc_length
+        self.index = min(self.index, len(self.points) - 2)
+
+    def update(self, x: float, y: float, yaw: float) -> RouteProgress:
+        arc = self.arc
+        last = int(np.searchsorted(arc, arc[self.index] + self.window, side="right"))
+        low = max(self.index - 2, 0)
+        start = self.points[low:max(last, low + 2) - 1]
+        end = self.points[low + 1:max(last, low + 2)]
+        segment = end - start
+        squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
+        point = np.array([x, y])
+        t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
+        distance = np.linalg.norm(start + t[:, None] * segment - point, axis=1)
+        k = int(np.argmin(distance))
+        self.index = max(self.index, low + k)
+        along = arc[low + k] + t[k] * math.sqrt(squared[k])
+        along = max(along, arc[self.index])
+        route_yaw = math.atan2(segment[k, 1], segment[k, 0])
+        heading_error = math.atan2(math.sin(yaw - route_yaw), math.cos(yaw - route_yaw))
+        length = arc[-1]
+        return RouteProgress(
+            distance_along=float(along),
+            completion=float(along / length) if length > 0 else 1.0,
+            lateral_distance=float(distance[k]),
+            heading_error=float(heading_error),
+        )
+
+
+# --- stop lines ------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class StopLine:
+    """The end of an incoming lane at a junction controlled by a light or a stop sign."""
+
+    lane: str
+    line: np.ndarray
+    """(2, 2) end points across the lane [m]."""
+    direction: np.ndarray
+    """(2,) unit vector of travel at the line."""
+    half_width: float
+    """Half the lane width [m]."""
+
+    @property
+    def middle(self) -> np.ndarray:
+        return self.line.mean(axis=0)
+
+    @staticmethod
+    def at_lane_end(lane: str, shape: np.ndarray, width: float) -> StopLine:
+        end = shape[-1]
+        direction = shape[-1] - shape[-2]
+        direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
+        normal = np.array([-direction[1], direction[0]])
+        line = np.stack([end + normal * width / 2, end - normal * width / 2])
+        return StopLine(lane, line, direction, width / 2)
+
+    def signed_distance(self, point: np.ndarray) -> float:
+        """Distance of ``point`` before the line along the lane (negative once past it) [m]."""
+        return float((self.middle - point) @ self.direction)
+
+    def lateral(self, point: np.ndarray) -> float:
+        normal = np.array([-self.direction[1], self.direction[0]])
+        return abs(float((point - self.middle) @ normal))
+
+
+class RuleChecker:
+    """Per-episode state of every rule; ``check_*`` methods each return what fired this step."""
+
+    def __init__(self, config: RulesConfig, drivable: DrivableArea, length: float, width: float) -> None:
+        self.config = config
+        self.drivable = drivable
+        self.length, self.width = length, width
+        self._last_hit: dict[str, float] = {}
+        self._off_road = False
+        self._standing_since: float | None = None
+        self._stop_min_speed: dict[str, float] = {}
+        self._stopped_at: set[str] = set()
+        self._deviated = False
+        self._completed = False
+        self._timed_out = False
+
+    def ego_corners(self, ego: EgoState) -> np.ndarray:
+        return box_corners(ego.x, ego.y, ego.yaw, self.length, self.width)[0]
+
+    def collisions(self, time: float, ego: EgoState, others: Boxes) -> tuple[str, ...]:
+        """Ids of agents newly touching the ego."""
+        if len(others) == 0:
+            return ()
+        corners = box_corners(others.xy[:, 0], others.xy[:, 1], others.yaw, others.length, others.width)
+        touching = boxes_overlap(self.ego_corners(ego), corners)
+        hits = []
+        for agent in (others.ids[i] for i in np.flatnonzero(touching)):
+            last = self._last_hit.get(agent)
+            if last is None or time - last > self.config.collision_repeat_time:
+                hits.append(agent)
+            self._last_hit[agent] = time
+        return tuple(hits)
+
+    def off_road(self, ego: EgoState) -> bool:
+        """True on the step the ego box leaves the drivable area."""
+        corners = self.ego_corners(ego)
+        probes = np.concatenate([corners, (corners + np.roll(corners, -1, axis=0)) / 2])
+        outside = not bool(self.drivable.contains(probes).all())
+        fired = outside and not self._off_road
+        self._off_road = outside
+        return fired
+
+    def _rear_point(self, ego: EgoState) -> np.ndarray:
+        back = self.config.red_light_rear_fraction * self.length / 2
+        return np.array([ego.x - back * math.cos(ego.yaw), ego.y - back * math.sin(ego.yaw)])
+
+    def _front_point(self, ego: EgoState) -> np.ndarray:
+        return np.array([ego.x + self.length / 2 * math.cos(ego.yaw), ego.y + self.length / 2 * math.sin(ego.yaw)])
+
+    def red_light(self, previous: EgoState, ego: EgoState, red_lines: list[StopLine]) -> bool:
+        """The rear point crossed a red stop line this step, driving along its lane."""
+        before, after = self._rear_point(previous), self._rear_point(ego)
+        heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
+        return any(
+            heading @ stop.direction > 0 and segments_cross(before, after, stop.line[0], stop.line[1])
+            for stop in red_lines
+        )
+
+    def stop_sign(self, previous: EgoState, ego: EgoState, stop_lines: list[StopLine]) -> bool:
+        """The front crossed a stop line without standing in the zone before it."""
+        before, after = self._front_point(previous), self._front_point(ego)
+        heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
+        ran = False
+        for stop in stop_lines:
+            if heading @ stop.direction <= 0 or stop.lateral(after) > stop.half_width + 1.0:
+                continue
+            distance = stop.signed_distance(after)
+            if 0.0 <= distance <= self.config.stop_zone_length:
+                lowest = min(self._stop_min_speed.get(stop.lane, math.inf), ego.speed)
+                self._stop_min_speed[stop.lane] = lowest
+                if lowest < self.config.stop_speed:
+                    self._stopped_at.add(stop.lane)
+            elif distance < 0.0 <= stop.signed_distance(before):
+                if stop.lane not in self._stopped_at:
+                    ran = True
+                self._stop_min_speed.pop(stop.lane, None)
+                self._stopped_at.discard(stop.lane)
+        return ran
+
+    def owes_stop(self, lane: str) -> bool:
+        """The ego has not yet stood at this stop line (drawn 'stop' until it has, then 'off')."""
+        return lane not in self._stopped_at
+
+    def deviation(self, progress: RouteProgress) -> bool:
+        deviated = progress.lateral_distance > self.config.route_deviation_distance
+        fired = deviated and not self._deviated
+        self._deviated = deviated
+        return fired
+
+    def blocked(self, time: float, ego: EgoState) -> bool:
+        if ego.speed >= self.config.blocked_speed:
+            self._standing_since = None
+            return False
+        if self._standing_since is None:
+            self._standing_since = time
+        if time - self._standing_since >= self.config.blocked_time - 1e-9:
+            self._standing_since = time  # count the next blockage afresh
+            return True
+        return False
+
+    def completed(self, progress: RouteProgress, ego: EgoState, route: Route) -> bool:
+        if self._completed:
+            return False
+        goal = route.points[-1]
+        done = progress.completion > 0.99 and math.hypot(ego.x - goal[0], ego.y - goal[1]) < self.config.completion_distance
+        self._completed = done
+        return done
+
+    def timeout(self, time: float, limit: float | None) -> bool:
+        if limit is None or self._timed_out or time < limit - 1e-9:
+            return False
+        self._timed_out = True
+        return True
+
+
+def route_time_limit(config: RulesConfig, route_length: float) -> float | None:
+    """The episode's time limit [s]: the smaller of ``max_time`` and the leaderboard route timeout."""
+    limits = [config.max_time] if config.max_time is not None else []
+    if config.route_timeout:
+        limits.append(float(int(0.8 * route_length + 5.0)))
+    return min(limits) if limits else None

@@ -1,0 +1,445 @@
+"""The driving world: a SUMO town with traffic, our ego vehicle, its route and the rules, stepped at 10 Hz.
+
+    world = World(WorldConfig())
+    snapshot = world.reset("grid_two_lane", seed=1, vehicles=40, pedestrians=60)
+    while not snapshot.events.terminal_event():
+        snapshot = world.step(VehicleControl(throttle=0.3))
+    world.close()
+
+Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
+SUMO with ``moveToXY(keepRoute=2)`` so NPCs brake for it and yield to it (the sublane model is on, so a
+lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; agents within
+``perception_radius`` come back through context subscriptions; lights and stop signs near the ego are read;
+the rules (``common.sim.rules``) run. A reset starts SUMO afresh with the seed, so a seed and the same
+controls give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
+
+libsumo holds one simulation per process and a second start silently replaces the first, so only one
+open World per process is allowed. A SUMO failure raises WorldError naming the cause; the world is then
+closed and the next reset rebuilds it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import libsumo
+import numpy as np
+from libsumo import constants as tc
+
+from common.sim.ego import EgoModel, EgoModelConfig
+from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, read_net
+from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
+from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
+from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
+from common.sim.towns import Town, load_town
+from common.sim.traffic import Traffic, TrafficConfig
+from common.vehicle import VehicleControl
+
+
+class WorldError(RuntimeError):
+    """The simulation failed or was misused; the message says what happened and what to do."""
+
+
+@dataclasses.dataclass(frozen=True)
+class WorldConfig:
+    """Settings of the driving world."""
+
+    step_length: float = 0.1
+    """Simulated time per step [s] (10 Hz, as Roach and the paper)."""
+    perception_radius: float = 50.0
+    """Agents within this distance of the ego are reported [m] (the BEV reaches 30.4 m ahead)."""
+    signal_radius: float = 50.0
+    """Lights and stop signs whose stop line is within this distance are reported [m] (Roach: 50)."""
+    lateral_resolution: float | None = 0.8
+    """SUMO sublane width [m]; None runs the lane model (faster, but blind to lane-straddling egos)."""
+    route_extend_remaining: float = 150.0
+    """A random route is extended when less than this much of it is left [m]."""
+    rules: RulesConfig = RulesConfig()
+    routes: RoutesConfig = RoutesConfig()
+    traffic: TrafficConfig = TrafficConfig()
+    ego: EgoModelConfig = EgoModelConfig()
+    cache_dir: str | None = None
+    """Where built towns are kept; None: ``$PLANRL_TOWN_CACHE`` or ``~/.cache/planrl/towns``."""
+
+    def __post_init__(self) -> None:
+        if not 0.01 <= self.step_length <= 1.0:
+            raise ValueError(f"step_length must be in [0.01, 1] s, got {self.step_length}")
+        if self.perception_radius <= 0 or self.signal_radius <= 0:
+            raise ValueError("perception_radius and signal_radius must be positive")
+        if self.lateral_resolution is not None and not 0.1 <= self.lateral_resolution <= 2.0:
+            raise ValueError(f"lateral_resolution must be in [0.1, 2] m or None, got {self.lateral_resolution}")
+        if self.route_extend_remaining <= 0:
+            raise ValueError("route_extend_remaining must be positive")
+
+
+@dataclasses.dataclass
+class _TownData:
+    """Everything about a town that does not change between episodes."""
+
+    town: Town
+    road_map: RoadMap
+    drivable: DrivableArea
+    graph: LaneGraph
+    lights: dict[str, list[tuple[StopLine, dict[str, int], int]]]
+    """TLS id → per incoming lane: (stop line, first lane after it → link index, default link index)."""
+    stops: list[StopLine]
+    sidewalks: dict[str, tuple[np.ndarray, float]]
+    crossings: frozenset[str]
+    lane_index: dict[str, int]
+
+
+_VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
+# Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
+_PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
+_EGO = "ego"
+_active: World | None = None
+
+
+class World:
+    """One SUMO simulation with an ego; see the module docstring."""
+
+    def __init__(self, config: WorldConfig = WorldConfig()) -> None:
+        self.config = config
+        self.road_map: RoadMap | None = None
+        self.route: Route | None = None
+        self.distance_driven = 0.0
+        """Metres the ego has driven this episode."""
+        self._towns: dict[str, _TownData] = {}
+        self._data: _TownData | None = None
+        self._running = False
+        self._ego = EgoModel(config.ego)
+        self._person_size = (0.215, 0.478)
+
+    # --- episode ---------------------------------------------------------------------------------
+
+    def reset(
+        self,
+        town: str | Path,
+        seed: int,
+        vehicles: int = 0,
+        pedestrians: int = 0,
+        route: Route | np.ndarray | None = None,
+    ) -> Snapshot:
+        """Start an episode in ``town`` (a shipped name, a .xodr or a .net.xml).
+
+        ``route``: None for a random long route that is extended as it runs out; a Route to drive as
+        given; or (N, 2) waypoints to route through with A*.
+        """
+        global _active
+        if _active is not None and _active is not self and _active._running:
+            raise WorldError(
+                "another World in this process holds the libsumo simulation; libsumo runs one simulation "
+                "per process (close the other World, or run worlds in separate processes)"
+            )
+        self._shutdown()
+        data = self._town(town)
+        self._data, self.road_map = data, data.road_map
+        rng = np.random.default_rng(seed)
+        self._pieces: list[LanePiece] | None = None
+        if route is None:
+            self.route, self._pieces = random_route(data.graph, rng, self.config.routes)
+        elif isinstance(route, Route):
+            self.route = route
+        else:
+            self.route, _ = plan_route(data.graph, route, self.config.routes)
+        if len(self.route.points) < 2:
+            raise RouteError("the route has fewer than two points")
+        self._rng = rng
+        start, second = self.route.points[0], self.route.points[1]
+        yaw = math.atan2(second[1] - start[1], second[0] - start[0])
+        ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
+        self._guard(lambda: self._start_sumo(seed, ego), "starting SUMO")
+        _active = self
+        self._traffic = Traffic(
+            {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
+            data.sidewalks, rng, self.config.traffic,
+        )
+        self._guard(lambda: self._traffic.spawn(vehicles, pedestrians, start), "placing traffic")
+        geometry = self.config.ego.geometry
+        self._rules = RuleChecker(self.config.rules, data.drivable, geometry.length, geometry.width)
+        self._tracker = RouteTracker(self.route, self.config.rules.progress_window)
+        self._time_limit = route_time_limit(self.config.rules, self.route.length)
+        self._steps = 0
+        self.distance_driven = 0.0
+        self._previous = ego
+        return self._observe(ego, first=True)
+
+    def step(self, control: VehicleControl) -> Snapshot:
+        """Advance 0.1 s with the ego driven by ``control``."""
+        if not self._running:
+            raise WorldError("step() before reset(), or after close() or a SUMO failure: call reset() first")
+        ego = self._ego.step(control.clipped(), self.config.step_length)
+        self._guard(lambda: self._advance(ego), "stepping the simulation")
+        self._steps += 1
+        self.distance_driven += 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
+        return self._observe(ego)
+
+    def close(self) -> None:
+        """End the simulation; the World can be reset again afterwards."""
+        self._shutdown()
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def time(self) -> float:
+        return self._steps * self.config.step_length
+
+    @property
+    def town(self) -> Town | None:
+        return self._data.town if self._data else None
+
+    # --- SUMO ------------------------------------------------------------------------------------
+
+    def _start_sumo(self, seed: int, ego) -> None:
+        args = [
+            "sumo", "-n", str(self._data.town.net_path), "--step-length", str(self.config.step_length),
+            "--seed", str(seed), "--no-step-log", "true", "--no-warnings", "true", "--collision.action", "none",
+            "--time-to-teleport", "300", "--ignore-route-errors", "true", "--begin", "0",
+        ]
+        if self.config.lateral_resolution is not None:
+            args += ["--lateral-resolution", str(self.config.lateral_resolution)]
+        libsumo.start(args)
+        self._running = True
+        geometry = self.config.ego.geometry
+        libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
+        libsumo.vehicletype.setLength("ego_type", geometry.length)
+        libsumo.vehicletype.setWidth("ego_type", geometry.width)
+        first_lane = next(lane for lane in self.route.lanes if not lane.startswith(":"))
+        libsumo.route.add("ego_route", [self._data.graph.edge_of[first_lane]])
+        libsumo.vehicle.add(_EGO, "ego_route", typeID="ego_type", departLane=str(self._data.lane_index[first_lane]),
+                            departPos="0", departSpeed="0")
+        libsumo.vehicle.setSpeedMode(_EGO, 0)
+        libsumo.vehicle.setLaneChangeMode(_EGO, 0)
+        self._move_ego(ego)
+        libsumo.simulationStep()
+        libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.config.perception_radius, _VEHICLE_VARS)
+        libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_PERSON_VARIABLE, self.config.perception_radius, _PERSON_VARS)
+
+    def _move_ego(self, ego) -> None:
+        half = self.config.ego.geometry.length / 2
+        front_x, front_y = ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)
+        # SUMO positions a vehicle by its front bumper, angle clockwise from north in degrees.
+        libsumo.vehicle.moveToXY(_EGO, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
+        libsumo.vehicle.setSpeed(_EGO, max(ego.speed, 0.0))
+
+    def _advance(self, ego) -> None:
+        self._move_ego(ego)
+        libsumo.simulationStep()
+        if self._steps % 10 == 9:  # once a simulated second
+            self._traffic.replenish(_EGO)
+
+    def _guard(self, action, what: str):
+        try:
+            return action()
+        except (libsumo.TraCIException, libsumo.FatalTraCIError) as error:
+            self._shutdown()
+            raise WorldError(f"SUMO failed while {what} (town {self._data.town.name if self._data else '?'}): {error}") from error
+
+    def _shutdown(self) -> None:
+        global _active
+        if self._running:
+            self._running = False
+            try:
+                libsumo.close()
+            except (libsumo.TraCIException, libsumo.FatalTraCIError):
+                pass  # the simulation is already gone; nothing more to release
+        if _active is self:
+            _active = None
+
+    # --- the town --------------------------------------------------------------------------------
+
+    def _town(self, town: str | Path) -> _TownData:
+        key = str(town)
+        if key not in self._towns:
+            cache = Path(self.config.cache_dir) if self.config.cache_dir else None
+            built = load_town(town, cache)
+            net = read_net(built.net_path)
+            road_map = build_road_map(net, built.name)
+            self._towns[key] = _TownData(
+                town=built,
+                road_map=road_map,
+                drivable=DrivableArea.from_road_map(road_map, tolerance=self.config.rules.offroad_tolerance),
+                graph=LaneGraph(net),
+                lights=_traffic_lights(net),
+                stops=_stop_lines(net),
+                sidewalks={
+                    lane.getID(): (np.asarray(lane.getShape()), lane.getLength())
+                    for edge in net.getEdges() if edge.getFunction() == ""
+                    for lane in edge.getLanes() if lane.allows("pedestrian") and not lane.allows("passenger")
+                },
+                crossings=frozenset(edge.getID() for edge in net.getEdges() if edge.getFunction() == "crossing"),
+                lane_index={
+                    lane.getID(): lane.getIndex() for edge in net.getEdges() for lane in edge.getLanes()
+                },
+            )
+        return self._towns[key]
+
+    # --- what the step produced --------------------------------------------------------------------
+
+    def _observe(self, ego, first: bool = False) -> Snapshot:
+        data = self._data
+        time = self.time
+        results = self._guard(lambda: libsumo.vehicle.getContextSubscriptionResults(_EGO), "reading agents")
+        vehicles, pedestrians = self._agents(results)
+        progress = self._tracker.update(ego.x, ego.y, ego.yaw)
+        signals, red_lines, stop_lines = self._guard(lambda: self._signals(ego, progress.distance_along), "reading lights")
+        if first:
+            events = StepEvents()
+        else:
+            rules, previous = self._rules, self._previous
+            events = StepEvents(
+                collision_vehicle=rules.collisions(time, ego, vehicles),
+                collision_pedestrian=rules.collisions(time, ego, pedestrians),
+                collision_static=rules.off_road(ego),
+                red_light=rules.red_light(previous, ego, red_lines),
+                stop_sign=rules.stop_sign(previous, ego, stop_lines),
+                route_deviation=rules.deviation(progress),
+                blocked=rules.blocked(time, ego),
+                route_completed=rules.completed(progress, ego, self.route),
+                timeout=rules.timeout(time, self._time_limit),
+            )
+        self._previous = ego
+        if self._pieces is not None and self.route.length - progress.distance_along < self.config.route_extend_remaining:
+            self.route, self._pieces = extend_route(data.graph, self._pieces, self._rng, self.config.routes)
+            self._tracker.replace(self.route)
+        return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
+
+    def _agents(self, results: dict) -> tuple[Boxes, Boxes]:
+        vehicle_rows, person_rows = [], []
+        for agent, values in results.items():
+            if agent == _EGO or tc.VAR_POSITION not in values:
+                continue  # the ego itself, or the person-type entry of the libsumo size bug
+            (x, y), angle, speed = values[tc.VAR_POSITION], values[tc.VAR_ANGLE], values[tc.VAR_SPEED]
+            yaw = math.radians(90.0 - angle)
+            if tc.VAR_LENGTH in values:
+                length, width = values[tc.VAR_LENGTH], values[tc.VAR_WIDTH]
+                # front bumper → box centre
+                vehicle_rows.append((agent, x - length / 2 * math.cos(yaw), y - length / 2 * math.sin(yaw), yaw, speed, length, width))
+            else:
+                road = values.get(tc.VAR_ROAD_ID, "")
+                person_rows.append((agent, x, y, yaw, speed, road in self._data.crossings))
+        vehicle_rows.sort()
+        person_rows.sort()
+        return _boxes(vehicle_rows), _person_boxes(person_rows, self._person_size)
+
+    def _signals(self, ego, distance_along: float):
+        """Signals near the ego, and the red and stop lines the rules test this step."""
+        data = self._data
+        position = np.array([ego.x, ego.y])
+        radius = self.config.signal_radius
+        ahead = self._route_lanes_ahead(distance_along)
+        signals, red_lines, stop_lines = [], [], []
+        for tls, controlled in data.lights.items():
+            near = [c for c in controlled if np.linalg.norm(c[0].middle - position) < radius]
+            if not near:
+                continue
+            states = libsumo.trafficlight.getRedYellowGreenState(tls)
+            for stop, link_by_next, default_link in near:
+                link = default_link
+                route_pos = ahead.get(stop.lane)
+                if route_pos is not None:
+                    link = link_by_next.get(route_pos[1], default_link)
+                state = _light_state(states[link]) if link < len(states) else "off"
+                affects, distance = _along(route_pos, distance_along)
+                signals.append(Signal("light", stop.line, state, affects, distance))
+                if state == "red":
+                    red_lines.append(stop)
+        for stop in data.stops:
+            if np.linalg.norm(stop.middle - position) >= radius:
+                continue
+            affects, distance = _along(ahead.get(stop.lane), distance_along)
+            # As the rules stood before this step: one step late at most.
+            state: SignalState = "stop" if self._rules.owes_stop(stop.lane) else "off"
+            signals.append(Signal("stop_sign", stop.line, state, affects, distance))
+            stop_lines.append(stop)
+        return tuple(signals), red_lines, stop_lines
+
+    def _route_lanes_ahead(self, distance_along: float) -> dict[str, tuple[float, str]]:
+        """Lane → (route arc length of its end, the lane after it) for lanes ending ahead on the route."""
+        route = self.route
+        ahead = {}
+        limit = distance_along + self.config.signal_radius
+        for k, (lane, end) in enumerate(zip(route.lanes, route.lane_ends)):
+            if end < distance_along - self.config.ego.geometry.length:
+                continue
+            if end > limit:
+                break
+            if lane not in ahead:
+                ahead[lane] = (end, route.lanes[k + 1] if k + 1 < len(route.lanes) else "")
+        return ahead
+
+
+def _along(route_pos, distance_along: float) -> tuple[bool, float]:
+    if route_pos is None or route_pos[0] < distance_along:
+        return False, math.inf
+    return True, float(route_pos[0] - distance_along)
+
+
+def _light_state(char: str) -> SignalState:
+    if char in "Gg":
+        return "green"
+    if char in "yYu":
+        return "yellow"
+    if char in "rRs":
+        return "red"
+    return "off"
+
+
+def _boxes(rows) -> Boxes:
+    if not rows:
+        return Boxes.empty()
+    ids, x, y, yaw, speed, length, width = zip(*rows)
+    return Boxes(tuple(ids), np.stack([x, y], axis=1), np.array(yaw), np.array(speed), np.array(length), np.array(width))
+
+
+def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
+    if not rows:
+        return dataclasses.replace(Boxes.empty(), on_road=np.zeros(0, bool))
+    ids, x, y, yaw, speed, on_road = zip(*rows)
+    n = len(ids)
+    return Boxes(
+        tuple(ids), np.stack([x, y], axis=1), np.array(yaw), np.array(speed),
+        np.full(n, size[0]), np.full(n, size[1]), np.array(on_road, bool),
+    )
+
+
+def _traffic_lights(net) -> dict[str, list[tuple[StopLine, dict[str, int], int]]]:
+    lights: dict[str, dict[str, tuple[StopLine, dict[str, int], int]]] = {}
+    for edge in net.getEdges():
+        if edge.getFunction() != "":
+            continue
+        for lane in edge.getLanes():
+            if not is_car_lane(lane):
+                continue
+            for connection in lane.getOutgoing():
+                tls = connection.getTLSID()
+                if not tls or connection.getTLLinkIndex() < 0 or not is_car_lane(connection.getToLane()):
+                    continue
+                entry = lights.setdefault(tls, {})
+                if lane.getID() not in entry:
+                    stop = StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth())
+                    entry[lane.getID()] = (stop, {}, connection.getTLLinkIndex())
+                stop, by_next, default = entry[lane.getID()]
+                index = connection.getTLLinkIndex()
+                by_next[connection.getViaLaneID() or connection.getToLane().getID()] = index
+                by_next[connection.getToLane().getID()] = index
+                if connection.getDirection() == "s":
+                    entry[lane.getID()] = (stop, by_next, index)
+    return {tls: list(lanes.values()) for tls, lanes in lights.items()}
+
+
+def _stop_lines(net) -> list[StopLine]:
+    stops = []
+    for edge in net.getEdges():
+        if edge.getFunction() != "":
+            continue
+        for lane in edge.getLanes():
+            if is_car_lane(lane) and any(c.getState() in ("s", "w") for c in lane.getOutgoing()):
+                stops.append(StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth()))
+    return stops
