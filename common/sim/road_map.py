@@ -19,10 +19,15 @@ import numpy as np
 import sumolib
 
 from common.sim.state import RoadMap
+from common.sim.towns import TownError
 
 
 def read_net(net_path) -> sumolib.net.Net:
-    return sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True)
+    """The net with internal lanes and pedestrian connections; a malformed file is a TownError."""
+    try:
+        return sumolib.net.readNet(str(net_path), withInternal=True, withPedestrianConnections=True)
+    except Exception as error:  # sumolib raises whatever its SAX handler trips on (KeyError, ValueError, ...)
+        raise TownError(f"cannot read SUMO net {net_path}: {type(error).__name__}: {error}") from error
 
 
 def is_car_lane(lane) -> bool:

@@ -95,6 +95,14 @@ class LaneGraph:
                     length = sum(self.lengths.get(i, 0.0) for i in internal)
                     found.append(_Connection(target.getID(), internal, length))
                 self.connections[lane.getID()] = found
+        # Lanes from which driving can go on for ever: a random walk must not enter a lane that only
+        # ends (the right lane of a dead-end road, whose turnaround leaves from the left lane).
+        self.endless = set(self.connections)
+        while True:
+            trapped = {lane for lane in self.endless if not any(c.to_lane in self.endless for c in self.connections[lane])}
+            if not trapped:
+                break
+            self.endless -= trapped
         starts = [self.shapes[lane][:-1] for lane in self.lanes]
         ends = [self.shapes[lane][1:] for lane in self.lanes]
         self._segment_start = np.concatenate(starts)
@@ -216,9 +224,9 @@ class LaneGraph:
         pieces = [LanePiece(lane, s, self.lengths[lane])]
         total = self.lengths[lane] - s
         while total < length:
-            options = self.connections.get(lane, [])
+            options = [c for c in self.connections.get(lane, []) if c.to_lane in self.endless]
             if not options:
-                raise RouteError(f"lane {lane} is a dead end with no way on; the town has a one-way trap")
+                raise RouteError(f"lane {lane} leads nowhere: every way on from it ends in a dead end")
             lane = options[int(rng.integers(len(options)))].to_lane
             pieces.append(LanePiece(lane, 0.0, self.lengths[lane]))
             total += self.lengths[lane]
@@ -226,7 +234,7 @@ class LaneGraph:
 
     def random_start(self, rng: np.random.Generator, margin: float = 10.0) -> tuple[str, float]:
         """A lane and a distance along it, lanes weighted by length, away from their ends."""
-        lanes = [lane for lane in self.lanes if self.lengths[lane] > 2 * margin + 5.0]
+        lanes = [lane for lane in self.lanes if self.lengths[lane] > 2 * margin + 5.0 and lane in self.endless]
         weights = np.array([self.lengths[lane] for lane in lanes])
         lane = lanes[int(rng.choice(len(lanes), p=weights / weights.sum()))]
         return lane, float(rng.uniform(margin, self.lengths[lane] - margin))
@@ -294,19 +302,28 @@ def random_route(
 
 
 def extend_route(
-    graph: LaneGraph, pieces: list[LanePiece], rng: np.random.Generator, config: RoutesConfig = RoutesConfig()
+    graph: LaneGraph, route: Route, pieces: list[LanePiece], rng: np.random.Generator, config: RoutesConfig = RoutesConfig()
 ) -> tuple[Route, list[LanePiece]]:
-    """The route ``pieces`` make, followed by a random continuation from its last lane's end."""
+    """``route`` (made of ``pieces``, ending at a lane's end) with a random continuation appended.
+
+    The old points are kept exactly, so progress measured along them stays valid.
+    """
     last = pieces[-1]
-    options = graph.connections.get(last.lane, [])
+    end = graph.lengths[last.lane]
+    if last.end < end - 1e-6:
+        raise RouteError(f"only a route that ends at a lane end can be extended; this one stops {end - last.end:.1f} m short")
+    options = [c for c in graph.connections.get(last.lane, []) if c.to_lane in graph.endless]
     if not options:
         raise RouteError(f"route ends on lane {last.lane}, a dead end; it cannot be extended")
     nxt = options[int(rng.integers(len(options)))].to_lane
     more = graph.random_pieces((nxt, 0.0), config.random_route_length, rng)
-    if last.end < graph.lengths[last.lane] - 1e-6:
-        pieces = pieces[:-1] + [LanePiece(last.lane, last.start, graph.lengths[last.lane])]
-    pieces = pieces + more
-    return graph.route(pieces, config.spacing), pieces
+    tail = graph.route([LanePiece(last.lane, end, end)] + more, config.spacing)
+    extended = Route(
+        np.concatenate([route.points, tail.points[1:]]),
+        route.lanes + tail.lanes[1:],
+        route.lane_ends + tuple(route.length + e for e in tail.lane_ends[1:]),
+    )
+    return extended, pieces + more
 
 
 # --- polyline helpers ------------------------------------------------------------------------------

@@ -200,7 +200,7 @@ class RuleChecker:
         self.length, self.width = length, width
         self._last_hit: dict[str, float] = {}
         self._off_road = False
-        self._standing_since: float | None = None
+        self._standing_since: float | None = 0.0  # the ego starts standing at t = 0
         self._stop_min_speed: dict[str, float] = {}
         self._stopped_at: set[str] = set()
         self._deviated = False

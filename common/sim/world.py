@@ -33,7 +33,7 @@ from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, read_
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
-from common.sim.towns import Town, load_town
+from common.sim.towns import Town, TownError, load_town
 from common.sim.traffic import Traffic, TrafficConfig
 from common.vehicle import VehicleControl
 
@@ -194,6 +194,22 @@ class World:
     def town(self) -> Town | None:
         return self._data.town if self._data else None
 
+    @property
+    def lane_graph(self) -> LaneGraph:
+        """The current town's lane graph (to plan routes for ``reset``)."""
+        if self._data is None:
+            raise WorldError("no town loaded yet: call reset() first")
+        return self._data.graph
+
+    def stop_lines(self) -> dict[str, list[tuple[str, StopLine]]]:
+        """The current town's stop lines: "light" → (TLS id, line) pairs, "stop_sign" → ("", line)."""
+        if self._data is None:
+            raise WorldError("no town loaded yet: call reset() first")
+        return {
+            "light": [(tls, entry[0]) for tls, entries in self._data.lights.items() for entry in entries],
+            "stop_sign": [("", stop) for stop in self._data.stops],
+        }
+
     # --- SUMO ------------------------------------------------------------------------------------
 
     def _start_sumo(self, seed: int, ego) -> None:
@@ -258,8 +274,11 @@ class World:
         key = str(town)
         if key not in self._towns:
             cache = Path(self.config.cache_dir) if self.config.cache_dir else None
-            built = load_town(town, cache)
-            net = read_net(built.net_path)
+            try:
+                built = load_town(town, cache)
+                net = read_net(built.net_path)
+            except (TownError, OSError) as error:
+                raise WorldError(f"could not load town {town}: {error}") from error
             road_map = build_road_map(net, built.name)
             self._towns[key] = _TownData(
                 town=built,
@@ -306,7 +325,7 @@ class World:
             )
         self._previous = ego
         if self._pieces is not None and self.route.length - progress.distance_along < self.config.route_extend_remaining:
-            self.route, self._pieces = extend_route(data.graph, self._pieces, self._rng, self.config.routes)
+            self.route, self._pieces = extend_route(data.graph, self.route, self._pieces, self._rng, self.config.routes)
             self._tracker.replace(self.route)
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
 

@@ -1,0 +1,219 @@
+"""The world with real SUMO: staged infractions, route progress, reproducibility, failures."""
+
+from __future__ import annotations
+
+import math
+
+import libsumo
+import numpy as np
+import pytest
+
+from common.sim.routes import LanePiece, RoutesConfig
+from common.sim.rules import RulesConfig
+from common.sim.world import World, WorldConfig, WorldError
+from common.vehicle import VehicleControl
+
+TOWN = "grid_two_lane"
+
+
+@pytest.fixture
+def world(town_cache):
+    with World(WorldConfig(cache_dir=town_cache)) as world:
+        yield world
+
+
+def drive(world, snapshot, follower, speed, steps, until=None):
+    """Follow the route at ``speed`` for up to ``steps``; returns every snapshot."""
+    seen = [snapshot]
+    for _ in range(steps):
+        snapshot = world.step(follower(snapshot, world.route, speed))
+        seen.append(snapshot)
+        if until is not None and until(snapshot):
+            break
+    return seen
+
+
+def fired(snapshots, name):
+    return [s.time for s in snapshots if getattr(s.events, name)]
+
+
+def approach_route(world, stop_line, before=40.0):
+    """A route from ``before`` metres ahead of a stop line, across the junction and on for 30 m."""
+    graph = world.lane_graph
+    lane = stop_line.lane
+    connection = graph.connections[lane][0]
+    length = graph.lengths[lane]
+    pieces = [LanePiece(lane, max(length - before, 0.0), length),
+              LanePiece(connection.to_lane, 0.0, min(30.0, graph.lengths[connection.to_lane]))]
+    return graph.route(pieces)
+
+
+def lines_with_room(world, kind, room=45.0):
+    graph = world.lane_graph
+    return [(tls, stop) for tls, stop in world.stop_lines()[kind] if graph.lengths[stop.lane] > room]
+
+
+def test_driving_into_a_stopped_vehicle_is_a_vehicle_collision(world, follower):
+    snapshot = world.reset(TOWN, seed=3)
+    arc = world.route.arc_length
+    ahead = int(np.searchsorted(arc, 35.0))
+    point, after = world.route.points[ahead], world.route.points[ahead + 1]
+    yaw = math.atan2(after[1] - point[1], after[0] - point[0])
+    libsumo.route.add("parked_route", [world.lane_graph.edge_of[world.route.lanes[0]]])
+    libsumo.vehicle.add("parked", "parked_route")
+    front = point + 2.5 * np.array([math.cos(yaw), math.sin(yaw)])
+    libsumo.vehicle.moveToXY("parked", "", -1, front[0], front[1], 90 - math.degrees(yaw), keepRoute=2)
+    libsumo.vehicle.setSpeed("parked", 0.0)
+    seen = drive(world, snapshot, follower, 8.0, 120, until=lambda s: bool(s.events.collision_vehicle))
+    assert "parked" in seen[2].vehicles.ids
+    assert seen[-1].events.collision_vehicle == ("parked",)
+    assert 25.0 < seen[-1].progress.distance_along < 35.0  # the ego's front met the parked car's rear
+    assert not fired(seen, "collision_static"), "following the route must stay on the road"
+
+
+def test_running_a_red_light_is_detected_and_green_is_not(world, follower):
+    world.reset(TOWN, seed=0)
+    tls, stop = lines_with_room(world, "light")[0]
+    route = approach_route(world, stop)
+    outcomes = {}
+    for colour in "rG":
+        snapshot = world.reset(TOWN, seed=0, route=route)
+        states = libsumo.trafficlight.getRedYellowGreenState(tls)
+        libsumo.trafficlight.setRedYellowGreenState(tls, colour * len(states))
+        seen = drive(world, snapshot, follower, 7.0, 200, until=lambda s: s.progress.completion > 0.97)
+        mine = [s for s in seen[1].signals if s.kind == "light" and s.affects_ego]
+        assert mine and mine[0].state == ("red" if colour == "r" else "green")
+        assert 30.0 < mine[0].distance < 45.0
+        outcomes[colour] = fired(seen, "red_light")
+    assert len(outcomes["r"]) == 1
+    assert outcomes["G"] == []
+
+
+def test_passing_a_stop_sign_without_stopping_is_detected(world, follower):
+    world.reset(TOWN, seed=0)
+    _, stop = lines_with_room(world, "stop_sign")[0]
+    route = approach_route(world, stop)
+    half_length = world.config.ego.geometry.length / 2
+
+    def run(stop_first: bool):
+        snapshot = world.reset(TOWN, seed=0, route=route)
+        seen, stood = [snapshot], 0
+        for _ in range(400):
+            sign = [s for s in snapshot.signals if s.kind == "stop_sign" and s.affects_ego]
+            front_gap = sign[0].distance - half_length if sign else math.inf
+            speed = 7.0
+            if stop_first and stood < 10 and front_gap < 15.0:
+                speed = max(0.0, 0.5 * (front_gap - 2.0))
+                stood += snapshot.ego.speed < 0.05
+            snapshot = world.step(follower(snapshot, world.route, speed))
+            seen.append(snapshot)
+            if snapshot.progress.completion > 0.97:
+                break
+        return seen
+
+    rolled = run(stop_first=False)
+    assert len(fired(rolled, "stop_sign")) == 1
+    stopped = run(stop_first=True)
+    assert stopped[-1].progress.completion > 0.97
+    assert fired(stopped, "stop_sign") == []
+    states = [s.state for snap in stopped for s in snap.signals if s.kind == "stop_sign" and s.affects_ego]
+    assert states[0] == "stop"
+
+
+def test_leaving_the_road_is_a_static_collision(world):
+    snapshot = world.reset(TOWN, seed=5)
+    seen = [snapshot]
+    for _ in range(200):
+        control = VehicleControl(throttle=0.4 if snapshot.ego.speed < 5 else 0.0, steer=-1.0)
+        snapshot = world.step(control)
+        seen.append(snapshot)
+        if snapshot.events.collision_static:
+            break
+    assert seen[-1].events.collision_static
+    # From the right lane the kerb is near: the box leaves the road long before 3.5 m of deviation.
+    assert 0.3 < seen[-1].progress.lateral_distance < 3.5
+    assert seen[-1].time > 0.5
+
+
+def test_route_completion_advances_to_the_goal(world, follower):
+    world.reset(TOWN, seed=0)
+    graph = world.lane_graph
+    lane = max(graph.lanes, key=graph.lengths.get)
+    start = graph.route([LanePiece(lane, 5.0, 6.0)]).points[0]
+    end_lane = graph.connections[lane][0].to_lane
+    goal = graph.route([LanePiece(end_lane, 20.0, 21.0)]).points[0]
+    snapshot = world.reset(TOWN, seed=0, route=np.array([start, goal]))
+    seen = drive(world, snapshot, follower, 8.0, 600, until=lambda s: s.events.route_completed)
+    along = [s.progress.distance_along for s in seen]
+    assert np.all(np.diff(along) >= 0)
+    assert along[0] < 1.0 and seen[-1].events.route_completed
+    assert seen[-1].progress.completion > 0.99
+    assert max(s.progress.lateral_distance for s in seen) < 1.5
+    assert abs(world.distance_driven - world.route.length) < 12.0
+
+
+def test_same_seed_reproduces_the_episode_and_another_seed_does_not(world, follower):
+    def episode(seed):
+        snapshot = world.reset(TOWN, seed=seed, vehicles=40, pedestrians=40)
+        seen = drive(world, snapshot, follower, 6.0, 80)
+        return [(s.ego.x, s.ego.y, s.vehicles.ids, s.vehicles.xy.round(6).tolist(), s.pedestrians.ids) for s in seen]
+
+    first, again, other = episode(11), episode(11), episode(12)
+    assert first == again
+    assert first != other
+    assert any(ids for _, _, ids, _, _ in first), "traffic should come near the ego"
+
+
+def test_traffic_density_holds(world):
+    world.reset(TOWN, seed=2, vehicles=30, pedestrians=20)
+    for _ in range(300):
+        world.step(VehicleControl(brake=1.0))
+    present = libsumo.vehicle.getIDCount() - 1 + len(libsumo.simulation.getPendingVehicles())
+    assert present >= 28
+    assert libsumo.person.getIDCount() >= 18
+
+
+def test_random_route_is_extended_as_it_runs_out(town_cache, follower):
+    config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
+    with World(config) as world:
+        snapshot = world.reset(TOWN, seed=4)
+        first = world.route
+        seen = drive(world, snapshot, follower, 8.0, 150)
+        assert world.route is not first and world.route.length > first.length
+        assert np.array_equal(world.route.points[: len(first.points)], first.points)
+        assert not fired(seen, "route_deviation") and not fired(seen, "route_completed")
+
+
+def test_blocked_and_timeout_fire_at_their_thresholds(town_cache):
+    config = WorldConfig(cache_dir=town_cache, rules=RulesConfig(blocked_time=2.0, max_time=3.0))
+    with World(config) as world:
+        world.reset(TOWN, seed=1)
+        seen = [world.step(VehicleControl(brake=1.0)) for _ in range(35)]
+    assert fired(seen, "blocked") == pytest.approx([2.0])
+    assert fired(seen, "timeout") == pytest.approx([3.0])
+
+
+def test_a_sumo_failure_is_a_clear_error_and_the_world_rebuilds(world):
+    world.reset(TOWN, seed=1)
+    libsumo.vehicle.remove("ego")  # as if SUMO had dropped it
+    with pytest.raises(WorldError, match="SUMO failed while"):
+        world.step(VehicleControl())
+    with pytest.raises(WorldError, match="call reset"):
+        world.step(VehicleControl())
+    snapshot = world.reset(TOWN, seed=1)
+    assert world.step(VehicleControl(throttle=0.5)).time == pytest.approx(snapshot.time + 0.1)
+
+
+def test_a_bad_net_is_a_clear_error(world, tmp_path):
+    bad = tmp_path / "broken.net.xml"
+    bad.write_text("<net><edge id='a'")
+    with pytest.raises(WorldError, match="broken.net.xml"):
+        world.reset(bad, seed=0)
+    world.reset(TOWN, seed=0)
+
+
+def test_only_one_open_world_per_process(world, town_cache):
+    world.reset(TOWN, seed=0)
+    with pytest.raises(WorldError, match="one simulation per process"):
+        World(WorldConfig(cache_dir=town_cache)).reset(TOWN, seed=0)
+    world.step(VehicleControl())
