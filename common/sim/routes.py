@@ -275,10 +275,15 @@ class LaneGraph:
 
 
 def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(), headings=None) -> tuple[Route, list[LanePiece]]:
-    """The shortest drivable route through the (N ≥ 2, 2) waypoints in order (optional headings [rad])."""
+    """The shortest drivable route through the waypoints in order.
+
+    ``waypoints``: (N ≥ 2, 2) x, y, or (N, 3) x, y, heading [rad] (each snaps to a lane running its way).
+    """
     waypoints = np.asarray(waypoints, dtype=float)
-    if waypoints.ndim != 2 or waypoints.shape[1] != 2 or len(waypoints) < 2:
-        raise RouteError(f"a route needs at least two (x, y) waypoints, got shape {waypoints.shape}")
+    if waypoints.ndim != 2 or waypoints.shape[1] not in (2, 3) or len(waypoints) < 2:
+        raise RouteError(f"a route needs at least two (x, y[, heading]) waypoints, got shape {waypoints.shape}")
+    if waypoints.shape[1] == 3:
+        waypoints, headings = waypoints[:, :2], waypoints[:, 2]
     stops = [
         graph.locate(point, None if headings is None else headings[k], config.max_snap_distance)
         for k, point in enumerate(waypoints)

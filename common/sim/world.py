@@ -125,7 +125,7 @@ class World:
         """Start an episode in ``town`` (a shipped name, a .xodr or a .net.xml).
 
         ``route``: None for a random long route that is extended as it runs out; a Route to drive as
-        given; or (N, 2) waypoints to route through with A*.
+        given; or (N, 2) x, y / (N, 3) x, y, heading waypoints to route through with A*.
         """
         global _active
         if _active is not None and _active is not self and _active._running:

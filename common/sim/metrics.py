@@ -1,0 +1,151 @@
+"""CARLA Leaderboard-style scores: a record per driven route and a suite summary with the paper's columns.
+
+Per route (``../shared/notes/roach_facts.md`` §6): route completion RC ∈ [0, 100] %; infraction penalty
+IP = 0.50^pedestrian · 0.60^vehicle · 0.65^static · 0.70^red light · 0.80^stop sign collisions/infractions;
+driving score DS = RC · IP; success (Roach's NoCrash rule) = route completed with no collision of any kind.
+Route deviation, blocked and timeout end a route without a penalty factor.
+
+Per-km rates use the pooled convention of Leaderboard 2.x: the count summed over routes divided by the
+kilometres driven summed over routes, km_i = RC_i/100 × route length_i (the LB1.0 definition of km_i), with
+at least 1 m in total. (LB1.0 instead sums per-route rates, and Roach averages them; both blow up on
+routes with little progress.) "Collisions others" are static/layout collisions, which here means leaving
+the drivable area.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from common.sim.state import Snapshot, StepEvents
+
+PENALTY = {
+    "collisions_pedestrian": 0.50,
+    "collisions_vehicle": 0.60,
+    "collisions_static": 0.65,
+    "red_lights": 0.70,
+    "stop_signs": 0.80,
+}
+"""Multiplicative infraction penalty per event (Leaderboard v1)."""
+
+
+def ends_route(events: StepEvents) -> bool:
+    """Leaderboard evaluation ends a route on completion, blockage, deviation or timeout, not on collisions."""
+    return events.route_completed or events.blocked or events.route_deviation or events.timeout
+
+
+@dataclasses.dataclass(frozen=True)
+class RouteRecord:
+    """The outcome of one route."""
+
+    route_id: str
+    town: str
+    route_length: float
+    """[m]."""
+    route_completion: float
+    """[%] of the route driven, 100 when completed."""
+    infraction_penalty: float
+    driving_score: float
+    """route_completion × infraction_penalty [%]."""
+    success: bool
+    collisions_pedestrian: int
+    collisions_vehicle: int
+    collisions_static: int
+    red_lights: int
+    stop_signs: int
+    blocked: int
+    route_deviations: int
+    timeouts: int
+    km_driven: float
+    """route_completion/100 × route length [km]."""
+    duration: float
+    """Simulated seconds [s]."""
+
+
+class RouteRecorder:
+    """Counts one route's events step by step; ``record()`` scores it."""
+
+    def __init__(self, route_id: str, town: str, route_length: float) -> None:
+        self.route_id, self.town, self.route_length = route_id, town, route_length
+        self.counts = dict.fromkeys((*PENALTY, "blocked", "route_deviations", "timeouts"), 0)
+        self.completion = 0.0
+        self.completed = False
+        self.duration = 0.0
+
+    def add(self, snapshot: Snapshot) -> None:
+        events = snapshot.events
+        self.counts["collisions_pedestrian"] += len(events.collision_pedestrian)
+        self.counts["collisions_vehicle"] += len(events.collision_vehicle)
+        self.counts["collisions_static"] += int(events.collision_static)
+        self.counts["red_lights"] += int(events.red_light)
+        self.counts["stop_signs"] += int(events.stop_sign)
+        self.counts["blocked"] += int(events.blocked)
+        self.counts["route_deviations"] += int(events.route_deviation)
+        self.counts["timeouts"] += int(events.timeout)
+        self.completion = max(self.completion, snapshot.progress.completion)
+        self.completed = self.completed or events.route_completed
+        self.duration = snapshot.time
+
+    def record(self) -> RouteRecord:
+        completion = 100.0 if self.completed else 100.0 * min(self.completion, 1.0)
+        penalty = 1.0
+        for name, factor in PENALTY.items():
+            penalty *= factor ** self.counts[name]
+        collided = self.counts["collisions_pedestrian"] + self.counts["collisions_vehicle"] + self.counts["collisions_static"]
+        return RouteRecord(
+            route_id=self.route_id,
+            town=self.town,
+            route_length=self.route_length,
+            route_completion=completion,
+            infraction_penalty=penalty,
+            driving_score=completion * penalty,
+            success=self.completed and collided == 0,
+            **self.counts,
+            km_driven=completion / 100.0 * self.route_length / 1000.0,
+            duration=self.duration,
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class SuiteSummary:
+    """The paper's table columns over a suite of routes."""
+
+    routes: int
+    success_rate: float
+    """[%]."""
+    driving_score: float
+    """Mean over routes [%]."""
+    route_completion: float
+    """Mean over routes [%]."""
+    infraction_penalty: float
+    """Mean over routes."""
+    collisions_others_per_km: float
+    collisions_pedestrian_per_km: float
+    collisions_vehicle_per_km: float
+    red_lights_per_km: float
+    agent_blocked_per_km: float
+    km_driven: float
+    """Total [km]."""
+
+
+def summarize(records: list[RouteRecord]) -> SuiteSummary:
+    if not records:
+        raise ValueError("a suite summary needs at least one route record")
+    n = len(records)
+    km = max(sum(r.km_driven for r in records), 0.001)
+
+    def per_km(name: str) -> float:
+        return sum(getattr(r, name) for r in records) / km
+
+    return SuiteSummary(
+        routes=n,
+        success_rate=100.0 * sum(r.success for r in records) / n,
+        driving_score=sum(r.driving_score for r in records) / n,
+        route_completion=sum(r.route_completion for r in records) / n,
+        infraction_penalty=sum(r.infraction_penalty for r in records) / n,
+        collisions_others_per_km=per_km("collisions_static"),
+        collisions_pedestrian_per_km=per_km("collisions_pedestrian"),
+        collisions_vehicle_per_km=per_km("collisions_vehicle"),
+        red_lights_per_km=per_km("red_lights"),
+        agent_blocked_per_km=per_km("blocked"),
+        km_driven=sum(r.km_driven for r in records),
+    )
