@@ -1,0 +1,64 @@
+"""Rule geometry and scoring with hand-worked numbers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from common.sim.metrics import RouteRecorder, summarize
+from common.sim.rules import RouteTracker, box_corners, boxes_overlap, segments_cross
+from common.sim.state import Boxes, EgoState, Route, RouteProgress, Snapshot, StepEvents
+
+
+def test_oriented_boxes_overlap_by_separating_axes():
+    ego = box_corners(0.0, 0.0, 0.0, 4.0, 2.0)[0]
+    others = box_corners(np.array([3.9, 4.1, 0.0, 4.0]), np.array([0.0, 0.0, 1.9, 2.5]),
+                         np.array([0.0, 0.0, 0.0, math.pi / 4]), 4.0, 2.0)
+    # 3.9 m ahead: 0.1 m overlap; 4.1 m: a gap; 1.9 m to the side: overlap; rotated 45° at (4, 2.5): the
+    # bounding boxes overlap, but the rotated box's own axis separates them (0.48 m)
+    assert boxes_overlap(ego, others).tolist() == [True, False, True, False]
+    assert boxes_overlap(ego, np.zeros((0, 4, 2))).shape == (0,)
+
+
+def test_segments_cross():
+    assert segments_cross((0, -1), (0, 1), (-1, 0), (1, 0))
+    assert not segments_cross((0, 0.5), (0, 1), (-1, 0), (1, 0))
+
+
+def test_route_tracker_measures_progress_lateral_and_heading():
+    points = np.stack([np.arange(0.0, 101.0), np.zeros(101)], axis=1)
+    tracker = RouteTracker(Route(points, ("a",), (100.0,)), window=40.0)
+    progress = tracker.update(10.5, 2.0, 0.1)
+    assert progress.distance_along == pytest.approx(10.5)
+    assert progress.lateral_distance == pytest.approx(2.0)
+    assert progress.heading_error == pytest.approx(0.1)
+    assert tracker.update(5.0, 0.0, 0.0).distance_along == pytest.approx(10.0)  # never goes back much
+    assert tracker.update(80.0, 0.0, 0.0).distance_along <= 51.0  # cannot jump beyond the window
+
+
+def _snapshot(time, completion, **events):
+    ego = EgoState(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    return Snapshot(time, ego, Boxes.empty(), Boxes.empty(), (), StepEvents(**events), RouteProgress(0, completion, 0, 0))
+
+
+def test_route_record_and_suite_summary_known_answers():
+    clean = RouteRecorder("a", "t", 1000.0)
+    clean.add(_snapshot(50.0, 1.0, route_completed=True))
+    messy = RouteRecorder("b", "t", 1000.0)
+    messy.add(_snapshot(1.0, 0.2, collision_vehicle=("v1",), red_light=True))
+    messy.add(_snapshot(2.0, 0.5, collision_pedestrian=("p1",)))
+    messy.add(_snapshot(3.0, 0.5, blocked=True))
+    a, b = clean.record(), messy.record()
+    assert (a.route_completion, a.infraction_penalty, a.driving_score, a.success) == (100.0, 1.0, 100.0, True)
+    assert b.infraction_penalty == pytest.approx(0.6 * 0.7 * 0.5)
+    assert b.driving_score == pytest.approx(50.0 * 0.21)
+    assert not b.success and b.km_driven == pytest.approx(0.5)
+    summary = summarize([a, b])
+    assert summary.success_rate == 50.0
+    assert summary.driving_score == pytest.approx((100.0 + 10.5) / 2)
+    assert summary.collisions_vehicle_per_km == pytest.approx(1 / 1.5)
+    assert summary.red_lights_per_km == pytest.approx(1 / 1.5)
+    assert summary.agent_blocked_per_km == pytest.approx(1 / 1.5)
+    assert summary.collisions_others_per_km == 0.0

@@ -1,0 +1,102 @@
+"""Procedural towns, the cache, road maps and routes on real nets."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from common.sim import towns
+from common.sim.road_map import DrivableArea, build_road_map, read_net
+from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
+from common.sim.towns import JUNCTION_KINDS, TownSpec
+
+
+@pytest.fixture(scope="module")
+def built(town_cache):
+    return {name: towns.load_town(name, town_cache) for name in towns.TOWNS}
+
+
+def test_every_shipped_town_has_every_junction_kind_and_sidewalks(built):
+    for name, town in built.items():
+        kinds = Counter(towns.junction_kinds(town.net_path).values())
+        assert set(JUNCTION_KINDS) <= set(kinds), f"{name}: {dict(kinds)}"
+        text = town.net_path.read_text()
+        assert 'function="crossing"' in text and 'allow="pedestrian"' in text, name
+
+
+def test_towns_have_one_and_two_lane_roads_and_curves(built):
+    lanes_per_edge = {}
+    for name in ("grid_small", "grid_two_lane", "curvy_grid"):
+        net = read_net(built[name].net_path)
+        lanes_per_edge[name] = {sum(lane.allows("passenger") for lane in e.getLanes()) for e in net.getEdges() if e.getFunction() == ""}
+    assert lanes_per_edge["grid_small"] == {1}
+    assert lanes_per_edge["grid_two_lane"] == {1, 2}
+    net = read_net(built["curvy_grid"].net_path)
+    bent = [e for e in net.getEdges() if e.getFunction() == "" and len(e.getShape()) > 6]
+    assert len(bent) >= 10
+
+
+def test_second_load_comes_from_the_cache(town_cache, built, monkeypatch):
+    def no_generation(*args):
+        raise AssertionError("the cached town was generated again")
+
+    monkeypatch.setattr(towns, "_generate", no_generation)
+    again = towns.load_town("curvy_grid", town_cache)
+    assert again.net_path == built["curvy_grid"].net_path
+    assert not [p for p in again.net_path.parent.parent.iterdir() if p.name.startswith(".")], "temp folders left"
+
+
+def test_a_changed_seed_is_a_different_town(tmp_path):
+    one = towns.build_town("t", TownSpec(size=3, lanes=1, seed=1), tmp_path)
+    two = towns.build_town("t", TownSpec(size=3, lanes=1, seed=2), tmp_path)
+    assert one.net_path != two.net_path
+    assert towns.junction_kinds(one.net_path) != towns.junction_kinds(two.net_path)
+
+
+def test_bad_town_requests_are_clear_errors(tmp_path):
+    with pytest.raises(towns.TownError, match="unknown town"):
+        towns.load_town("atlantis", tmp_path)
+    with pytest.raises(towns.TownError, match="does not exist"):
+        towns.load_town(tmp_path / "missing.xodr", tmp_path)
+    with pytest.raises(ValueError, match="lanes"):
+        TownSpec(lanes=3)
+
+
+def test_road_map_covers_lanes_and_not_the_sidewalk(built):
+    net = read_net(built["grid_two_lane"].net_path)
+    road_map = build_road_map(net, "grid_two_lane")
+    area = DrivableArea.from_road_map(road_map, tolerance=0.0)
+    assert road_map.solid_lines and road_map.dashed_lines
+    edge = next(e for e in net.getEdges() if e.getFunction() == "" and e.getLength() > 60)
+    car, sidewalk = edge.getLanes()[1], edge.getLanes()[0]
+    assert sidewalk.allows("pedestrian") and not sidewalk.allows("passenger")
+    middle = lambda lane: np.asarray(lane.getShape()).mean(axis=0)  # noqa: E731  straight edges: the mid-point
+    assert area.contains(middle(car)[None])[0]
+    assert not area.contains(middle(sidewalk)[None])[0]
+
+
+def test_routes_follow_lanes_change_lanes_and_extend(built):
+    net = read_net(built["grid_two_lane"].net_path)
+    graph = LaneGraph(net)
+    rng = np.random.default_rng(0)
+    route, pieces = random_route(graph, rng, RoutesConfig(random_route_length=500.0))
+    steps = np.linalg.norm(np.diff(route.points, axis=0), axis=1)
+    assert route.length >= 500.0 and 0.8 < steps.min() and steps.max() <= 1.0 + 1e-9
+    assert any(lane.startswith(":") for lane in route.lanes), "junction lanes are part of the route"
+    assert len(route.lane_ends) == len(route.lanes) and route.lane_ends[-1] == pytest.approx(route.length, abs=1.0)
+    longer, _ = extend_route(graph, route, pieces, rng)
+    assert np.array_equal(longer.points[: len(route.points)], route.points) and longer.length > route.length + 400
+
+    # A* to the other lane of a two-lane road: needs one lane change, then matches both ends exactly.
+    lane = next(l for l in graph.lanes if graph.neighbours.get(l) and graph.lengths[l] > 100)
+    other = graph.neighbours[lane][0]
+    start = graph.route([LanePiece(lane, 5.0, 6.0)]).points[0]
+    goal = graph.route([LanePiece(other, 95.0, 96.0)]).points[0]
+    planned, planned_pieces = plan_route(graph, np.array([start, goal]))
+    assert [p.lane for p in planned_pieces] == [lane, other]
+    assert np.allclose(planned.points[0], start) and np.allclose(planned.points[-1], goal)
+    assert planned.length == pytest.approx(90.0, abs=1.0)
+    with pytest.raises(RouteError, match="from the nearest car lane"):
+        plan_route(graph, np.array([start, start + 500.0]))
