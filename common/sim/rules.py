@@ -168,10 +168,8 @@ class StopLine:
     """(2,) unit vector of travel at the line."""
     half_width: float
     """Half the lane width [m]."""
-
-    @property
-    def middle(self) -> np.ndarray:
-        return self.line.mean(axis=0)
+    middle: np.ndarray
+    """(2,) the line's midpoint, on the lane centre [m]."""
 
     @staticmethod
     def at_lane_end(lane: str, shape: np.ndarray, width: float) -> StopLine:
@@ -180,7 +178,7 @@ class StopLine:
         direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
         normal = np.array([-direction[1], direction[0]])
         line = np.stack([end + normal * width / 2, end - normal * width / 2])
-        return StopLine(lane, line, direction, width / 2)
+        return StopLine(lane, line, direction, width / 2, end.copy())
 
     def signed_distance(self, point: np.ndarray) -> float:
         """Distance of ``point`` before the line along the lane (negative once past it) [m]."""

@@ -20,6 +20,7 @@ closed and the next reset rebuilds it.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from pathlib import Path
@@ -74,6 +75,18 @@ class WorldConfig:
             raise ValueError("route_extend_remaining must be positive")
 
 
+@dataclasses.dataclass(frozen=True)
+class _LightLane:
+    """An incoming lane controlled by a traffic light."""
+
+    tls: str
+    stop: StopLine
+    link_by_next: dict[str, int]
+    """First lane after the stop line (internal or not) → the TLS link index that governs it."""
+    default_link: int
+    """The straight-on link, shown when the ego's route does not use this lane."""
+
+
 @dataclasses.dataclass
 class _TownData:
     """Everything about a town that does not change between episodes."""
@@ -82,9 +95,11 @@ class _TownData:
     road_map: RoadMap
     drivable: DrivableArea
     graph: LaneGraph
-    lights: dict[str, list[tuple[StopLine, dict[str, int], int]]]
-    """TLS id → per incoming lane: (stop line, first lane after it → link index, default link index)."""
+    lights: list[_LightLane]
+    light_middles: np.ndarray
+    """(M, 2) midpoints of the ``lights`` stop lines, for one vectorised distance test per step."""
     stops: list[StopLine]
+    stop_middles: np.ndarray
     sidewalks: dict[str, tuple[np.ndarray, float]]
     crossings: frozenset[str]
     lane_index: dict[str, int]
@@ -206,7 +221,7 @@ class World:
         if self._data is None:
             raise WorldError("no town loaded yet: call reset() first")
         return {
-            "light": [(tls, entry[0]) for tls, entries in self._data.lights.items() for entry in entries],
+            "light": [(light.tls, light.stop) for light in self._data.lights],
             "stop_sign": [("", stop) for stop in self._data.stops],
         }
 
@@ -285,8 +300,10 @@ class World:
                 road_map=road_map,
                 drivable=DrivableArea.from_road_map(road_map, tolerance=self.config.rules.offroad_tolerance),
                 graph=LaneGraph(net),
-                lights=_traffic_lights(net),
-                stops=_stop_lines(net),
+                lights=(lights := _traffic_lights(net)),
+                light_middles=np.array([light.stop.middle for light in lights]).reshape(-1, 2),
+                stops=(stops := _stop_lines(net)),
+                stop_middles=np.array([stop.middle for stop in stops]).reshape(-1, 2),
                 sidewalks={
                     lane.getID(): (np.asarray(lane.getShape()), lane.getLength())
                     for edge in net.getEdges() if edge.getFunction() == ""
@@ -324,7 +341,7 @@ class World:
                 timeout=rules.timeout(time, self._time_limit),
             )
         self._previous = ego
-        if self._pieces is not None and self.route.length - progress.distance_along < self.config.route_extend_remaining:
+        if self._pieces is not None and self._tracker.arc[-1] - progress.distance_along < self.config.route_extend_remaining:
             self.route, self._pieces = extend_route(data.graph, self.route, self._pieces, self._rng, self.config.routes)
             self._tracker.replace(self.route)
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
@@ -354,24 +371,22 @@ class World:
         radius = self.config.signal_radius
         ahead = self._route_lanes_ahead(distance_along)
         signals, red_lines, stop_lines = [], [], []
-        for tls, controlled in data.lights.items():
-            near = [c for c in controlled if np.linalg.norm(c[0].middle - position) < radius]
-            if not near:
-                continue
-            states = libsumo.trafficlight.getRedYellowGreenState(tls)
-            for stop, link_by_next, default_link in near:
-                link = default_link
-                route_pos = ahead.get(stop.lane)
-                if route_pos is not None:
-                    link = link_by_next.get(route_pos[1], default_link)
-                state = _light_state(states[link]) if link < len(states) else "off"
-                affects, distance = _along(route_pos, distance_along)
-                signals.append(Signal("light", stop.line, state, affects, distance))
-                if state == "red":
-                    red_lines.append(stop)
-        for stop in data.stops:
-            if np.linalg.norm(stop.middle - position) >= radius:
-                continue
+        states: dict[str, str] = {}
+        near_lights = np.flatnonzero(np.linalg.norm(data.light_middles - position, axis=1) < radius)
+        for k in near_lights:
+            light = data.lights[k]
+            if light.tls not in states:
+                states[light.tls] = libsumo.trafficlight.getRedYellowGreenState(light.tls)
+            route_pos = ahead.get(light.stop.lane)
+            link = light.default_link if route_pos is None else light.link_by_next.get(route_pos[1], light.default_link)
+            colours = states[light.tls]
+            state = _light_state(colours[link]) if link < len(colours) else "off"
+            affects, distance = _along(route_pos, distance_along)
+            signals.append(Signal("light", light.stop.line, state, affects, distance))
+            if state == "red":
+                red_lines.append(light.stop)
+        for k in np.flatnonzero(np.linalg.norm(data.stop_middles - position, axis=1) < radius):
+            stop = data.stops[k]
             affects, distance = _along(ahead.get(stop.lane), distance_along)
             # As the rules stood before this step: one step late at most.
             state: SignalState = "stop" if self._rules.owes_stop(stop.lane) else "off"
@@ -384,9 +399,9 @@ class World:
         route = self.route
         ahead = {}
         limit = distance_along + self.config.signal_radius
-        for k, (lane, end) in enumerate(zip(route.lanes, route.lane_ends)):
-            if end < distance_along - self.config.ego.geometry.length:
-                continue
+        first = bisect.bisect_left(route.lane_ends, distance_along - self.config.ego.geometry.length)
+        for k in range(first, len(route.lanes)):
+            lane, end = route.lanes[k], route.lane_ends[k]
             if end > limit:
                 break
             if lane not in ahead:
@@ -428,8 +443,8 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
     )
 
 
-def _traffic_lights(net) -> dict[str, list[tuple[StopLine, dict[str, int], int]]]:
-    lights: dict[str, dict[str, tuple[StopLine, dict[str, int], int]]] = {}
+def _traffic_lights(net) -> list[_LightLane]:
+    lanes: dict[str, tuple[str, StopLine, dict[str, int], list[int]]] = {}
     for edge in net.getEdges():
         if edge.getFunction() != "":
             continue
@@ -437,20 +452,18 @@ def _traffic_lights(net) -> dict[str, list[tuple[StopLine, dict[str, int], int]]
             if not is_car_lane(lane):
                 continue
             for connection in lane.getOutgoing():
-                tls = connection.getTLSID()
-                if not tls or connection.getTLLinkIndex() < 0 or not is_car_lane(connection.getToLane()):
+                tls, index = connection.getTLSID(), connection.getTLLinkIndex()
+                if not tls or index < 0 or not is_car_lane(connection.getToLane()):
                     continue
-                entry = lights.setdefault(tls, {})
-                if lane.getID() not in entry:
+                if lane.getID() not in lanes:
                     stop = StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth())
-                    entry[lane.getID()] = (stop, {}, connection.getTLLinkIndex())
-                stop, by_next, default = entry[lane.getID()]
-                index = connection.getTLLinkIndex()
+                    lanes[lane.getID()] = (tls, stop, {}, [index])
+                _, _, by_next, default = lanes[lane.getID()]
                 by_next[connection.getViaLaneID() or connection.getToLane().getID()] = index
                 by_next[connection.getToLane().getID()] = index
                 if connection.getDirection() == "s":
-                    entry[lane.getID()] = (stop, by_next, index)
-    return {tls: list(lanes.values()) for tls, lanes in lights.items()}
+                    default[0] = index
+    return [_LightLane(tls, stop, by_next, default[0]) for tls, stop, by_next, default in lanes.values()]
 
 
 def _stop_lines(net) -> list[StopLine]:
