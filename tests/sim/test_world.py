@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 import math
+import os
 
 import libsumo
 import numpy as np
 import pytest
 
 from common.sim.routes import LanePiece, RoutesConfig
-from common.sim.rules import RulesConfig
+from common.config import ConfigError, from_dict
+from common.sim.rules import RulesConfig, route_time_limit
 from common.sim.world import World, WorldConfig, WorldError
 from common.vehicle import VehicleControl
 
@@ -69,6 +71,26 @@ def test_driving_into_a_stopped_vehicle_is_a_vehicle_collision(world, follower):
     assert seen[-1].events.collision_vehicle == ("parked",)
     assert 25.0 < seen[-1].progress.distance_along < 35.0  # the ego's front met the parked car's rear
     assert not fired(seen, "collision_static"), "following the route must stay on the road"
+
+
+def test_driving_into_a_pedestrian_is_a_pedestrian_collision(world, follower):
+    snapshot = world.reset(TOWN, seed=3, pedestrians=5)
+    arc = world.route.arc_length
+    spot = world.route.points[int(np.searchsorted(arc, 30.0))]
+    sidewalk = next(lane for lane in libsumo.lane.getIDList() if libsumo.lane.getAllowed(lane) == ("pedestrian",))
+    libsumo.person.add("walker", libsumo.lane.getEdgeID(sidewalk), 1.0)
+    libsumo.person.appendWaitingStage("walker", 1000.0)
+    seen = [snapshot]
+    for _ in range(120):
+        # Hold the walker on the road (SUMO pedestrians never leave sidewalks and crossings by themselves).
+        libsumo.person.moveToXY("walker", "", spot[0], spot[1], keepRoute=2)
+        snapshot = world.step(follower(snapshot, world.route, 8.0))
+        seen.append(snapshot)
+        if snapshot.events.collision_pedestrian:
+            break
+    assert seen[-1].events.collision_pedestrian == ("walker",)
+    assert not any(s.events.collision_vehicle for s in seen)
+    assert 25.0 < seen[-1].progress.distance_along < 30.0
 
 
 def test_running_a_red_light_is_detected_and_green_is_not(world, follower):
@@ -217,3 +239,30 @@ def test_only_one_open_world_per_process(world, town_cache):
     with pytest.raises(WorldError, match="one simulation per process"):
         World(WorldConfig(cache_dir=town_cache)).reset(TOWN, seed=0)
     world.step(VehicleControl())
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def test_repeated_resets_do_not_leak_memory(world):
+    for seed in range(8):  # warm up: town data, SUMO's own pools
+        world.reset(TOWN, seed=seed, vehicles=20, pedestrians=20)
+        world.step(VehicleControl())
+    before = _rss_mb()
+    for seed in range(25):
+        world.reset(TOWN, seed=seed, vehicles=20, pedestrians=20)
+        world.step(VehicleControl())
+    assert _rss_mb() - before < 25.0
+
+
+def test_world_config_loads_leaderboard_settings_from_plain_data():
+    leaderboard = from_dict(WorldConfig, {
+        "lateral_resolution": None,
+        "rules": {"route_deviation_distance": 30.0, "blocked_time": 180.0, "route_timeout": True},
+    })
+    assert leaderboard.rules.route_deviation_distance == 30.0 and leaderboard.lateral_resolution is None
+    assert route_time_limit(leaderboard.rules, 500.0) == 405.0
+    with pytest.raises(ConfigError, match="blocked_time"):
+        from_dict(WorldConfig, {"rules": {"blocked_time": -1.0}})
