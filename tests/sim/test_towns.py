@@ -100,3 +100,11 @@ def test_routes_follow_lanes_change_lanes_and_extend(built):
     assert planned.length == pytest.approx(90.0, abs=1.0)
     with pytest.raises(RouteError, match="from the nearest car lane"):
         plan_route(graph, np.array([start, start + 500.0]))
+
+
+def test_same_spec_and_seed_give_the_same_net(tmp_path):
+    spec = TownSpec(size=3, lanes=2, mixed_lanes=True, jitter=8.0, curved_fraction=0.5, seed=9)
+    one = towns.build_town("t", spec, tmp_path / "a").net_path.read_text().splitlines()
+    two = towns.build_town("t", spec, tmp_path / "b").net_path.read_text().splitlines()
+    body = lambda lines: lines[next(k for k, line in enumerate(lines) if line.startswith("<net ")):]  # noqa: E731  past the header naming temp paths
+    assert body(one) == body(two)

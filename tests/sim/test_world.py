@@ -266,3 +266,22 @@ def test_world_config_loads_leaderboard_settings_from_plain_data():
     assert route_time_limit(leaderboard.rules, 500.0) == 405.0
     with pytest.raises(ConfigError, match="blocked_time"):
         from_dict(WorldConfig, {"rules": {"blocked_time": -1.0}})
+
+
+def test_npcs_see_the_mirrored_ego_and_stop_behind_it(world):
+    world.reset(TOWN, seed=0)
+    graph = world.lane_graph
+    lane = max(graph.lanes, key=graph.lengths.get)
+    route = graph.route([LanePiece(lane, 70.0, graph.lengths[lane])])
+    world.reset(TOWN, seed=0, route=route)
+    edge, index = lane.rsplit("_", 1)
+    libsumo.route.add("follower_route", [edge])
+    libsumo.vehicle.add("follower", "follower_route", departLane=index, departPos="15", departSpeed="10")
+    for _ in range(150):
+        snapshot = world.step(VehicleControl(brake=1.0))
+    assert libsumo.vehicle.getLeader("follower")[0] == "ego"
+    assert "follower" in snapshot.vehicles.ids and not snapshot.events.collision_vehicle
+    k = snapshot.vehicles.ids.index("follower")
+    assert snapshot.vehicles.speed[k] < 0.1
+    gap = np.hypot(*(snapshot.vehicles.xy[k] - [snapshot.ego.x, snapshot.ego.y])) - (4.89 + 5.0) / 2
+    assert 1.0 < gap < 5.0  # stopped at about its minGap (2.5 m) behind the ego's rear bumper
