@@ -23,6 +23,7 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import math
+import weakref
 from pathlib import Path
 
 import libsumo
@@ -109,7 +110,8 @@ _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
-_active: World | None = None
+_active: weakref.ref[World] | None = None
+"""The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
 
 class World:
@@ -125,7 +127,7 @@ class World:
         self._data: _TownData | None = None
         self._running = False
         self._ego = EgoModel(config.ego)
-        self._person_size = (0.215, 0.478)
+        self._person_size = (0.0, 0.0)
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -143,7 +145,8 @@ class World:
         given; or (N, 2) x, y / (N, 3) x, y, heading waypoints to route through with A*.
         """
         global _active
-        if _active is not None and _active is not self and _active._running:
+        holder = _active() if _active is not None else None
+        if holder is not None and holder is not self and holder._running:
             raise WorldError(
                 "another World in this process holds the libsumo simulation; libsumo runs one simulation "
                 "per process (close the other World, or run worlds in separate processes)"
@@ -166,7 +169,7 @@ class World:
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
         self._guard(lambda: self._start_sumo(seed, ego), "starting SUMO")
-        _active = self
+        _active = weakref.ref(self)
         self._traffic = Traffic(
             {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
             data.sidewalks, rng, self.config.traffic,
@@ -241,7 +244,11 @@ class World:
         libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
         libsumo.vehicletype.setLength("ego_type", geometry.length)
         libsumo.vehicletype.setWidth("ego_type", geometry.width)
-        first_lane = next(lane for lane in self.route.lanes if not lane.startswith(":"))
+        first_lane = next((lane for lane in self.route.lanes if not lane.startswith(":")), None)
+        if first_lane is None:  # a hand-made Route without lane ids
+            first_lane, _ = self._data.graph.locate(self.route.points[0], ego.yaw, self.config.routes.max_snap_distance)
+        pedestrian = self.config.traffic.pedestrian_type
+        self._person_size = (libsumo.vehicletype.getLength(pedestrian), libsumo.vehicletype.getWidth(pedestrian))
         libsumo.route.add("ego_route", [self._data.graph.edge_of[first_lane]])
         libsumo.vehicle.add(_EGO, "ego_route", typeID="ego_type", departLane=str(self._data.lane_index[first_lane]),
                             departPos="0", departSpeed="0")
@@ -280,7 +287,7 @@ class World:
                 libsumo.close()
             except (libsumo.TraCIException, libsumo.FatalTraCIError):
                 pass  # the simulation is already gone; nothing more to release
-        if _active is self:
+        if _active is not None and _active() is self:
             _active = None
 
     # --- the town --------------------------------------------------------------------------------
