@@ -61,6 +61,10 @@ class _Connection:
     """Length of the internal lanes [m]."""
 
 
+_LOOP = "\0loop"
+"""Search node for a goal on the start lane but behind the start."""
+
+
 class LaneGraph:
     """Car lanes of a net and how they connect; built once per town."""
 
@@ -163,20 +167,20 @@ class LaneGraph:
         goal_point = point_at(self.shapes[goal_lane], goal_s)
 
         def heuristic(lane: str) -> float:
-            return float(np.linalg.norm(self.shapes[lane][-1] - goal_point))
+            return float(np.linalg.norm(self.shapes[goal_lane if lane == _LOOP else lane][-1] - goal_point))
 
-        # A node is (lane, entered by a lane change?); cost is metres driven to the lane's end.
+        # Cost of a node is metres driven to the lane's start. A goal behind the start on the same
+        # lane is reached by a loop, so it gets a node of its own.
+        goal_node = _LOOP if start_lane == goal_lane else goal_lane
         best: dict[str, float] = {start_lane: 0.0}
         parent: dict[str, tuple[str, str]] = {}
         queue = [(heuristic(start_lane), 0.0, start_lane)]
         first_length = self.lengths[start_lane] - start_s
-        reached = None
         while queue:
             _, cost, lane = heapq.heappop(queue)
             if cost > best.get(lane, math.inf):
                 continue
-            if lane == goal_lane and lane != start_lane:
-                reached = lane
+            if lane == goal_node:
                 break
             leave = cost + (first_length if lane == start_lane else self.lengths[lane])
             steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])]
@@ -184,15 +188,21 @@ class LaneGraph:
             for nxt, nxt_cost, how in steps:
                 if how == "change" and lane in parent and parent[lane][1] == "change":
                     continue  # one change at a time keeps the geometry simple; chains go via parents
-                if nxt_cost < best.get(nxt, math.inf):
-                    best[nxt] = nxt_cost
-                    parent[nxt] = (lane, how)
-                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, nxt))
-        if reached is None:
+                key = _LOOP if nxt == start_lane == goal_lane else nxt
+                if nxt_cost < best.get(key, math.inf):
+                    best[key] = nxt_cost
+                    parent[key] = (lane, how)
+                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, key))
+        else:
             raise RouteError(f"no drivable route from lane {start_lane} to lane {goal_lane}")
         chain = [(goal_lane, "")]
-        while chain[-1][0] != start_lane:
-            chain.append(parent[chain[-1][0]])
+        node = goal_node
+        while True:
+            previous, how = parent[node]
+            chain.append((previous, how))
+            if previous == start_lane:
+                break
+            node = previous
         chain.reverse()  # [(lane, how it is left), ...]
         return self._pieces(chain, start_s, goal_s)
 

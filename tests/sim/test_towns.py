@@ -108,3 +108,13 @@ def test_same_spec_and_seed_give_the_same_net(tmp_path):
     two = towns.build_town("t", spec, tmp_path / "b").net_path.read_text().splitlines()
     body = lambda lines: lines[next(k for k, line in enumerate(lines) if line.startswith("<net ")):]  # noqa: E731  past the header naming temp paths
     assert body(one) == body(two)
+
+
+def test_a_goal_behind_the_start_on_the_same_lane_is_reached_by_a_loop(built):
+    graph = LaneGraph(read_net(built["grid_small"].net_path))
+    lane = next(l for l in graph.lanes if graph.lengths[l] > 60)
+    pieces = graph.shortest_path((lane, 50.0), (lane, 10.0))
+    assert pieces[0] == LanePiece(lane, 50.0, graph.lengths[lane]) and pieces[-1] == LanePiece(lane, 0.0, 10.0)
+    route = graph.route(pieces)
+    assert route.length > 100.0
+    assert np.allclose(route.points[-1], graph.route([LanePiece(lane, 10.0, 11.0)]).points[0])
