@@ -11,7 +11,8 @@ check is ours, following ``../shared/notes/roach_facts.md`` §3 and §6:
   a red light while heading along its lane;
 - stop sign: the ego's front crosses a stop line without having been below ``stop_speed`` inside the
   ``stop_zone_length`` before it;
-- route deviation: lateral distance to the route beyond ``route_deviation_distance``;
+- route deviation: lateral distance to the route beyond ``route_deviation_distance``, or (leaderboard,
+  with ``off_route_distance`` set) more than ``off_route_fraction`` of the route driven beyond it;
 - blocked: speed below ``blocked_speed`` for ``blocked_time``;
 - route completion (> 99 % and within ``completion_distance`` of the goal) and timeout.
 """
@@ -33,6 +34,10 @@ class RulesConfig:
 
     route_deviation_distance: float = 3.5
     """Lateral distance to the route that counts as deviation [m]; training 3.5 (paper §III-E), LB 30."""
+    off_route_distance: float | None = None
+    """Leaderboard: beyond this lateral distance the ego counts as off its route [m] (LB: 15); None: off."""
+    off_route_fraction: float = 0.3
+    """Deviation also fires once the distance driven off route exceeds this share of the route length."""
     blocked_speed: float = 0.1
     """Below this the ego counts as standing [m/s]."""
     blocked_time: float = 90.0
@@ -65,6 +70,10 @@ class RulesConfig:
         for name, value in positive.items():
             if not value > 0:
                 raise ValueError(f"{name} must be positive, got {value}")
+        if self.off_route_distance is not None and self.off_route_distance <= 0:
+            raise ValueError(f"off_route_distance must be positive or None, got {self.off_route_distance}")
+        if not 0.0 < self.off_route_fraction <= 1.0:
+            raise ValueError(f"off_route_fraction must be in (0, 1], got {self.off_route_fraction}")
         if self.max_time is not None and self.max_time <= 0:
             raise ValueError(f"max_time must be positive or None, got {self.max_time}")
         if self.blocked_speed < 0 or self.stop_speed < 0 or self.offroad_tolerance < 0:
@@ -202,6 +211,7 @@ class RuleChecker:
         self._stop_min_speed: dict[str, float] = {}
         self._stopped_at: set[str] = set()
         self._deviated = False
+        self._off_route_driven = 0.0
         self._completed = False
         self._timed_out = False
 
@@ -272,8 +282,14 @@ class RuleChecker:
         """The ego has not yet stood at this stop line (drawn 'stop' until it has, then 'off')."""
         return lane not in self._stopped_at
 
-    def deviation(self, progress: RouteProgress) -> bool:
-        deviated = progress.lateral_distance > self.config.route_deviation_distance
+    def deviation(self, progress: RouteProgress, driven: float, route_length: float) -> bool:
+        """Beyond ``route_deviation_distance``, or (leaderboard) ``driven`` metres added up off route."""
+        config = self.config
+        if config.off_route_distance is not None and progress.lateral_distance > config.off_route_distance:
+            self._off_route_driven += driven
+        deviated = progress.lateral_distance > config.route_deviation_distance or (
+            config.off_route_distance is not None and self._off_route_driven > config.off_route_fraction * route_length
+        )
         fired = deviated and not self._deviated
         self._deviated = deviated
         return fired

@@ -180,7 +180,7 @@ class World:
         self._tracker = RouteTracker(self.route, self.config.rules.progress_window)
         self._time_limit = route_time_limit(self.config.rules, self.route.length)
         self._steps = 0
-        self.distance_driven = 0.0
+        self.distance_driven = self._last_driven = 0.0
         self._previous = ego
         return self._observe(ego, first=True)
 
@@ -191,7 +191,8 @@ class World:
         ego = self._ego.step(control.clipped(), self.config.step_length)
         self._guard(lambda: self._advance(ego), "stepping the simulation")
         self._steps += 1
-        self.distance_driven += 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
+        self._last_driven = 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
+        self.distance_driven += self._last_driven
         return self._observe(ego)
 
     def close(self) -> None:
@@ -342,7 +343,7 @@ class World:
                 collision_static=rules.off_road(ego),
                 red_light=rules.red_light(previous, ego, red_lines),
                 stop_sign=rules.stop_sign(previous, ego, stop_lines),
-                route_deviation=rules.deviation(progress),
+                route_deviation=rules.deviation(progress, self._last_driven, self._tracker.arc[-1]),
                 blocked=rules.blocked(time, ego),
                 route_completed=rules.completed(progress, ego, self.route),
                 timeout=rules.timeout(time, self._time_limit),

@@ -62,3 +62,19 @@ def test_route_record_and_suite_summary_known_answers():
     assert summary.red_lights_per_km == pytest.approx(1 / 1.5)
     assert summary.agent_blocked_per_km == pytest.approx(1 / 1.5)
     assert summary.collisions_others_per_km == 0.0
+
+
+def test_leaderboard_deviation_counts_distance_driven_off_route():
+    from common.sim.road_map import DrivableArea
+    from common.sim.rules import RuleChecker, RulesConfig
+
+    area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
+    rules = RuleChecker(RulesConfig(route_deviation_distance=30.0, off_route_distance=15.0), area, 4.89, 2.09)
+    far = RouteProgress(0.0, 0.0, 20.0, 0.0)
+    near = RouteProgress(0.0, 0.0, 5.0, 0.0)
+    # route of 100 m: 30 m off route (beyond 15 m) is allowed, more is a deviation
+    fired = [rules.deviation(far if k % 2 == 0 else near, 1.0, 100.0) for k in range(62)]
+    assert fired.index(True) == 60 and sum(fired) == 1
+    strict = RuleChecker(RulesConfig(route_deviation_distance=3.5), area, 4.89, 2.09)
+    assert [strict.deviation(RouteProgress(0, 0, d, 0), 1.0, 100.0) for d in (3.0, 3.6, 3.7, 1.0, 4.0)] == [
+        False, True, False, False, True]
