@@ -1,0 +1,278 @@
+"""The bird's-eye-view observation: 15 uint8 channels around the ego, heading up (paper §III-B, Roach).
+
+    channel (1-based)  content                                          values
+    1                  drivable area                                    255
+    2                  route ahead, drawn as a line                     255
+    3                  lane boundaries                                  solid 255, dashed 120
+    4-7                vehicles at t = -1.5, -1.0, -0.5, 0 s            255
+    8-11               pedestrians at the same times, boxes x2          255
+    12-15              stop lines of lights and stop signs, same times  green 80, yellow 170, red 255, stop 255
+
+The static layers (1, 3) are rasterised once per town into a ``BevMap``; each step crops them around
+the ego with one nearest-neighbour affine warp, whose cost does not depend on the town's size
+(``../shared/notes/sumo.md`` §D). The dynamic layers are drawn on top in the image frame. Every time
+slice is drawn relative to the *current* ego pose, so a parked car keeps its pixels while the ego moves.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+
+from common.sim.state import Boxes, EgoState, RoadMap, Signal, Snapshot
+
+CHANNELS = 15
+_SHIFT = 3
+"""Fixed-point bits for OpenCV drawing: coordinates are given in 1/8 px, so boxes land sub-pixel exact."""
+_SCALE = 1 << _SHIFT
+
+
+@dataclasses.dataclass(frozen=True)
+class BevConfig:
+    """Geometry and channel values of the BEV (DESIGN.md §3, ``roach_facts.md`` §1)."""
+
+    size_px: int = 192
+    """Width and height of the square image [px]."""
+    pixels_per_metre: float = 5.0
+    """Resolution [px/m]; 192 px cover 38.4 m."""
+    ego_from_bottom_px: int = 40
+    """Rows between the ego's box centre and the bottom edge [px] (8 m behind, 30.4 m ahead)."""
+    history_steps: tuple[int, ...] = (15, 10, 5, 0)
+    """Steps back (at 10 Hz) of the four time slices of channels 4-15: t = -1.5, -1.0, -0.5, 0 s."""
+    route_ahead_m: float = 80.0
+    """Length of route drawn ahead of the ego [m] (Roach: the next 80 waypoints at 1 m)."""
+    route_thickness_px: int = 16
+    """Width of the route line [px] (3.2 m, Roach)."""
+    lane_line_thickness_px: int = 1
+    """Width of lane boundary lines in the map raster [px]."""
+    solid_line_value: int = 255
+    dashed_line_value: int = 120
+    vehicle_scale: float = 1.0
+    """Box size factor for vehicles."""
+    pedestrian_scale: float = 2.0
+    """Box size factor for pedestrians (paper: twice the actual size)."""
+    min_half_extent_m: float = 0.8
+    """Lower bound on each half-extent after scaling [m] (Roach), so a pedestrian is at least 1.6 m wide."""
+    signal_thickness_px: int = 6
+    """Width of drawn stop lines [px] (Roach)."""
+    signal_range_m: float = 50.0
+    """Stop lines farther than this from the ego are not drawn [m] (Roach)."""
+    green_value: int = 80
+    yellow_value: int = 170
+    red_value: int = 255
+    stop_sign_value: int = 255
+    """Value of a stop sign the ego still owes a stop at; a served one (state "off") is not drawn."""
+    map_margin_m: float = 2.0
+    """Empty border around the town in the map raster [m]."""
+    max_map_px: int = 20000
+    """Largest map raster side [px]; a bigger town is refused rather than eating memory (4 km at 5 px/m)."""
+
+    def __post_init__(self) -> None:
+        if self.size_px < 16:
+            raise ValueError(f"size_px must be at least 16, got {self.size_px}")
+        if not self.pixels_per_metre > 0:
+            raise ValueError(f"pixels_per_metre must be positive, got {self.pixels_per_metre}")
+        if not 0 <= self.ego_from_bottom_px < self.size_px:
+            raise ValueError(f"ego_from_bottom_px must be in [0, size_px), got {self.ego_from_bottom_px}")
+        if len(self.history_steps) != 4 or any(k < 0 for k in self.history_steps):
+            raise ValueError(f"history_steps must be four non-negative step counts, got {self.history_steps}")
+        if list(self.history_steps) != sorted(self.history_steps, reverse=True):
+            raise ValueError(f"history_steps must run from oldest to newest, got {self.history_steps}")
+        for name in ("route_thickness_px", "lane_line_thickness_px", "signal_thickness_px"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1 px, got {getattr(self, name)}")
+        for name in ("solid_line_value", "dashed_line_value", "green_value", "yellow_value", "red_value",
+                     "stop_sign_value"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ValueError(f"{name} must be in [1, 255], got {getattr(self, name)}")
+        if not (self.vehicle_scale > 0 and self.pedestrian_scale > 0 and self.min_half_extent_m >= 0):
+            raise ValueError("box scales must be positive and min_half_extent_m non-negative")
+        if self.route_ahead_m <= 0 or self.signal_range_m <= 0 or self.map_margin_m < 0:
+            raise ValueError("route_ahead_m and signal_range_m must be positive, map_margin_m non-negative")
+
+    @property
+    def ego_pixel(self) -> tuple[float, float]:
+        """(column, row) of the ego's box centre in the image [px]."""
+        return self.size_px / 2, float(self.size_px - self.ego_from_bottom_px)
+
+    @property
+    def history_length(self) -> int:
+        """Snapshots the caller must keep so the oldest slice is available."""
+        return self.history_steps[0] + 1
+
+    def signal_value(self, signal: Signal) -> int:
+        """Pixel value of a stop line in channels 12-15; 0 means it is not drawn."""
+        return {
+            "green": self.green_value,
+            "yellow": self.yellow_value,
+            "red": self.red_value,
+            "stop": self.stop_sign_value,
+        }.get(signal.state, 0)
+
+
+def world_to_pixels(points: np.ndarray, ego_x: float, ego_y: float, ego_yaw: float,
+                    config: BevConfig) -> np.ndarray:
+    """(N, 2) world points [m] to (N, 2) image (column, row) [px] for an ego at (x, y, yaw)."""
+    cos_yaw, sin_yaw = math.cos(ego_yaw), math.sin(ego_yaw)
+    ppm = config.pixels_per_metre
+    col0, row0 = config.ego_pixel
+    dx = points[:, 0] - ego_x
+    dy = points[:, 1] - ego_y
+    # forward (cos, sin) points up the image, left (-sin, cos) points to the image's left
+    col = col0 + ppm * (sin_yaw * dx - cos_yaw * dy)
+    row = row0 - ppm * (cos_yaw * dx + sin_yaw * dy)
+    return np.stack([col, row], axis=1)
+
+
+class BevMap:
+    """A town's static layers (drivable area, lane boundaries) rasterised once at the BEV resolution.
+
+    Build one per town and keep it: it costs a fraction of a second and 2 bytes per map pixel
+    (about 30 MB for a 800 m square town), and every BEV of that town is cropped from it.
+    """
+
+    def __init__(self, road_map: RoadMap, config: BevConfig = BevConfig()) -> None:
+        self.name = road_map.name
+        self.config = config
+        ppm = config.pixels_per_metre
+        x_min, y_min, x_max, y_max = road_map.bounds
+        if not (x_max > x_min and y_max > y_min):
+            raise ValueError(f"road map {road_map.name!r} has empty bounds {road_map.bounds}")
+        self.origin_x = x_min - config.map_margin_m
+        self.origin_y = y_max + config.map_margin_m
+        width = int(math.ceil((x_max - x_min + 2 * config.map_margin_m) * ppm)) + 1
+        height = int(math.ceil((y_max - y_min + 2 * config.map_margin_m) * ppm)) + 1
+        if max(width, height) > config.max_map_px:
+            raise ValueError(
+                f"road map {road_map.name!r} needs a {width}x{height} px raster, over max_map_px="
+                f"{config.max_map_px}; raise BevConfig.max_map_px or split the town"
+            )
+        self.drivable = np.zeros((height, width), np.uint8)
+        self.lanes = np.zeros((height, width), np.uint8)
+        # one call per polygon: a single fillPoly over several polygons fills their overlaps even-odd,
+        # which would punch holes where junction and lane surfaces meet
+        for polygon in road_map.drivable:
+            cv2.fillPoly(self.drivable, [self._fixed_point(polygon)], 255, cv2.LINE_8, _SHIFT)
+        # dashed after solid: where they meet the dashed value wins, as in Roach
+        for lines, value in ((road_map.solid_lines, config.solid_line_value),
+                             (road_map.dashed_lines, config.dashed_line_value)):
+            if lines:
+                cv2.polylines(self.lanes, [self._fixed_point(line) for line in lines], False, value,
+                              config.lane_line_thickness_px, cv2.LINE_8, _SHIFT)
+
+    def _fixed_point(self, points: np.ndarray) -> np.ndarray:
+        ppm = self.config.pixels_per_metre
+        pixels = np.stack([(points[:, 0] - self.origin_x) * ppm, (self.origin_y - points[:, 1]) * ppm], axis=1)
+        return np.round(pixels * _SCALE).astype(np.int32)
+
+    def crop_transform(self, ego_x: float, ego_y: float, ego_yaw: float) -> np.ndarray:
+        """2x3 affine matrix from map pixels to image pixels for an ego at (x, y, yaw)."""
+        ppm = self.config.pixels_per_metre
+        col0, row0 = self.config.ego_pixel
+        cos_yaw, sin_yaw = math.cos(ego_yaw), math.sin(ego_yaw)
+        # map pixel (c, r) is the world point (origin_x + c/ppm, origin_y - r/ppm); compose with world_to_pixels
+        dx0 = self.origin_x - ego_x
+        dy0 = self.origin_y - ego_y
+        return np.array([
+            [sin_yaw, cos_yaw, col0 + ppm * (sin_yaw * dx0 - cos_yaw * dy0)],
+            [-cos_yaw, sin_yaw, row0 - ppm * (cos_yaw * dx0 + sin_yaw * dy0)],
+        ])
+
+
+def route_ahead(route_points: np.ndarray, route_arc: np.ndarray, distance_along: float,
+                length_m: float) -> np.ndarray:
+    """The route from ``distance_along`` to ``length_m`` further, as (K, 2) points with exact end points.
+
+    ``route_arc`` is ``Route.arc_length``, computed once per route by the caller.
+    """
+    if len(route_points) < 2:
+        return route_points.copy()
+    start = float(np.clip(distance_along, route_arc[0], route_arc[-1]))
+    end = min(start + length_m, float(route_arc[-1]))
+    first, last = np.searchsorted(route_arc, [start, end], side="right")
+    inner = route_points[first:last]
+    ends = np.stack([np.interp([start, end], route_arc, route_points[:, i]) for i in range(2)], axis=1)
+    return np.concatenate([ends[:1], inner, ends[1:]])
+
+
+def render_bev(bev_map: BevMap, history: Sequence[Snapshot], route_points_ahead: np.ndarray,
+               out: np.ndarray | None = None) -> np.ndarray:
+    """The (15, H, W) uint8 observation for the newest snapshot in ``history``.
+
+    ``history`` holds consecutive 10 Hz snapshots, oldest first; while it is shorter than
+    ``config.history_length`` the oldest one stands in for the missing past (as Roach does).
+    ``route_points_ahead`` is the route line to draw (see ``route_ahead``). ``out``, if given, is
+    overwritten and returned.
+    """
+    if not history:
+        raise ValueError("render_bev needs at least one snapshot")
+    config = bev_map.config
+    size = config.size_px
+    if out is None:
+        out = np.zeros((CHANNELS, size, size), np.uint8)
+    elif out.shape != (CHANNELS, size, size) or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous uint8 array of shape {(CHANNELS, size, size)}")
+    else:
+        out[1:] = 0  # channel 0 is fully rewritten by the warp
+    ego = history[-1].ego
+
+    transform = bev_map.crop_transform(ego.x, ego.y, ego.yaw)
+    cv2.warpAffine(bev_map.drivable, transform, (size, size), dst=out[0], flags=cv2.INTER_NEAREST,
+                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    cv2.warpAffine(bev_map.lanes, transform, (size, size), dst=out[2], flags=cv2.INTER_NEAREST,
+                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    if len(route_points_ahead) >= 2:
+        route_px = world_to_pixels(route_points_ahead, ego.x, ego.y, ego.yaw, config)
+        cv2.polylines(out[1], [np.round(route_px * _SCALE).astype(np.int32)], False, 255,
+                      config.route_thickness_px, cv2.LINE_8, _SHIFT)
+
+    for slot, steps_back in enumerate(config.history_steps):
+        frame = history[max(len(history) - 1 - steps_back, 0)]
+        _draw_boxes(out[3 + slot], frame.vehicles, config.vehicle_scale, ego, config)
+        _draw_boxes(out[7 + slot], frame.pedestrians, config.pedestrian_scale, ego, config)
+        _draw_signals(out[11 + slot], frame.signals, ego, config)
+    return out
+
+
+def _draw_boxes(channel: np.ndarray, boxes: Boxes, scale: float, ego: EgoState, config: BevConfig) -> None:
+    if len(boxes) == 0:
+        return
+    ppm = config.pixels_per_metre
+    centre = world_to_pixels(boxes.xy, ego.x, ego.y, ego.yaw, config)
+    half_length = np.maximum(boxes.length * (scale / 2), config.min_half_extent_m) * ppm
+    half_width = np.maximum(boxes.width * (scale / 2), config.min_half_extent_m) * ppm
+    relative_yaw = boxes.yaw - ego.yaw
+    cos_yaw, sin_yaw = np.cos(relative_yaw), np.sin(relative_yaw)
+    # the box's forward and left axes in image (column, row) space, scaled to its half-extents
+    forward = np.stack([-sin_yaw, -cos_yaw], axis=1) * half_length[:, None]
+    left = np.stack([-cos_yaw, sin_yaw], axis=1) * half_width[:, None]
+    corners = np.stack([centre + forward + left, centre + forward - left,
+                        centre - forward - left, centre - forward + left], axis=1)
+    reach = half_length + half_width
+    size = config.size_px
+    visible = ((centre > -reach[:, None]) & (centre < size + reach[:, None])).all(axis=1)
+    # one convex fill per box: a shared fillPoly would XOR overlapping boxes (dense crowds, doubled size)
+    for polygon in np.round(corners[visible] * _SCALE).astype(np.int32):
+        cv2.fillConvexPoly(channel, polygon, 255, cv2.LINE_8, _SHIFT)
+
+
+def _draw_signals(channel: np.ndarray, signals: Sequence[Signal], ego: EgoState, config: BevConfig) -> None:
+    values = [config.signal_value(signal) for signal in signals]
+    drawn = [(value, signal.line) for value, signal in zip(values, signals) if value]
+    if not drawn:
+        return
+    # brightest last, so a red line crossing a green one stays red
+    drawn.sort(key=lambda item: item[0])
+    lines = np.stack([line for _, line in drawn])
+    middle = lines.mean(axis=1)
+    near = np.hypot(middle[:, 0] - ego.x, middle[:, 1] - ego.y) <= config.signal_range_m
+    ends = np.round(world_to_pixels(lines.reshape(-1, 2), ego.x, ego.y, ego.yaw, config) * _SCALE)
+    ends = ends.astype(np.int32).reshape(-1, 2, 2)
+    for (value, _), (a, b), keep in zip(drawn, ends.tolist(), near):
+        if keep:
+            cv2.line(channel, a, b, value, config.signal_thickness_px, cv2.LINE_8, _SHIFT)
