@@ -1,0 +1,142 @@
+"""The reward terms against values worked out by hand in staged situations."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from common.sim.reward import (
+    RewardConfig,
+    compute_reward,
+    desired_speed,
+    hazard_pedestrian_distance,
+    hazard_vehicle_distance,
+    terminal_reward,
+)
+from tests.sim.staged import boxes, ego_state, light, snapshot
+
+CAR = (4.5, 1.9)
+
+
+def test_free_road_at_the_target_speed_earns_one():
+    terms = compute_reward(snapshot(ego_state(speed=6.0)), steer=0.0, previous_steer=0.0, event=None)
+    assert terms.desired_speed == 6.0
+    assert terms.speed == pytest.approx(1.0) and terms.total == pytest.approx(1.0)
+
+
+def test_speed_term_uses_planar_speed_and_is_not_clipped_above_v_max():
+    # 3-4-5: planar speed 5 m/s, v* = 6 -> 1 - 1/6
+    slow = compute_reward(snapshot(ego_state(speed=3.0, lateral_speed=4.0)), 0.0, 0.0, None)
+    assert slow.speed == pytest.approx(1 - 1 / 6)
+    fast = compute_reward(snapshot(ego_state(speed=9.0)), 0.0, 0.0, None)
+    assert fast.speed == pytest.approx(0.5)
+
+
+def test_position_and_rotation_terms():
+    terms = compute_reward(snapshot(ego_state(speed=6.0), lateral_distance=1.2, heading_error=-0.3), 0.0, 0.0, None)
+    assert terms.position == pytest.approx(-0.6)
+    assert terms.rotation == pytest.approx(-0.3)
+    assert terms.total == pytest.approx(1.0 - 0.6 - 0.3)
+
+
+@pytest.mark.parametrize(("steer", "previous", "expected"), [(0.3, 0.3, 0.0), (0.305, 0.3, 0.0), (0.32, 0.3, -0.1),
+                                                             (-0.2, 0.2, -0.1)])
+def test_action_term_penalises_steer_jerks(steer, previous, expected):
+    assert compute_reward(snapshot(), steer, previous, None).action == pytest.approx(expected)
+
+
+@pytest.mark.parametrize(("distance", "expected"), [(20.0, 6.0), (9.0, 6.0 * 1 / 5), (10.5, 6.0 * 2.5 / 5),
+                                                    (7.0, 0.0)])
+def test_vehicle_ahead_lowers_the_desired_speed_linearly_from_d0(distance, expected):
+    scene = snapshot(vehicles=boxes((distance, 0.0, 0.0, *CAR)))
+    # beyond 9.5 m a vehicle is no hazard; at d the desired speed is 6 * clip(d - 8, 0, 5) / 5
+    expected = 6.0 if distance > 9.5 else expected
+    assert desired_speed(scene) == pytest.approx(expected)
+
+
+def test_vehicle_hazard_rules_cone_and_oncoming():
+    ego = ego_state()
+    ahead_in_cone = boxes((8.5, 8.0, 0.0, *CAR))  # bearing 43.3 deg, 11.7 m: too far
+    assert hazard_vehicle_distance(ego, ahead_in_cone) is None
+    in_cone = boxes((6.0, 5.5, 0.0, *CAR))  # bearing 42.5 deg, 8.14 m
+    assert hazard_vehicle_distance(ego, in_cone) == pytest.approx(math.hypot(6.0, 5.5))
+    outside_cone = boxes((5.0, 5.5, 0.0, *CAR))  # bearing 47.7 deg
+    assert hazard_vehicle_distance(ego, outside_cone) is None
+    oncoming = boxes((9.0, 0.0, math.radians(170.0), *CAR))
+    assert hazard_vehicle_distance(ego, oncoming) is None
+    crossing = boxes((9.0, 0.0, math.radians(90.0), *CAR))
+    assert hazard_vehicle_distance(ego, crossing) == pytest.approx(9.0)
+    behind = boxes((-5.0, 0.0, 0.0, *CAR))
+    assert hazard_vehicle_distance(ego, behind) is None
+
+
+def test_vehicle_hazard_skips_a_non_hazard_nearer_one():
+    # the nearest is behind; the next one, ahead at 9 m, is the hazard
+    cars = boxes((-3.0, 0.0, 0.0, *CAR), (9.0, 0.0, 0.0, *CAR))
+    assert hazard_vehicle_distance(ego_state(), cars) == pytest.approx(9.0)
+    assert desired_speed(snapshot(vehicles=cars)) == pytest.approx(1.2)
+
+
+def test_pedestrian_cone_narrows_with_distance_and_sidewalk_walkers_are_ignored():
+    ego = ego_state()
+    # at 2 m the half-angle is 162 / 2.3 = 70.4 deg
+    near = 2.0
+    at_60 = boxes((near * math.cos(math.radians(60)), near * math.sin(math.radians(60)), 0.0, 0.5, 0.5), on_road=True)
+    assert hazard_pedestrian_distance(ego, at_60) == pytest.approx(near)
+    at_75 = boxes((near * math.cos(math.radians(75)), near * math.sin(math.radians(75)), 0.0, 0.5, 0.5), on_road=True)
+    assert hazard_pedestrian_distance(ego, at_75) is None
+    # at 9 m the half-angle is 162 / 9.3 = 17.4 deg
+    at_20 = boxes((9 * math.cos(math.radians(20)), 9 * math.sin(math.radians(20)), 0.0, 0.5, 0.5), on_road=True)
+    assert hazard_pedestrian_distance(ego, at_20) is None
+    straight = boxes((8.0, 0.0, 0.0, 0.5, 0.5), on_road=True)
+    assert desired_speed(snapshot(pedestrians=straight)) == pytest.approx(6.0 * 2 / 5)
+    sidewalk = boxes((8.0, 0.0, 0.0, 0.5, 0.5), on_road=False)
+    assert desired_speed(snapshot(pedestrians=sidewalk)) == 6.0
+
+
+@pytest.mark.parametrize(("state", "expected"), [("red", 6.0 * 3 / 5), ("yellow", 6.0 * 3 / 5), ("green", 6.0)])
+def test_red_and_yellow_lights_lower_the_desired_speed(state, expected):
+    # stop line 8 m ahead along the route: 6 * clip(8 - 5, 0, 5) / 5
+    assert desired_speed(snapshot(signals=(light(8.0, state),))) == pytest.approx(expected)
+
+
+def test_lights_that_do_not_concern_the_ego_or_are_far_are_ignored():
+    other_lane = light(6.0, "red", affects_ego=False)
+    far = light(19.0, "red")
+    assert desired_speed(snapshot(signals=(other_lane, far))) == 6.0
+
+
+def test_owed_stop_sign_lowers_the_desired_speed_until_served():
+    owed = light(7.0, "stop", kind="stop_sign")
+    served = light(7.0, "off", kind="stop_sign")
+    assert desired_speed(snapshot(signals=(owed,))) == pytest.approx(2.4)
+    assert desired_speed(snapshot(signals=(served,))) == 6.0
+
+
+def test_desired_speed_takes_the_tightest_hazard():
+    # vehicle at 9 m: 6 * 1/5 = 1.2; red light at 5.5 m: 6 * 0.5/5 = 0.6
+    scene = snapshot(vehicles=boxes((9.0, 0.0, 0.0, *CAR)), signals=(light(5.5, "red"),))
+    assert desired_speed(scene) == pytest.approx(0.6)
+
+
+def test_stopped_behind_a_car_at_the_stop_distance_earns_full_speed_reward():
+    scene = snapshot(ego_state(speed=0.0), vehicles=boxes((7.5, 0.0, 0.0, *CAR)))
+    assert compute_reward(scene, 0.0, 0.0, None).speed == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(("event", "expected"), [(None, 0.0), ("collision", -1 - 4.0), ("red_light", -5.0),
+                                                 ("stop_sign", -5.0), ("route_deviation", -1.0), ("blocked", -1.0)])
+def test_terminal_term(event, expected):
+    assert terminal_reward(event, 4.0) == pytest.approx(expected)
+    terms = compute_reward(snapshot(ego_state(speed=4.0)), 0.0, 0.0, event)
+    assert terms.terminal == pytest.approx(expected)
+    assert terms.total == pytest.approx(1 - 2 / 6 + expected)
+    assert terms.as_dict()["total"] == pytest.approx(terms.total)
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError, match="max_speed"):
+        RewardConfig(max_speed=0.0)
+    with pytest.raises(ValueError, match="candidate_count"):
+        RewardConfig(candidate_count=0)
