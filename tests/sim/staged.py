@@ -47,7 +47,7 @@ def snapshot(ego: EgoState | None = None, vehicles: Boxes | None = None, pedestr
         vehicles=vehicles if vehicles is not None else Boxes.empty(),
         pedestrians=pedestrians if pedestrians is not None else Boxes.empty(),
         signals=tuple(signals), events=events,
-        progress=RouteProgress(distance_along=ego.x + 100.0 if distance_along is None else distance_along,
+        progress=RouteProgress(distance_along=ego.x + 200.0 if distance_along is None else distance_along,
                                completion=0.0, lateral_distance=lateral_distance, heading_error=heading_error),
     )
 

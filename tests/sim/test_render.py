@@ -1,0 +1,84 @@
+"""The RGB picture shows each layer in its colour; videos come back with every frame."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from PIL import Image
+
+from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
+from common.sim.render import EGO, PEDESTRIAN, ROAD, ROUTE, TRAJECTORY, VEHICLE, VideoWriter, render_rgb
+from tests.sim.staged import boxes, ego_state, light, snapshot, straight_road, straight_route
+
+CONFIG = BevConfig()
+
+
+@pytest.fixture(scope="module")
+def scene_bev() -> np.ndarray:
+    route = straight_route()
+    history = [snapshot(ego_state(x=0.0, y=-1.75), vehicles=boxes((10.0 + 0.5 * k, -1.75, 0.0, 4.0, 2.0)),
+                        pedestrians=boxes((6.0, 4.5, 0.0, 0.5, 0.5), on_road=False),
+                        signals=(light(25.0, "red", y=-1.75),)) for k in range(16)]
+    line = route_ahead(route.points - [0, 1.75], route.arc_length, 200.0, 80.0)
+    return render_bev(BevMap(straight_road(), CONFIG), history, line)
+
+
+def test_layers_take_the_papers_colours(scene_bev):
+    image = render_rgb(scene_bev, CONFIG, scale=1)
+    assert image.shape == (192, 192, 3) and image.dtype == np.uint8
+    assert tuple(image[152, 96]) == EGO
+    assert tuple(image[152 - 5 * 17, 96]) == VEHICLE  # newest slice: 17.5 m ahead
+    assert tuple(image[152 - 30, 96 - 30]) == PEDESTRIAN  # pedestrian 6 m ahead, 6 m left
+    assert tuple(image[152 - 125, 96]) == (255, 0, 0)  # red stop line 25 m ahead
+    assert tuple(image[60, 96 - 15]) == ROAD  # the other lane, off the route
+    assert tuple(image[40, 96 + 4]) == ROUTE  # 22 m ahead, past the vehicle, inside the 3.2 m route line
+
+
+def test_vehicle_history_fades(scene_bev):
+    image = render_rgb(scene_bev, CONFIG, scale=1).astype(int)
+    # 8.4 m ahead only the -1.5 s slice (then 10 m ahead) covers the route: a quarter blue over grey
+    oldest = image[152 - 42, 96]
+    np.testing.assert_allclose(oldest, 0.75 * np.array(ROUTE) + 0.25 * np.array(VEHICLE), atol=1)
+
+
+def test_trajectory_is_drawn_green_and_scale_enlarges(scene_bev):
+    trajectory = np.stack([np.linspace(0, 8, 11), np.full(11, -1.75)], axis=1)
+    pixels = world_to_pixels(trajectory, 0.0, -1.75, 0.0, CONFIG)
+    image = render_rgb(scene_bev, CONFIG, trajectory_pixels=pixels, scale=2, captions=("v 3.0 m/s",))
+    assert image.shape == (384, 384, 3)
+    assert tuple(image[2 * (152 - 30), 2 * 96]) == TRAJECTORY
+
+
+def test_rejects_wrong_shapes():
+    with pytest.raises(ValueError, match="BEV"):
+        render_rgb(np.zeros((3, 192, 192), np.uint8))
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_video_writer_keeps_every_frame(tmp_path, scene_bev, suffix):
+    path = tmp_path / f"episode{suffix}"
+    frame = render_rgb(scene_bev, CONFIG, scale=1)
+    with VideoWriter(path, fps=10) as video:
+        for k in range(5):
+            video.write(np.roll(frame, k, axis=0))
+    assert video.frames_written == 5 and path.stat().st_size > 0
+    if suffix == ".mp4":
+        capture = cv2.VideoCapture(str(path))
+        count = 0
+        while capture.read()[0]:
+            count += 1
+        capture.release()
+        assert count == 5
+    else:
+        with Image.open(path) as gif:
+            assert gif.n_frames == 5 and gif.size == (192, 192)
+
+
+def test_video_writer_refuses_mixed_sizes_and_unknown_suffixes(tmp_path):
+    with pytest.raises(ValueError, match=".mp4 or .gif"):
+        VideoWriter(tmp_path / "x.avi")
+    video = VideoWriter(tmp_path / "x.gif")
+    video.write(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="differs"):
+        video.write(np.zeros((12, 10, 3), np.uint8))
