@@ -14,7 +14,9 @@ import sys
 from collections.abc import Sequence
 
 # name -> (module with main(argv) -> int, one line of help)
-COMMANDS: dict[str, tuple[str, str]] = {}
+COMMANDS: dict[str, tuple[str, str]] = {
+    "render": ("services.render", "record an episode of the driving env to an MP4 or GIF"),
+}
 
 
 def usage() -> str:

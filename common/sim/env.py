@@ -1,0 +1,396 @@
+"""PlanRLEnv: the gymnasium driving environment PPO trains on and the evaluator scores.
+
+## Description
+An ego car drives a route through a SUMO town with vehicles, pedestrians, traffic lights and stop
+signs (``common.sim.world``), seen as Roach's bird's-eye view. The policy either plans (the PlanRL
+paper: a longitudinal acceleration and a lateral offset become a 1 s Frenet trajectory, checked for
+kinematic feasibility and tracked by PID) or drives directly (Roach's [acceleration, steer]).
+
+## Action space
+``Box(low, high, (2,), float32)`` in physical units, by ``EnvConfig.action_mode``:
+
+| mode      | action[0]                                    | action[1]                                  |
+|-----------|----------------------------------------------|--------------------------------------------|
+| "plan"    | a_lon, longitudinal acceleration [-3.2, 3.5] m/s² | a_lat, target lateral offset from the route [-3.5, 3.5] m (left +) |
+| "control" | accel in [-1, 1]: >= 0 throttle, < 0 brake   | steer in [-1, 1] (left +)                  |
+
+``feasibility_check=False`` plans straight to (a_lat, 0, 0) ("Ours w/o KF"); ``rule_brake=True`` replaces
+action[0] by its lower bound when a vehicle or pedestrian is in a short corridor ahead ("+ Rule",
+``common.sim.rule_brake``). All modes see the same observation.
+
+## Observation space
+``Dict(bev=Box(0, 255, (15, 192, 192), uint8), measurements=Box((6,), float32))``. The BEV is 5 px/m,
+the ego 40 px above the bottom edge, heading up (``common.sim.bev``):
+
+| channel | content                                                     | values                       |
+|---------|-------------------------------------------------------------|------------------------------|
+| 1       | drivable area                                               | 255                          |
+| 2       | route, a 3.2 m wide line through the next 80 m              | 255                          |
+| 3       | lane boundaries                                             | solid 255, dashed 120        |
+| 4-7     | vehicles at t = -1.5, -1.0, -0.5, 0 s                       | 255                          |
+| 8-11    | pedestrians at the same times, boxes twice their size       | 255                          |
+| 12-15   | stop lines of lights and stop signs at the same times       | green 80, yellow 170, red 255, owed stop sign 255 |
+
+``measurements`` = [steer, throttle, brake, gear, v_lon (m/s), v_lat (m/s, left +)], the controls as
+applied by the vehicle after actuator lag.
+
+## Rewards
+R = R_spd + R_pos + R_rot + R_act + R_term (paper eqs. 1-6, ``common.sim.reward``): 1 - |v - v*|/6 with
+the desired speed v* lowered ahead of vehicles, pedestrians, red/yellow lights and owed stop signs;
+-0.5 |lateral distance to the route|; -|heading error|; -0.1 when the steer command changes by more than
+0.01; on the step that ends an episode -1 - v for a collision, red light or stop sign, -1 for a route
+deviation or blockage.
+
+## Starting state
+Training (``mode="train"``): a town drawn from ``towns``, vehicle and pedestrian counts drawn uniformly
+from ``vehicles`` and ``pedestrians``, a random long route extended as it runs out (Roach's endless
+task); the ego stands at the route's start. Evaluation (``mode="eval"``): the town, route, traffic and
+seed of one route-suite entry (``suite``, ``route_index``, or ``options={"route_index": i}`` in reset).
+
+## Episode end
+Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
+run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s). Never truncated (no time limit) unless
+``max_episode_steps`` is set. Evaluation, as the leaderboard: *terminated* on route completion, blockage
+or route deviation (> 30 m); *truncated* on the route timeout or ``max_episode_steps``; collisions and
+red lights are counted, not ended on.
+
+## Arguments
+``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")``, or
+``PlanRLEnv(config, render_mode)``. One simulation per process: run parallel copies as separate
+processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
+
+## Info
+| key             | content                                                                          |
+|-----------------|----------------------------------------------------------------------------------|
+| event           | the TerminalEvent name that ended the episode on this step, or None               |
+| reward_terms    | dict: speed, position, rotation, action, terminal, desired_speed, total           |
+| infractions     | dict of counts so far this episode (see ``INFRACTION_KEYS``)                      |
+| trajectory      | (N, 4) float32 planned [x, y, yaw, v] in world frame; (0, 4) in control mode      |
+| control         | (3,) float32 [throttle, steer, brake] sent to the world                          |
+| rule_brake      | whether the emergency-brake rule overrode action[0] this step                    |
+| route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
+| town            | the town's name                                                                  |
+
+## Version history
+- v0: first version.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import math
+import time
+from typing import Any, Literal
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from common.control import PidConfig, TrajectoryTracker
+from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_trajectory
+from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
+from common.sim.reward import RewardConfig, compute_reward
+from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
+from common.sim.rules import RulesConfig
+from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
+from common.sim.world import World, WorldConfig
+from common.vehicle import VehicleControl
+
+INFRACTION_KEYS = ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "stop_sign",
+                   "route_deviation", "blocked")
+"""Counters in ``info["infractions"]``: one per StepEvents field that fired (a collision per agent)."""
+
+_CONTROL_BOUNDS = (np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32))
+_MEASUREMENT_LOW = np.array([-1.0, 0.0, 0.0, 0.0, -100.0, -100.0], np.float32)
+_MEASUREMENT_HIGH = np.array([1.0, 1.0, 1.0, 5.0, 100.0, 100.0], np.float32)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """One PlanRL environment: how actions are executed, where it drives and with how much traffic."""
+
+    action_mode: Literal["plan", "control"] = "plan"
+    """"plan": [a_lon, a_lat] through planner and PID (the paper); "control": [accel, steer] (Roach)."""
+    feasibility_check: bool = True
+    """Plan mode: run the kinematic feasibility check (paper §III-D); False is "Ours w/o KF"."""
+    rule_brake: bool = False
+    """Apply the emergency-brake rule ("+ Rule") before executing each action."""
+    mode: Literal["train", "eval"] = "train"
+    """Training (random towns and traffic, endless route, training terminations) or evaluation (a suite
+    route, fixed traffic, leaderboard ending)."""
+    towns: tuple[str, ...] = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
+    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths)."""
+    vehicles: tuple[int, int] = (0, 80)
+    """Training: NPC vehicle count drawn uniformly from [low, high) per episode."""
+    pedestrians: tuple[int, int] = (0, 80)
+    """Training: pedestrian count drawn uniformly from [low, high) per episode."""
+    suite: str = ""
+    """Evaluation: route suite name (``common.sim.suites``)."""
+    route_index: int = 0
+    """Evaluation: entry of the suite driven when reset gives no ``route_index`` option."""
+    max_episode_steps: int = 0
+    """Truncate after this many steps; 0: never (training is endless, evaluation ends on the route)."""
+    world: WorldConfig = WorldConfig()
+    """The world; its rule thresholds are the training ones (3.5 m deviation, 90 s blocked, no timeout)."""
+    evaluation_rules: RulesConfig = RulesConfig(route_deviation_distance=30.0, blocked_time=90.0,
+                                                route_timeout=True)
+    """Rule thresholds in evaluation mode (leaderboard deviation 30 m, Roach's 90 s blocked, route timeout)."""
+    bev: BevConfig = BevConfig()
+    reward: RewardConfig = RewardConfig()
+    planner: PlannerConfig = PlannerConfig()
+    """Plan mode; its ``feasibility`` flag is overridden by ``feasibility_check``."""
+    pid: PidConfig = PidConfig()
+    rule: RuleBrakeConfig = RuleBrakeConfig()
+
+    def __post_init__(self) -> None:
+        if self.action_mode not in ("plan", "control"):
+            raise ValueError(f"action_mode must be 'plan' or 'control', got {self.action_mode!r}")
+        if self.mode not in ("train", "eval"):
+            raise ValueError(f"mode must be 'train' or 'eval', got {self.mode!r}")
+        if self.mode == "train" and not self.towns:
+            raise ValueError("training needs at least one town in EnvConfig.towns")
+        if self.mode == "eval" and not self.suite:
+            raise ValueError("evaluation needs a route suite: set EnvConfig.suite")
+        for name in ("vehicles", "pedestrians"):
+            low, high = getattr(self, name)
+            if not 0 <= low < high:
+                raise ValueError(f"EnvConfig.{name} must be a range [low, high) with 0 <= low < high, got "
+                                 f"{(low, high)}")
+        if self.max_episode_steps < 0 or self.route_index < 0:
+            raise ValueError("max_episode_steps and route_index must not be negative")
+        if not math.isclose(self.world.step_length, 0.1):
+            raise ValueError("the BEV history and the planner assume 10 Hz: world.step_length must be 0.1 s")
+
+
+class PlanRLEnv(gymnasium.Env):
+    """The PlanRL driving environment; the module docstring is its documentation."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got "
+                             f"{render_mode!r}")
+        self.config = config
+        self.render_mode = render_mode
+        size = config.bev.size_px
+        self.observation_space = spaces.Dict({
+            "bev": spaces.Box(0, 255, (15, size, size), np.uint8),
+            "measurements": spaces.Box(_MEASUREMENT_LOW, _MEASUREMENT_HIGH, (6,), np.float32),
+        })
+        if config.action_mode == "plan":
+            (lon_low, lon_high), (lat_low, lat_high) = (config.planner.accel_lon_range,
+                                                        config.planner.lateral_offset_range)
+            low, high = np.array([lon_low, lat_low], np.float32), np.array([lon_high, lat_high], np.float32)
+        else:
+            low, high = _CONTROL_BOUNDS
+        self.action_space = spaces.Box(low, high, (2,), np.float32)
+
+        world_config = config.world
+        if config.mode == "eval":
+            world_config = dataclasses.replace(world_config, rules=config.evaluation_rules)
+        self.world = World(world_config)
+        self.planner_config = dataclasses.replace(config.planner, feasibility=config.feasibility_check)
+        self.tracker = TrajectoryTracker(config.pid, world_config.ego.geometry, world_config.step_length)
+        self._bev_maps: dict[str, BevMap] = {}
+        self._history: collections.deque[Snapshot] = collections.deque(maxlen=config.bev.history_length)
+        self._route: Route | None = None
+        self._route_arc = np.zeros(0)
+        self._reference: ReferencePath | None = None
+        self._s_hint: float | None = None
+        self._trajectory: Trajectory | None = None
+        self._bev: np.ndarray | None = None
+        self._previous_steer = 0.0
+        self._infractions: dict[str, int] = {}
+        self._steps = 0
+        self._town = ""
+        self.timings: dict[str, float] = dict.fromkeys(("world", "raster", "planner", "controller", "reward"),
+                                                       0.0)
+        """Seconds spent per phase since construction; the benchmark reads them."""
+
+    # --- gymnasium API -------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
+              ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        rng = self.np_random
+        world_seed = int(rng.integers(2**31 - 1))
+        started = time.perf_counter()
+        if self.config.mode == "train":
+            self._town = str(options.get("town", self.config.towns[int(rng.integers(len(self.config.towns)))]))
+            vehicles = int(rng.integers(*self.config.vehicles))
+            pedestrians = int(rng.integers(*self.config.pedestrians))
+            snapshot = self.world.reset(self._town, world_seed, vehicles, pedestrians)
+        else:
+            entry = self._suite_entry(int(options.get("route_index", self.config.route_index)))
+            self._town = str(entry.town)
+            snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.route)
+        self.timings["world"] += time.perf_counter() - started
+
+        if self._town not in self._bev_maps:
+            self._bev_maps[self._town] = BevMap(self.world.road_map, self.config.bev)
+        self.tracker.reset()
+        self._history.clear()
+        self._history.append(snapshot)
+        self._route = None
+        self._trajectory = None
+        self._previous_steer = 0.0
+        self._infractions = dict.fromkeys(INFRACTION_KEYS, 0)
+        self._steps = 0
+        observation = self._observe(snapshot)
+        return observation, self._info(snapshot, None, None, VehicleControl(), False)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if not self._history:
+            raise RuntimeError("PlanRLEnv.step() called before reset()")
+        action = np.asarray(action, dtype=np.float32)
+        if action.shape != (2,) or not np.isfinite(action).all():
+            raise ValueError(f"action must be 2 finite numbers, got {action!r}")
+        action = np.clip(action, self.action_space.low, self.action_space.high)
+        snapshot = self._history[-1]
+        fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.world.config.ego.geometry,
+                                                                   self.config.rule)
+        if fired:
+            action = brake_action(action, self.action_space.low)
+
+        control = self._control(snapshot, action)
+        started = time.perf_counter()
+        snapshot = self.world.step(control)
+        self.timings["world"] += time.perf_counter() - started
+        self._history.append(snapshot)
+        self._steps += 1
+        self._count_infractions(snapshot.events)
+
+        terminated, truncated, event = self._episode_end(snapshot.events)
+        started = time.perf_counter()
+        terms = compute_reward(snapshot, control.steer, self._previous_steer, event, self.config.reward)
+        self.timings["reward"] += time.perf_counter() - started
+        self._previous_steer = control.steer
+        observation = self._observe(snapshot)
+        return observation, float(terms.total), terminated, truncated, self._info(snapshot, event, terms, control,
+                                                                                   fired)
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None or self._bev is None:
+            return None
+        from common.sim.render import render_rgb  # pictures only when asked for
+
+        ego = self._history[-1].ego
+        pixels = None
+        if self._trajectory is not None:
+            points = np.stack([self._trajectory.x, self._trajectory.y], axis=1)
+            pixels = world_to_pixels(points, ego.x, ego.y, ego.yaw, self.config.bev)
+        return render_rgb(self._bev, self.config.bev, self.world.config.ego.geometry, pixels,
+                          captions=(f"{self._town}  t {self._history[-1].time:5.1f} s  v {ego.speed:4.1f} m/s",))
+
+    def close(self) -> None:
+        self.world.close()
+
+    # --- the latest world state, for wrappers and scripted drivers ------------------------------
+
+    @property
+    def snapshot(self) -> Snapshot | None:
+        """The newest world snapshot (None before the first reset)."""
+        return self._history[-1] if self._history else None
+
+    @property
+    def route(self) -> Route | None:
+        """The route being driven (replaced by a longer one when an endless route is extended)."""
+        return self.world.route
+
+    @property
+    def trajectory(self) -> Trajectory | None:
+        """The trajectory planned on the last step (plan mode), else None."""
+        return self._trajectory
+
+    # --- one step, phase by phase ---------------------------------------------------------------
+
+    def _control(self, snapshot: Snapshot, action: np.ndarray) -> VehicleControl:
+        if self.config.action_mode == "control":
+            accel, steer = float(action[0]), float(action[1])
+            return VehicleControl(throttle=max(accel, 0.0), steer=steer, brake=max(-accel, 0.0))
+        started = time.perf_counter()
+        self._refresh_route()
+        self._trajectory = plan_trajectory(self._reference, snapshot.ego, float(action[0]), float(action[1]),
+                                           self.planner_config, self._s_hint)
+        self._s_hint = float(self._trajectory.s[0])
+        planned = time.perf_counter()
+        control = self.tracker.control(snapshot.ego, self._trajectory)
+        self.timings["planner"] += planned - started
+        self.timings["controller"] += time.perf_counter() - planned
+        return control
+
+    def _refresh_route(self) -> None:
+        """Rebuild what depends on the route when the world replaced it (an endless route grew)."""
+        route = self.world.route
+        if route is self._route:
+            return
+        self._route = route
+        self._route_arc = route.arc_length
+        self._reference = ReferencePath.from_points(route.points)
+        self._s_hint = None
+
+    def _observe(self, snapshot: Snapshot) -> dict[str, np.ndarray]:
+        started = time.perf_counter()
+        self._refresh_route()
+        line = route_ahead(self._route.points, self._route_arc, snapshot.progress.distance_along,
+                           self.config.bev.route_ahead_m)
+        self._bev = render_bev(self._bev_maps[self._town], self._history, line)
+        self.timings["raster"] += time.perf_counter() - started
+        ego = snapshot.ego
+        measurements = np.array([ego.steer, ego.throttle, ego.brake, ego.gear, ego.speed, ego.lateral_speed],
+                                np.float32)
+        np.clip(measurements, _MEASUREMENT_LOW, _MEASUREMENT_HIGH, out=measurements)
+        return {"bev": self._bev.copy(), "measurements": measurements}
+
+    def _episode_end(self, events: StepEvents) -> tuple[bool, bool, TerminalEvent | None]:
+        """(terminated, truncated, event that ended the episode) under the mode's rules."""
+        over_time = 0 < self.config.max_episode_steps <= self._steps
+        if self.config.mode == "train":
+            event = events.terminal_event()
+            return event is not None, event is None and over_time, event
+        event: TerminalEvent | None = None
+        if events.route_deviation:
+            event = "route_deviation"
+        elif events.blocked:
+            event = "blocked"
+        terminated = event is not None or events.route_completed
+        return terminated, not terminated and (events.timeout or over_time), event
+
+    def _count_infractions(self, events: StepEvents) -> None:
+        counts = self._infractions
+        counts["collision_vehicle"] += len(events.collision_vehicle)
+        counts["collision_pedestrian"] += len(events.collision_pedestrian)
+        for key in ("collision_static", "red_light", "stop_sign", "route_deviation", "blocked"):
+            counts[key] += int(getattr(events, key))
+
+    def _info(self, snapshot: Snapshot, event: TerminalEvent | None, terms, control: VehicleControl,
+              fired: bool) -> dict[str, Any]:
+        trajectory = self._trajectory
+        if trajectory is None:
+            planned = np.zeros((0, 4), np.float32)
+        else:
+            planned = np.stack([trajectory.x, trajectory.y, trajectory.yaw, trajectory.v], axis=1).astype(np.float32)
+        return {
+            "event": event,
+            "reward_terms": terms.as_dict() if terms is not None else {},
+            "infractions": dict(self._infractions),
+            "trajectory": planned,
+            "control": np.array([control.throttle, control.steer, control.brake], np.float32),
+            "rule_brake": fired,
+            "route_completion": snapshot.progress.completion,
+            "distance_along": snapshot.progress.distance_along,
+            "distance_driven": self.world.distance_driven,
+            "town": self._town,
+        }
+
+    def _suite_entry(self, index: int):
+        from common.sim.suites import load_suite  # evaluation only
+
+        entries = load_suite(self.config.suite)
+        if not 0 <= index < len(entries):
+            raise ValueError(f"route_index {index} is outside suite {self.config.suite!r} "
+                             f"({len(entries)} routes)")
+        return entries[index]
