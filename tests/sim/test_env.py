@@ -1,0 +1,204 @@
+"""PlanRLEnv end to end on a real SUMO town: API checks, the action modes, terminations, info."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env, env_render_passive_checker
+
+import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
+from common.sim.env import INFRACTION_KEYS, EnvConfig, PlanRLEnv
+from common.sim.rule_brake import RuleBrake, RuleBrakeConfig
+from common.sim.rules import RulesConfig
+from common.sim.scripted import ScriptedDriver
+from common.sim.state import StepEvents
+from common.sim.world import WorldConfig
+
+TOWN = "grid_small"
+EMPTY = dict(towns=(TOWN,), vehicles=(0, 1), pedestrians=(0, 1))
+SEED = 0  # a route whose first 150 m have corners but no stop sign or dead-end turn
+
+
+def with_rules(**rules) -> WorldConfig:
+    return dataclasses.replace(WorldConfig(), rules=dataclasses.replace(RulesConfig(), **rules))
+
+
+@pytest.fixture
+def make_env():
+    envs = []
+
+    def make(render_mode=None, **fields):
+        env = PlanRLEnv(EnvConfig(**{**EMPTY, **fields}), render_mode=render_mode)
+        envs.append(env)
+        return env
+
+    yield make
+    for env in envs:
+        env.close()
+
+
+@pytest.mark.filterwarnings("ignore:.*we recommend using a symmetric and normalized space")
+@pytest.mark.parametrize("action_mode", ["plan", "control"])
+def test_passes_the_gymnasium_env_checker(action_mode):
+    env = gymnasium.make("PlanRL/Town-v0", config=EnvConfig(action_mode=action_mode, towns=(TOWN,),
+                                                            vehicles=(5, 6), pedestrians=(5, 6)),
+                         render_mode="rgb_array")
+    try:
+        assert isinstance(env.unwrapped, PlanRLEnv)
+        # the render check would reset a second env while this one runs: one SUMO per process
+        check_env(env.unwrapped, skip_render_check=True, skip_close_check=True)
+        env_render_passive_checker(env.unwrapped)
+    finally:
+        env.close()
+
+
+def test_spaces_follow_the_contract(make_env):
+    plan, control = make_env(), make_env(action_mode="control")
+    np.testing.assert_allclose(plan.action_space.low, [-3.2, -3.5])
+    np.testing.assert_allclose(plan.action_space.high, [3.5, 3.5])
+    np.testing.assert_allclose(control.action_space.low, [-1, -1])
+    assert plan.observation_space["bev"].shape == (15, 192, 192)
+    assert plan.observation_space["measurements"].shape == (6,)
+
+
+def test_reset_observation_and_info(make_env):
+    env = make_env()
+    observation, info = env.reset(seed=SEED)
+    assert env.observation_space.contains(observation)
+    bev = observation["bev"]
+    ego_row = 152
+    assert bev[0, ego_row, 96] == 255 and bev[1, ego_row - 10, 96] == 255  # on the road, on the route
+    assert info["event"] is None and info["town"] == TOWN
+    assert set(info["infractions"]) == set(INFRACTION_KEYS) and not any(info["infractions"].values())
+    np.testing.assert_array_equal(observation["measurements"][[0, 1, 2, 4, 5]], 0.0)
+
+
+@pytest.mark.parametrize("fields", [dict(action_mode="plan"), dict(action_mode="plan", feasibility_check=False),
+                                    dict(action_mode="control"), dict(action_mode="plan", rule_brake=True)],
+                         ids=["plan", "plan-no-kf", "control", "plan-rule"])
+def test_every_action_mode_drives_the_scripted_route(make_env, fields):
+    env = make_env(**fields)
+    env.reset(seed=SEED)
+    driver = ScriptedDriver()
+    rewards, lateral = [], []
+    for _ in range(150):
+        _, reward, terminated, truncated, info = env.step(driver.act(env.snapshot, env.route, env.config.action_mode))
+        assert not (terminated or truncated), info["event"]
+        rewards.append(reward)
+        lateral.append(env.snapshot.progress.lateral_distance)
+        assert reward == pytest.approx(info["reward_terms"]["total"])
+    assert info["distance_along"] > 60.0
+    assert max(lateral) < 0.8
+    assert np.mean(rewards) > 0.6
+    if env.config.action_mode == "plan":
+        assert info["trajectory"].shape == (11, 4)
+        # the plan starts at the ego and runs forward along its heading
+        assert np.hypot(*(info["trajectory"][0, :2] - [env.snapshot.ego.x, env.snapshot.ego.y])) < 2.0
+    else:
+        assert info["trajectory"].shape == (0, 4)
+
+
+def test_same_seed_and_actions_give_the_same_episode(make_env):
+    env = make_env(vehicles=(10, 11), pedestrians=(10, 11))
+    runs = []
+    for _ in range(2):
+        observation, _ = env.reset(seed=7)
+        env.action_space.seed(7)
+        for _ in range(20):
+            observation, reward, *_ = env.step(env.action_space.sample())
+        runs.append((observation, reward))
+    np.testing.assert_array_equal(runs[0][0]["bev"], runs[1][0]["bev"])
+    assert runs[0][1] == runs[1][1]
+
+
+def test_blocked_ends_the_episode_with_minus_one(make_env):
+    env = make_env(world=with_rules(blocked_time=2.0))
+    env.reset(seed=SEED)
+    for step in range(1, 40):
+        _, reward, terminated, truncated, info = env.step(np.array([-3.2, 0.0], np.float32))
+        if terminated:
+            break
+    assert info["event"] == "blocked" and step <= 22 and not truncated
+    assert info["reward_terms"]["terminal"] == pytest.approx(-1.0)
+    assert info["infractions"]["blocked"] == 1
+
+
+def test_route_deviation_ends_the_episode(make_env):
+    env = make_env(world=with_rules(route_deviation_distance=1.5))
+    env.reset(seed=SEED)
+    for _ in range(80):
+        _, _, terminated, _, info = env.step(np.array([1.0, 3.5], np.float32))
+        if terminated:
+            break
+    assert info["event"] == "route_deviation"
+    assert info["reward_terms"]["terminal"] == pytest.approx(-1.0)
+
+
+def test_leaving_the_road_is_a_collision_costing_one_plus_speed(make_env):
+    env = make_env(action_mode="control")
+    env.reset(seed=SEED)
+    for _ in range(100):
+        _, _, terminated, _, info = env.step(np.array([0.6, 1.0], np.float32))
+        if terminated:
+            break
+    assert info["event"] == "collision" and info["infractions"]["collision_static"] == 1
+    speed = np.hypot(env.snapshot.ego.speed, env.snapshot.ego.lateral_speed)
+    assert info["reward_terms"]["terminal"] == pytest.approx(-1.0 - speed)
+
+
+@pytest.mark.parametrize(("events", "train", "evaluation"), [
+    (StepEvents(red_light=True), (True, False, "red_light"), (False, False, None)),
+    (StepEvents(stop_sign=True), (True, False, "stop_sign"), (False, False, None)),
+    (StepEvents(collision_pedestrian=("p1",)), (True, False, "collision"), (False, False, None)),
+    (StepEvents(route_deviation=True), (True, False, "route_deviation"), (True, False, "route_deviation")),
+    (StepEvents(blocked=True), (True, False, "blocked"), (True, False, "blocked")),
+    (StepEvents(route_completed=True), (False, False, None), (True, False, None)),
+    (StepEvents(timeout=True), (False, False, None), (False, True, None)),
+])
+def test_episode_end_rules_of_training_and_evaluation(make_env, events, train, evaluation):
+    env = make_env()
+    assert env._episode_end(events) == train
+    env.config = dataclasses.replace(env.config, mode="eval", suite="any")
+    assert env._episode_end(events) == evaluation
+
+
+def test_max_episode_steps_truncates(make_env):
+    env = make_env(max_episode_steps=3)
+    env.reset(seed=SEED)
+    ends = [env.step(np.array([0.5, 0.0], np.float32))[3] for _ in range(3)]
+    assert ends == [False, False, True]
+
+
+def test_rule_wrapper_brakes_whatever_the_policy_says(make_env):
+    # a corridor 60 m long and 100 m wide ahead catches any vehicle in front
+    env = RuleBrake(make_env(vehicles=(40, 41)), RuleBrakeConfig(min_gap=60.0, lateral_margin=50.0))
+    env.reset(seed=3)
+    fired = []
+    for _ in range(30):
+        _, _, _, _, info = env.step(np.array([3.5, 0.0], np.float32))
+        fired.append(info["rule_brake"])
+        if info["rule_brake"]:
+            assert info["control"][0] == 0.0  # no throttle while the rule holds
+    assert any(fired)
+    assert env.unwrapped.snapshot.ego.speed < 1.0
+
+
+def test_render_draws_the_planned_trajectory(make_env):
+    env = make_env(render_mode="rgb_array")
+    env.reset(seed=SEED)
+    env.step(np.array([1.0, 0.0], np.float32))
+    image = env.render()
+    assert image.shape == (384, 384, 3)
+    assert (np.all(image == [0, 230, 0], axis=-1)).sum() > 20
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError, match="action_mode"):
+        EnvConfig(action_mode="teleport")
+    with pytest.raises(ValueError, match="vehicles"):
+        EnvConfig(vehicles=(5, 5))
+    with pytest.raises(ValueError, match="suite"):
+        EnvConfig(mode="eval")
