@@ -69,7 +69,7 @@ processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
 | control         | (3,) float32 [throttle, steer, brake] sent to the world                          |
 | rule_brake      | whether the emergency-brake rule overrode action[0] this step                    |
 | route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
-| town            | the town's name                                                                  |
+| town, route_id  | the town's name; the suite entry's id in evaluation ("" in training)             |
 
 ## Version history
 - v0: first version.
@@ -81,6 +81,7 @@ import collections
 import dataclasses
 import math
 import time
+from pathlib import Path
 from typing import Any, Literal
 
 import gymnasium
@@ -92,8 +93,10 @@ from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_traje
 from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.reward import RewardConfig, compute_reward
 from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
+from common.sim.routes import RouteError
 from common.sim.rules import RulesConfig
 from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
+from common.sim.suites import Suite, SuiteEntry, load_suite
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
@@ -101,6 +104,8 @@ INFRACTION_KEYS = ("collision_vehicle", "collision_pedestrian", "collision_stati
                    "route_deviation", "blocked")
 """Counters in ``info["infractions"]``: one per StepEvents field that fired (a collision per agent)."""
 
+_ROUTE_ATTEMPTS = 5
+"""Random routes tried per training reset before the town is declared unusable."""
 _CONTROL_BOUNDS = (np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32))
 _MEASUREMENT_LOW = np.array([-1.0, 0.0, 0.0, 0.0, -100.0, -100.0], np.float32)
 _MEASUREMENT_HIGH = np.array([1.0, 1.0, 1.0, 5.0, 100.0, 100.0], np.float32)
@@ -129,6 +134,8 @@ class EnvConfig:
     """Evaluation: route suite name (``common.sim.suites``)."""
     route_index: int = 0
     """Evaluation: entry of the suite driven when reset gives no ``route_index`` option."""
+    carla_dir: str = ""
+    """Evaluation on CARLA suites (NoCrash, Leaderboard): the folder of CARLA maps and route files."""
     max_episode_steps: int = 0
     """Truncate after this many steps; 0: never (training is endless, evaluation ends on the route)."""
     world: WorldConfig = WorldConfig()
@@ -205,6 +212,8 @@ class PlanRLEnv(gymnasium.Env):
         self._infractions: dict[str, int] = {}
         self._steps = 0
         self._town = ""
+        self._route_id = ""
+        self._suite: Suite | None = None
         self.timings: dict[str, float] = dict.fromkeys(("world", "raster", "planner", "controller", "reward"),
                                                        0.0)
         """Seconds spent per phase since construction; the benchmark reads them."""
@@ -216,17 +225,14 @@ class PlanRLEnv(gymnasium.Env):
         super().reset(seed=seed)
         options = options or {}
         rng = self.np_random
-        world_seed = int(rng.integers(2**31 - 1))
         started = time.perf_counter()
         if self.config.mode == "train":
-            self._town = str(options.get("town", self.config.towns[int(rng.integers(len(self.config.towns)))]))
-            vehicles = int(rng.integers(*self.config.vehicles))
-            pedestrians = int(rng.integers(*self.config.pedestrians))
-            snapshot = self.world.reset(self._town, world_seed, vehicles, pedestrians)
+            snapshot = self._reset_training(rng, options)
         else:
             entry = self._suite_entry(int(options.get("route_index", self.config.route_index)))
             self._town = str(entry.town)
-            snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.route)
+            self._route_id = entry.route_id
+            snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
         self.timings["world"] += time.perf_counter() - started
 
         if self._town not in self._bev_maps:
@@ -241,6 +247,19 @@ class PlanRLEnv(gymnasium.Env):
         self._steps = 0
         observation = self._observe(snapshot)
         return observation, self._info(snapshot, None, None, VehicleControl(), False)
+
+    def _reset_training(self, rng: np.random.Generator, options: dict[str, Any]) -> Snapshot:
+        """A random town, traffic and route; a seed whose random route runs into a dead end is redrawn."""
+        for attempt in range(_ROUTE_ATTEMPTS):
+            self._town = str(options.get("town", self.config.towns[int(rng.integers(len(self.config.towns)))]))
+            vehicles = int(rng.integers(*self.config.vehicles))
+            pedestrians = int(rng.integers(*self.config.pedestrians))
+            try:
+                return self.world.reset(self._town, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
+            except RouteError:
+                if attempt == _ROUTE_ATTEMPTS - 1:
+                    raise
+        raise AssertionError("unreachable")
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if not self._history:
@@ -329,8 +348,9 @@ class PlanRLEnv(gymnasium.Env):
             return
         self._route = route
         self._route_arc = route.arc_length
-        self._reference = ReferencePath.from_points(route.points)
-        self._s_hint = None
+        if self.config.action_mode == "plan":
+            self._reference = ReferencePath.from_points(route.points)
+            self._s_hint = None
 
     def _observe(self, snapshot: Snapshot) -> dict[str, np.ndarray]:
         started = time.perf_counter()
@@ -384,13 +404,13 @@ class PlanRLEnv(gymnasium.Env):
             "distance_along": snapshot.progress.distance_along,
             "distance_driven": self.world.distance_driven,
             "town": self._town,
+            "route_id": self._route_id,
         }
 
-    def _suite_entry(self, index: int):
-        from common.sim.suites import load_suite  # evaluation only
-
-        entries = load_suite(self.config.suite)
+    def _suite_entry(self, index: int) -> SuiteEntry:
+        if self._suite is None:
+            self._suite = load_suite(self.config.suite, Path(self.config.carla_dir) if self.config.carla_dir else None)
+        entries = self._suite.entries
         if not 0 <= index < len(entries):
-            raise ValueError(f"route_index {index} is outside suite {self.config.suite!r} "
-                             f"({len(entries)} routes)")
+            raise ValueError(f"route_index {index} is outside suite {self.config.suite!r} ({len(entries)} routes)")
         return entries[index]

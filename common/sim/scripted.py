@@ -102,10 +102,11 @@ class ScriptedDriver:
     def _curve_speed(self, along: float) -> float:
         """The speed that keeps the lateral acceleration in the sharpest curve ahead under the limit."""
         cfg = self.config
-        samples = np.stack([self._point_at(along + s) for s in np.arange(0.0, cfg.curve_preview + 1.0, 1.5)])
+        spacing = 1.5
+        stations = np.arange(along, min(along + cfg.curve_preview, float(self._arc[-1])), spacing)
+        if len(stations) < 3:
+            return cfg.cruise_speed  # the route ends here
+        samples = np.stack([self._point_at(station) for station in stations])
         heading = np.unwrap(np.arctan2(*np.diff(samples, axis=0).T[::-1]))
-        step = np.maximum(np.linalg.norm(np.diff(samples, axis=0), axis=1)[1:], 1e-6)
-        curvature = np.abs(np.diff(heading)) / step
-        if len(curvature) == 0:
-            return cfg.cruise_speed
-        return float(math.sqrt(cfg.lateral_accel / max(float(curvature.max()), 1e-6)))
+        curvature = float(np.abs(np.diff(heading)).max()) / spacing
+        return float(math.sqrt(cfg.lateral_accel / max(curvature, 1e-6)))

@@ -202,3 +202,18 @@ def test_config_rejects_nonsense():
         EnvConfig(vehicles=(5, 5))
     with pytest.raises(ValueError, match="suite"):
         EnvConfig(mode="eval")
+
+
+def test_evaluation_drives_a_suite_route_to_completion(make_env):
+    env = make_env(mode="eval", suite="procedural_smoke", route_index=0)
+    _, info = env.reset(seed=123)
+    assert info["route_id"] == "smoke_0"
+    driver = ScriptedDriver()
+    for _ in range(600):
+        _, _, terminated, truncated, info = env.step(driver.act(env.snapshot, env.route, "plan"))
+        if terminated or truncated:
+            break
+    assert terminated and not truncated and info["event"] is None
+    assert info["route_completion"] > 0.99
+    _, info = env.reset(options={"route_index": 2})
+    assert info["route_id"] == "smoke_2"
