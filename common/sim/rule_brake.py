@@ -11,12 +11,14 @@ mode) by its lower bound, so it works unchanged with every action mode; the late
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, SupportsFloat
 
 import gymnasium
 import numpy as np
 
-from common.sim.state import Boxes, EgoState, Snapshot
+from common.sim.rules import box_corners, boxes_overlap
+from common.sim.state import Snapshot
 from common.vehicle import VehicleGeometry
 
 
@@ -39,45 +41,20 @@ class RuleBrakeConfig:
                 raise ValueError(f"RuleBrakeConfig.{name} must not be negative, got {getattr(self, name)}")
 
 
-def _corners_in_ego_frame(boxes: Boxes, ego: EgoState) -> np.ndarray:
-    """(N, 4, 2) box corners in the ego frame (x forward, y left) [m]."""
-    relative_yaw = boxes.yaw - ego.yaw
-    cos_ego, sin_ego = np.cos(ego.yaw), np.sin(ego.yaw)
-    dx, dy = boxes.xy[:, 0] - ego.x, boxes.xy[:, 1] - ego.y
-    centre = np.stack([cos_ego * dx + sin_ego * dy, -sin_ego * dx + cos_ego * dy], axis=1)
-    forward = np.stack([np.cos(relative_yaw), np.sin(relative_yaw)], axis=1) * (boxes.length / 2)[:, None]
-    left = np.stack([-np.sin(relative_yaw), np.cos(relative_yaw)], axis=1) * (boxes.width / 2)[:, None]
-    return np.stack([centre + forward + left, centre + forward - left,
-                     centre - forward - left, centre - forward + left], axis=1)
-
-
-def _overlaps_rectangle(corners: np.ndarray, x0: float, x1: float, half_width: float) -> np.ndarray:
-    """(N,) whether each box (ego-frame corners) overlaps the axis-aligned rectangle [x0, x1] x [-hw, hw].
-
-    Separating-axis test: two rectangles are apart exactly when one of their four edge directions
-    separates their projections.
-    """
-    x, y = corners[..., 0], corners[..., 1]
-    apart = (x.max(1) < x0) | (x.min(1) > x1) | (y.max(1) < -half_width) | (y.min(1) > half_width)
-    rectangle = np.array([[x0, -half_width], [x1, -half_width], [x1, half_width], [x0, half_width]])
-    for edge in (corners[:, 1] - corners[:, 0], corners[:, 3] - corners[:, 0]):
-        box_side = np.einsum("nij,nj->ni", corners, edge)
-        rectangle_side = rectangle @ edge.T  # (4, N)
-        apart |= (box_side.max(1) < rectangle_side.min(0)) | (box_side.min(1) > rectangle_side.max(0))
-    return ~apart
-
-
 def emergency_brake_needed(snapshot: Snapshot, geometry: VehicleGeometry = VehicleGeometry(),
                            config: RuleBrakeConfig = RuleBrakeConfig()) -> bool:
     """Whether a vehicle (or pedestrian) box reaches into the corridor ahead of the ego."""
     ego = snapshot.ego
-    front = geometry.length / 2
-    x1 = front + config.min_gap + config.time_gap * max(ego.speed, 0.0)
-    half_width = geometry.width / 2 + config.lateral_margin
+    length = config.min_gap + config.time_gap * max(ego.speed, 0.0)
+    reach = geometry.length / 2 + length / 2  # ego centre to corridor centre
+    corridor = box_corners(ego.x + reach * math.cos(ego.yaw), ego.y + reach * math.sin(ego.yaw), ego.yaw,
+                           length, geometry.width + 2 * config.lateral_margin)[0]
     kinds = (snapshot.vehicles, snapshot.pedestrians) if config.pedestrians else (snapshot.vehicles,)
     for boxes in kinds:
-        if len(boxes) and _overlaps_rectangle(_corners_in_ego_frame(boxes, ego), front, x1, half_width).any():
-            return True
+        if len(boxes):
+            corners = box_corners(boxes.xy[:, 0], boxes.xy[:, 1], boxes.yaw, boxes.length, boxes.width)
+            if boxes_overlap(corridor, corners).any():
+                return True
     return False
 
 
