@@ -75,7 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     config = EnvConfig(action_mode=args.mode, feasibility_check=not args.no_feasibility,
                        rule_brake=args.rule_brake, towns=(args.town,),
-                       vehicles=(args.vehicles, args.vehicles + 1), pedestrians=(args.pedestrians, args.pedestrians + 1))
+                       vehicles=(args.vehicles, args.vehicles + 1),
+                       pedestrians=(args.pedestrians, args.pedestrians + 1))
     env = PlanRLEnv(config, render_mode="rgb_array")
     try:
         observation, _ = env.reset(seed=args.seed)

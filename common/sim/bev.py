@@ -29,6 +29,8 @@ CHANNELS = 15
 _SHIFT = 3
 """Fixed-point bits for OpenCV drawing: coordinates are given in 1/8 px, so boxes land sub-pixel exact."""
 _SCALE = 1 << _SHIFT
+_CORNER_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
+"""(forward, left) signs of a box's corners, in drawing order."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,12 +122,9 @@ def world_to_pixels(points: np.ndarray, ego_x: float, ego_y: float, ego_yaw: flo
     cos_yaw, sin_yaw = math.cos(ego_yaw), math.sin(ego_yaw)
     ppm = config.pixels_per_metre
     col0, row0 = config.ego_pixel
-    dx = points[:, 0] - ego_x
-    dy = points[:, 1] - ego_y
     # forward (cos, sin) points up the image, left (-sin, cos) points to the image's left
-    col = col0 + ppm * (sin_yaw * dx - cos_yaw * dy)
-    row = row0 - ppm * (cos_yaw * dx + sin_yaw * dy)
-    return np.stack([col, row], axis=1)
+    rotation = ppm * np.array([[sin_yaw, -cos_yaw], [-cos_yaw, -sin_yaw]])
+    return (points - (ego_x, ego_y)) @ rotation + (col0, row0)
 
 
 class BevMap:
@@ -249,10 +248,12 @@ def _draw_boxes(channel: np.ndarray, boxes: Boxes, scale: float, ego: EgoState, 
     relative_yaw = boxes.yaw - ego.yaw
     cos_yaw, sin_yaw = np.cos(relative_yaw), np.sin(relative_yaw)
     # the box's forward and left axes in image (column, row) space, scaled to its half-extents
-    forward = np.stack([-sin_yaw, -cos_yaw], axis=1) * half_length[:, None]
-    left = np.stack([-cos_yaw, sin_yaw], axis=1) * half_width[:, None]
-    corners = np.stack([centre + forward + left, centre + forward - left,
-                        centre - forward - left, centre - forward + left], axis=1)
+    forward = np.empty_like(centre)
+    forward[:, 0], forward[:, 1] = -sin_yaw * half_length, -cos_yaw * half_length
+    left = np.empty_like(centre)
+    left[:, 0], left[:, 1] = -cos_yaw * half_width, sin_yaw * half_width
+    corners = (centre[:, None] + _CORNER_SIGNS[None, :, :1] * forward[:, None]
+               + _CORNER_SIGNS[None, :, 1:] * left[:, None])
     reach = half_length + half_width
     size = config.size_px
     visible = ((centre > -reach[:, None]) & (centre < size + reach[:, None])).all(axis=1)

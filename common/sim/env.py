@@ -9,10 +9,12 @@ kinematic feasibility and tracked by PID) or drives directly (Roach's [accelerat
 ## Action space
 ``Box(low, high, (2,), float32)`` in physical units, by ``EnvConfig.action_mode``:
 
-| mode      | action[0]                                    | action[1]                                  |
-|-----------|----------------------------------------------|--------------------------------------------|
-| "plan"    | a_lon, longitudinal acceleration [-3.2, 3.5] m/s² | a_lat, target lateral offset from the route [-3.5, 3.5] m (left +) |
-| "control" | accel in [-1, 1]: >= 0 throttle, < 0 brake   | steer in [-1, 1] (left +)                  |
+| mode      | action[0]                                   | action[1]                                      |
+|-----------|---------------------------------------------|------------------------------------------------|
+| "plan"    | a_lon: longitudinal accel, [-3.2, 3.5] m/s² | a_lat: lateral offset from route, [-3.5, 3.5] m |
+| "control" | accel in [-1, 1]: >= 0 throttle, < 0 brake  | steer in [-1, 1]                               |
+
+Lateral quantities are positive to the left.
 
 ``feasibility_check=False`` plans straight to (a_lat, 0, 0) ("Ours w/o KF"); ``rule_brake=True`` replaces
 action[0] by its lower bound when a vehicle or pedestrian is in a short corridor ahead ("+ Rule",
@@ -29,7 +31,7 @@ the ego 40 px above the bottom edge, heading up (``common.sim.bev``):
 | 3       | lane boundaries                                             | solid 255, dashed 120        |
 | 4-7     | vehicles at t = -1.5, -1.0, -0.5, 0 s                       | 255                          |
 | 8-11    | pedestrians at the same times, boxes twice their size       | 255                          |
-| 12-15   | stop lines of lights and stop signs at the same times       | green 80, yellow 170, red 255, owed stop sign 255 |
+| 12-15   | stop lines of lights and stop signs at the same times       | green 80, yellow 170, red 255; owed stop 255 |
 
 ``measurements`` = [steer, throttle, brake, gear, v_lon (m/s), v_lat (m/s, left +)], the controls as
 applied by the vehicle after actuator lag.
@@ -363,7 +365,7 @@ class PlanRLEnv(gymnasium.Env):
         measurements = np.array([ego.steer, ego.throttle, ego.brake, ego.gear, ego.speed, ego.lateral_speed],
                                 np.float32)
         np.clip(measurements, _MEASUREMENT_LOW, _MEASUREMENT_HIGH, out=measurements)
-        return {"bev": self._bev.copy(), "measurements": measurements}
+        return {"bev": self._bev, "measurements": measurements}
 
     def _episode_end(self, events: StepEvents) -> tuple[bool, bool, TerminalEvent | None]:
         """(terminated, truncated, event that ended the episode) under the mode's rules."""

@@ -82,3 +82,14 @@ def test_video_writer_refuses_mixed_sizes_and_unknown_suffixes(tmp_path):
     video.write(np.zeros((10, 10, 3), np.uint8))
     with pytest.raises(ValueError, match="differs"):
         video.write(np.zeros((12, 10, 3), np.uint8))
+
+
+def test_planrl_render_records_an_episode(tmp_path, capsys):
+    from services import render as command
+
+    out = tmp_path / "episode.gif"
+    assert command.main(["--steps", "5", "--vehicles", "0", "--pedestrians", "0", "--out", str(out)]) == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames == 6 and gif.size == (384, 384)  # the reset frame and five steps
+    assert "5 steps" in capsys.readouterr().out
+    assert command.main(["--out", str(tmp_path / "x.avi")]) == 2

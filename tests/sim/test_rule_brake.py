@@ -31,7 +31,8 @@ def test_vehicle_corridor(x, y, yaw, speed, fires):
 def test_rotated_ego_sees_the_same_corridor():
     theta = 2.0
     c, s = math.cos(theta), math.sin(theta)
-    scene = snapshot(ego_state(x=10.0, y=-3.0, yaw=theta), vehicles=boxes((10.0 + 7.0 * c, -3.0 + 7.0 * s, theta, *CAR)))
+    ahead = boxes((10.0 + 7.0 * c, -3.0 + 7.0 * s, theta, *CAR))
+    scene = snapshot(ego_state(x=10.0, y=-3.0, yaw=theta), vehicles=ahead)
     assert emergency_brake_needed(scene)
 
 
