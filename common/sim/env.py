@@ -67,7 +67,8 @@ processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
 | event           | the TerminalEvent name that ended the episode on this step, or None               |
 | reward_terms    | dict: speed, position, rotation, action, terminal, desired_speed, total           |
 | infractions     | dict of counts so far this episode (see ``INFRACTION_KEYS``)                      |
-| trajectory      | (N, 4) float32 planned [x, y, yaw, v] in world frame; (0, 4) in control mode      |
+| trajectory      | (N, 4) float32 planned [x, y, yaw, v], world frame; after reset the ego's pose    |
+|                 | repeated (one shape on every step, for vector envs); (0, 4) in control mode       |
 | control         | (3,) float32 [throttle, steer, brake] sent to the world                          |
 | rule_brake      | whether the emergency-brake rule overrode action[0] this step                    |
 | route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
@@ -93,7 +94,7 @@ from gymnasium import spaces
 from common.control import PidConfig, TrajectoryTracker
 from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_trajectory
 from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
-from common.sim.reward import RewardConfig, compute_reward
+from common.sim.reward import REWARD_KEYS, RewardConfig, compute_reward
 from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
 from common.sim.routes import RouteError
 from common.sim.rules import RulesConfig
@@ -391,13 +392,18 @@ class PlanRLEnv(gymnasium.Env):
     def _info(self, snapshot: Snapshot, event: TerminalEvent | None, terms, control: VehicleControl,
               fired: bool) -> dict[str, Any]:
         trajectory = self._trajectory
-        if trajectory is None:
+        if self.config.action_mode == "control":
             planned = np.zeros((0, 4), np.float32)
+        elif trajectory is None:
+            # no plan yet this episode: standing where it is, so the shape is the same on every step
+            ego = snapshot.ego
+            planned = np.tile(np.array([ego.x, ego.y, ego.yaw, ego.speed], np.float32),
+                              (len(self.planner_config.sample_times), 1))
         else:
             planned = np.stack([trajectory.x, trajectory.y, trajectory.yaw, trajectory.v], axis=1).astype(np.float32)
         return {
             "event": event,
-            "reward_terms": terms.as_dict() if terms is not None else {},
+            "reward_terms": terms.as_dict() if terms is not None else dict.fromkeys(REWARD_KEYS, 0.0),
             "infractions": dict(self._infractions),
             "trajectory": planned,
             "control": np.array([control.throttle, control.steer, control.brake], np.float32),

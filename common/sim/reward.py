@@ -96,11 +96,12 @@ class RewardTerms:
         return self.speed + self.position + self.rotation + self.action + self.terminal
 
     def as_dict(self) -> dict[str, float]:
-        return {
-            "speed": self.speed, "position": self.position, "rotation": self.rotation,
-            "action": self.action, "terminal": self.terminal, "desired_speed": self.desired_speed,
-            "total": self.total,
-        }
+        """The terms by name, plus ``total`` (keys: ``REWARD_KEYS``)."""
+        return {**dataclasses.asdict(self), "total": self.total}
+
+
+REWARD_KEYS = (*(field.name for field in dataclasses.fields(RewardTerms)), "total")
+"""Keys of ``RewardTerms.as_dict()``."""
 
 
 def planar_speed(ego: EgoState) -> float:

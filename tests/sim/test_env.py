@@ -217,3 +217,25 @@ def test_evaluation_drives_a_suite_route_to_completion(make_env):
     assert info["route_completion"] > 0.99
     _, info = env.reset(options={"route_index": 2})
     assert info["route_id"] == "smoke_2"
+
+
+def _make_registered(config: EnvConfig):
+    return gymnasium.make("PlanRL/Town-v0", config=config)
+
+
+@pytest.mark.slow
+def test_parallel_copies_run_as_separate_processes():
+    import functools
+
+    config = EnvConfig(**{**EMPTY, "vehicles": (5, 10)}, max_episode_steps=4)
+    envs = gymnasium.vector.AsyncVectorEnv([functools.partial(_make_registered, config)] * 2, context="spawn")
+    try:
+        observations, infos = envs.reset(seed=[1, 2])
+        assert observations["bev"].shape == (2, 15, 192, 192)
+        ended = 0
+        for _ in range(10):  # episodes of 4 steps: the autoreset steps mix reset and step infos
+            observations, rewards, terminated, truncated, infos = envs.step(envs.action_space.sample())
+            ended += int(truncated.sum())
+        assert ended >= 2 and infos["trajectory"].shape == (2, 11, 4)
+    finally:
+        envs.close()
