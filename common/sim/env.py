@@ -46,8 +46,9 @@ deviation or blockage.
 ## Starting state
 Training (``mode="train"``): a town drawn from ``towns``, vehicle and pedestrian counts drawn uniformly
 from ``vehicles`` and ``pedestrians``, a random long route extended as it runs out (Roach's endless
-task); the ego stands at the route's start. Evaluation (``mode="eval"``): the town, route, traffic and
-seed of one route-suite entry (``suite``, ``route_index``, or ``options={"route_index": i}`` in reset).
+task); the ego stands at the route's start. ``reset(options={"town": name})`` fixes the town for one
+episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one route-suite entry
+(``suite`` and ``route_index``, or ``reset(options={"route_index": i})``); the reset seed does not change it.
 
 ## Episode end
 Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
@@ -57,8 +58,9 @@ or route deviation (> 30 m); *truncated* on the route timeout or ``max_episode_s
 red lights are counted, not ended on.
 
 ## Arguments
-``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")``, or
-``PlanRLEnv(config, render_mode)``. One simulation per process: run parallel copies as separate
+``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")`` (after
+``import common.sim``, which registers it), any EnvConfig field as a keyword (``action_mode="control"``),
+or ``PlanRLEnv(config, render_mode)``. One simulation per process: run parallel copies as separate
 processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
 
 ## Info
@@ -91,6 +93,7 @@ import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from common.config import from_dict, to_dict
 from common.control import PidConfig, TrajectoryTracker
 from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_trajectory
 from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
@@ -178,7 +181,13 @@ class PlanRLEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, config: EnvConfig = EnvConfig(), render_mode: str | None = None) -> None:
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **settings: Any) -> None:
+        """``settings`` override fields of ``config`` (nested ones as dicts), as ``gymnasium.make`` passes them:
+        ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``.
+        """
+        config = config or EnvConfig()
+        if settings:
+            config = from_dict(EnvConfig, {**to_dict(config), **settings})
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got "
                              f"{render_mode!r}")
@@ -268,9 +277,12 @@ class PlanRLEnv(gymnasium.Env):
         if not self._history:
             raise RuntimeError("PlanRLEnv.step() called before reset()")
         action = np.asarray(action, dtype=np.float32)
-        if action.shape != (2,) or not np.isfinite(action).all():
-            raise ValueError(f"action must be 2 finite numbers, got {action!r}")
-        action = np.clip(action, self.action_space.low, self.action_space.high)
+        low, high = self.action_space.low, self.action_space.high
+        slack = 1e-3 * (high - low)  # float rounding of a rescaled Beta sample, nothing more
+        if action.shape != (2,) or not np.isfinite(action).all() or (action < low - slack).any() \
+                or (action > high + slack).any():
+            raise ValueError(f"action must be 2 finite numbers within {low} .. {high}, got {action!r}")
+        action = np.clip(action, low, high)
         snapshot = self._history[-1]
         fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.world.config.ego.geometry,
                                                                    self.config.rule)

@@ -239,3 +239,20 @@ def test_parallel_copies_run_as_separate_processes():
         assert ended >= 2 and infos["trajectory"].shape == (2, 11, 4)
     finally:
         envs.close()
+
+
+def test_make_takes_config_fields_as_keywords_and_rejects_bad_actions():
+    env = gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=[TOWN], vehicles=[0, 1],
+                         pedestrians=[0, 1], reward={"max_speed": 8.0})
+    try:
+        config = env.unwrapped.config
+        assert config.action_mode == "control" and config.towns == (TOWN,) and config.reward.max_speed == 8.0
+        env.reset(seed=SEED)
+        with pytest.raises(ValueError, match="within"):
+            env.unwrapped.step(np.array([2.0, 0.0], np.float32))
+        with pytest.raises(ValueError, match="finite"):
+            env.unwrapped.step(np.array([np.nan, 0.0], np.float32))
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="unknown setting"):
+        PlanRLEnv(action_mod="plan")
