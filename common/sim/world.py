@@ -20,8 +20,10 @@ closed and the next reset rebuilds it.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
+import weakref
 from pathlib import Path
 
 import libsumo
@@ -74,6 +76,18 @@ class WorldConfig:
             raise ValueError("route_extend_remaining must be positive")
 
 
+@dataclasses.dataclass(frozen=True)
+class _LightLane:
+    """An incoming lane controlled by a traffic light."""
+
+    tls: str
+    stop: StopLine
+    link_by_next: dict[str, int]
+    """First lane after the stop line (internal or not) → the TLS link index that governs it."""
+    default_link: int
+    """The straight-on link, shown when the ego's route does not use this lane."""
+
+
 @dataclasses.dataclass
 class _TownData:
     """Everything about a town that does not change between episodes."""
@@ -82,9 +96,11 @@ class _TownData:
     road_map: RoadMap
     drivable: DrivableArea
     graph: LaneGraph
-    lights: dict[str, list[tuple[StopLine, dict[str, int], int]]]
-    """TLS id → per incoming lane: (stop line, first lane after it → link index, default link index)."""
+    lights: list[_LightLane]
+    light_middles: np.ndarray
+    """(M, 2) midpoints of the ``lights`` stop lines, for one vectorised distance test per step."""
     stops: list[StopLine]
+    stop_middles: np.ndarray
     sidewalks: dict[str, tuple[np.ndarray, float]]
     crossings: frozenset[str]
     lane_index: dict[str, int]
@@ -94,7 +110,8 @@ _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
-_active: World | None = None
+_active: weakref.ref[World] | None = None
+"""The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
 
 class World:
@@ -110,7 +127,7 @@ class World:
         self._data: _TownData | None = None
         self._running = False
         self._ego = EgoModel(config.ego)
-        self._person_size = (0.215, 0.478)
+        self._person_size = (0.0, 0.0)
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -128,7 +145,8 @@ class World:
         given; or (N, 2) x, y / (N, 3) x, y, heading waypoints to route through with A*.
         """
         global _active
-        if _active is not None and _active is not self and _active._running:
+        holder = _active() if _active is not None else None
+        if holder is not None and holder is not self and holder._running:
             raise WorldError(
                 "another World in this process holds the libsumo simulation; libsumo runs one simulation "
                 "per process (close the other World, or run worlds in separate processes)"
@@ -151,7 +169,7 @@ class World:
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
         self._guard(lambda: self._start_sumo(seed, ego), "starting SUMO")
-        _active = self
+        _active = weakref.ref(self)
         self._traffic = Traffic(
             {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
             data.sidewalks, rng, self.config.traffic,
@@ -162,7 +180,7 @@ class World:
         self._tracker = RouteTracker(self.route, self.config.rules.progress_window)
         self._time_limit = route_time_limit(self.config.rules, self.route.length)
         self._steps = 0
-        self.distance_driven = 0.0
+        self.distance_driven = self._last_driven = 0.0
         self._previous = ego
         return self._observe(ego, first=True)
 
@@ -173,7 +191,8 @@ class World:
         ego = self._ego.step(control.clipped(), self.config.step_length)
         self._guard(lambda: self._advance(ego), "stepping the simulation")
         self._steps += 1
-        self.distance_driven += 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
+        self._last_driven = 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
+        self.distance_driven += self._last_driven
         return self._observe(ego)
 
     def close(self) -> None:
@@ -206,7 +225,7 @@ class World:
         if self._data is None:
             raise WorldError("no town loaded yet: call reset() first")
         return {
-            "light": [(tls, entry[0]) for tls, entries in self._data.lights.items() for entry in entries],
+            "light": [(light.tls, light.stop) for light in self._data.lights],
             "stop_sign": [("", stop) for stop in self._data.stops],
         }
 
@@ -226,7 +245,11 @@ class World:
         libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
         libsumo.vehicletype.setLength("ego_type", geometry.length)
         libsumo.vehicletype.setWidth("ego_type", geometry.width)
-        first_lane = next(lane for lane in self.route.lanes if not lane.startswith(":"))
+        first_lane = next((lane for lane in self.route.lanes if not lane.startswith(":")), None)
+        if first_lane is None:  # a hand-made Route without lane ids
+            first_lane, _ = self._data.graph.locate(self.route.points[0], ego.yaw, self.config.routes.max_snap_distance)
+        pedestrian = self.config.traffic.pedestrian_type
+        self._person_size = (libsumo.vehicletype.getLength(pedestrian), libsumo.vehicletype.getWidth(pedestrian))
         libsumo.route.add("ego_route", [self._data.graph.edge_of[first_lane]])
         libsumo.vehicle.add(_EGO, "ego_route", typeID="ego_type", departLane=str(self._data.lane_index[first_lane]),
                             departPos="0", departSpeed="0")
@@ -265,7 +288,7 @@ class World:
                 libsumo.close()
             except (libsumo.TraCIException, libsumo.FatalTraCIError):
                 pass  # the simulation is already gone; nothing more to release
-        if _active is self:
+        if _active is not None and _active() is self:
             _active = None
 
     # --- the town --------------------------------------------------------------------------------
@@ -285,8 +308,10 @@ class World:
                 road_map=road_map,
                 drivable=DrivableArea.from_road_map(road_map, tolerance=self.config.rules.offroad_tolerance),
                 graph=LaneGraph(net),
-                lights=_traffic_lights(net),
-                stops=_stop_lines(net),
+                lights=(lights := _traffic_lights(net)),
+                light_middles=np.array([light.stop.middle for light in lights]).reshape(-1, 2),
+                stops=(stops := _stop_lines(net)),
+                stop_middles=np.array([stop.middle for stop in stops]).reshape(-1, 2),
                 sidewalks={
                     lane.getID(): (np.asarray(lane.getShape()), lane.getLength())
                     for edge in net.getEdges() if edge.getFunction() == ""
@@ -318,13 +343,13 @@ class World:
                 collision_static=rules.off_road(ego),
                 red_light=rules.red_light(previous, ego, red_lines),
                 stop_sign=rules.stop_sign(previous, ego, stop_lines),
-                route_deviation=rules.deviation(progress),
+                route_deviation=rules.deviation(progress, self._last_driven, self._tracker.arc[-1]),
                 blocked=rules.blocked(time, ego),
                 route_completed=rules.completed(progress, ego, self.route),
                 timeout=rules.timeout(time, self._time_limit),
             )
         self._previous = ego
-        if self._pieces is not None and self.route.length - progress.distance_along < self.config.route_extend_remaining:
+        if self._pieces is not None and self._tracker.arc[-1] - progress.distance_along < self.config.route_extend_remaining:
             self.route, self._pieces = extend_route(data.graph, self.route, self._pieces, self._rng, self.config.routes)
             self._tracker.replace(self.route)
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
@@ -354,24 +379,22 @@ class World:
         radius = self.config.signal_radius
         ahead = self._route_lanes_ahead(distance_along)
         signals, red_lines, stop_lines = [], [], []
-        for tls, controlled in data.lights.items():
-            near = [c for c in controlled if np.linalg.norm(c[0].middle - position) < radius]
-            if not near:
-                continue
-            states = libsumo.trafficlight.getRedYellowGreenState(tls)
-            for stop, link_by_next, default_link in near:
-                link = default_link
-                route_pos = ahead.get(stop.lane)
-                if route_pos is not None:
-                    link = link_by_next.get(route_pos[1], default_link)
-                state = _light_state(states[link]) if link < len(states) else "off"
-                affects, distance = _along(route_pos, distance_along)
-                signals.append(Signal("light", stop.line, state, affects, distance))
-                if state == "red":
-                    red_lines.append(stop)
-        for stop in data.stops:
-            if np.linalg.norm(stop.middle - position) >= radius:
-                continue
+        states: dict[str, str] = {}
+        near_lights = np.flatnonzero(np.linalg.norm(data.light_middles - position, axis=1) < radius)
+        for k in near_lights:
+            light = data.lights[k]
+            if light.tls not in states:
+                states[light.tls] = libsumo.trafficlight.getRedYellowGreenState(light.tls)
+            route_pos = ahead.get(light.stop.lane)
+            link = light.default_link if route_pos is None else light.link_by_next.get(route_pos[1], light.default_link)
+            colours = states[light.tls]
+            state = _light_state(colours[link]) if link < len(colours) else "off"
+            affects, distance = _along(route_pos, distance_along)
+            signals.append(Signal("light", light.stop.line, state, affects, distance))
+            if state == "red":
+                red_lines.append(light.stop)
+        for k in np.flatnonzero(np.linalg.norm(data.stop_middles - position, axis=1) < radius):
+            stop = data.stops[k]
             affects, distance = _along(ahead.get(stop.lane), distance_along)
             # As the rules stood before this step: one step late at most.
             state: SignalState = "stop" if self._rules.owes_stop(stop.lane) else "off"
@@ -384,9 +407,9 @@ class World:
         route = self.route
         ahead = {}
         limit = distance_along + self.config.signal_radius
-        for k, (lane, end) in enumerate(zip(route.lanes, route.lane_ends)):
-            if end < distance_along - self.config.ego.geometry.length:
-                continue
+        first = bisect.bisect_left(route.lane_ends, distance_along - self.config.ego.geometry.length)
+        for k in range(first, len(route.lanes)):
+            lane, end = route.lanes[k], route.lane_ends[k]
             if end > limit:
                 break
             if lane not in ahead:
@@ -428,8 +451,8 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
     )
 
 
-def _traffic_lights(net) -> dict[str, list[tuple[StopLine, dict[str, int], int]]]:
-    lights: dict[str, dict[str, tuple[StopLine, dict[str, int], int]]] = {}
+def _traffic_lights(net) -> list[_LightLane]:
+    lanes: dict[str, tuple[str, StopLine, dict[str, int], list[int]]] = {}
     for edge in net.getEdges():
         if edge.getFunction() != "":
             continue
@@ -437,20 +460,18 @@ def _traffic_lights(net) -> dict[str, list[tuple[StopLine, dict[str, int], int]]
             if not is_car_lane(lane):
                 continue
             for connection in lane.getOutgoing():
-                tls = connection.getTLSID()
-                if not tls or connection.getTLLinkIndex() < 0 or not is_car_lane(connection.getToLane()):
+                tls, index = connection.getTLSID(), connection.getTLLinkIndex()
+                if not tls or index < 0 or not is_car_lane(connection.getToLane()):
                     continue
-                entry = lights.setdefault(tls, {})
-                if lane.getID() not in entry:
+                if lane.getID() not in lanes:
                     stop = StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth())
-                    entry[lane.getID()] = (stop, {}, connection.getTLLinkIndex())
-                stop, by_next, default = entry[lane.getID()]
-                index = connection.getTLLinkIndex()
+                    lanes[lane.getID()] = (tls, stop, {}, [index])
+                _, _, by_next, default = lanes[lane.getID()]
                 by_next[connection.getViaLaneID() or connection.getToLane().getID()] = index
                 by_next[connection.getToLane().getID()] = index
                 if connection.getDirection() == "s":
-                    entry[lane.getID()] = (stop, by_next, index)
-    return {tls: list(lanes.values()) for tls, lanes in lights.items()}
+                    default[0] = index
+    return [_LightLane(tls, stop, by_next, default[0]) for tls, stop, by_next, default in lanes.values()]
 
 
 def _stop_lines(net) -> list[StopLine]:
