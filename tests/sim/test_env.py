@@ -256,3 +256,25 @@ def test_make_takes_config_fields_as_keywords_and_rejects_bad_actions():
         env.close()
     with pytest.raises(ValueError, match="unknown setting"):
         PlanRLEnv(action_mod="plan")
+
+
+def test_bev_in_traffic_shows_agents_where_the_world_puts_them(make_env):
+    from common.sim.bev import world_to_pixels
+
+    env = make_env(vehicles=(60, 61), pedestrians=(60, 61))
+    env.reset(seed=0)
+    driver = ScriptedDriver()
+    seen = {6: 0, 10: 0}
+    for _ in range(60):
+        observation, *_ = env.step(driver.act(env.snapshot, env.route, "plan"))
+        snapshot = env.snapshot
+        ego = snapshot.ego
+        for boxes, channel in ((snapshot.vehicles, 6), (snapshot.pedestrians, 10)):
+            if len(boxes) == 0:
+                continue
+            centres = world_to_pixels(boxes.xy, ego.x, ego.y, ego.yaw, env.config.bev)
+            inside = ((centres >= 2) & (centres < 190)).all(axis=1)
+            for col, row in np.round(centres[inside]).astype(int):
+                assert observation["bev"][channel, row, col] == 255  # each agent in view, in the t = 0 slice
+                seen[channel] += 1
+    assert seen[6] > 0 and seen[10] > 0
