@@ -1,0 +1,1 @@
+"""PPO for the PlanRL policy: segments, GAE, batches, losses, the update, rollouts and checkpoints."""

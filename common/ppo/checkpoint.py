@@ -1,0 +1,125 @@
+"""Training checkpoints: atomic, pruned to the last N, loaded without running arbitrary code.
+
+A checkpoint is one torch file holding only tensors and plain data: the Learner's state (weights,
+optimiser, learning rate, KL-stop count, update and env-step counters, shuffling generator, PPO settings),
+the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
+dict (e.g. the run configuration). It is written to a temporary file in the same directory, flushed to
+disk and renamed over the final name, so a crash leaves either the old set of files or the new one.
+Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import re
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from common.ppo.update import Learner
+
+FORMAT_VERSION = 1
+_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
+
+
+def checkpoint_path(directory: str | Path, update_count: int) -> Path:
+    return Path(directory) / f"checkpoint_{update_count:09d}.pt"
+
+
+def list_checkpoints(directory: str | Path) -> list[Path]:
+    """Checkpoint files in ``directory``, oldest update first."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        return []
+    return sorted(p for p in directory.iterdir() if _NAME.match(p.name))
+
+
+def latest_checkpoint(directory: str | Path) -> Path | None:
+    found = list_checkpoints(directory)
+    return found[-1] if found else None
+
+
+def _rng_state() -> dict[str, Any]:
+    numpy_state = np.random.get_state()
+    python_state = random.getstate()
+    return {
+        "torch": torch.get_rng_state(),
+        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+        "numpy": {
+            "keys": torch.from_numpy(numpy_state[1].astype(np.int64)),
+            "position": int(numpy_state[2]),
+            "has_gauss": int(numpy_state[3]),
+            "cached_gaussian": float(numpy_state[4]),
+        },
+        "python": [python_state[0], list(python_state[1]), python_state[2]],
+    }
+
+
+def _restore_rng(state: dict[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    if state["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+    numpy_state = state["numpy"]
+    np.random.set_state(
+        (
+            "MT19937",
+            numpy_state["keys"].numpy().astype(np.uint32),
+            numpy_state["position"],
+            numpy_state["has_gauss"],
+            numpy_state["cached_gaussian"],
+        )
+    )
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+def save_checkpoint(
+    directory: str | Path, learner: Learner, extra: dict[str, Any] | None = None, keep: int = 5
+) -> Path:
+    """Write ``checkpoint_<update>.pt`` atomically and delete all but the newest ``keep``; returns its path."""
+    if keep < 1:
+        raise ValueError(f"keep must be at least 1, got {keep}")
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT_VERSION,
+        "learner": learner.state_dict(),
+        "rng": _rng_state(),
+        "extra": extra or {},
+    }
+    final = checkpoint_path(directory, learner.update_count)
+    handle, temporary = tempfile.mkstemp(prefix=".checkpoint_", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            torch.save(payload, stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, final)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    directory_handle = os.open(directory, os.O_RDONLY)
+    try:
+        os.fsync(directory_handle)
+    finally:
+        os.close(directory_handle)
+    for old in list_checkpoints(directory)[:-keep]:
+        old.unlink(missing_ok=True)
+    return final
+
+
+def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True) -> dict[str, Any]:
+    """Restore ``learner`` (and the global RNGs) from ``path``; returns the saved ``extra`` dict."""
+    # Loaded on the CPU: the policy and optimiser copy their tensors to their own device, and the RNG and
+    # generator states must be CPU byte tensors.
+    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{path}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+    learner.load_state_dict(payload["learner"])
+    if restore_rng:
+        _restore_rng(payload["rng"])
+    return payload["extra"]
