@@ -14,7 +14,9 @@ import sys
 from collections.abc import Sequence
 
 # name -> (module with main(argv) -> int, one line of help)
-COMMANDS: dict[str, tuple[str, str]] = {}
+COMMANDS: dict[str, tuple[str, str]] = {
+    "train": ("services.train", "train on this machine: env processes + PPO learner (--local)"),
+}
 
 
 def usage() -> str:
