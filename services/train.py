@@ -34,7 +34,8 @@ from common.config import ConfigError, apply_overrides, from_dict, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments, episode_statistics
 from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, load_checkpoint, save_checkpoint
-from common.ppo.rollout import RolloutCollector, make_vector_env
+from common.ppo.rollout import RolloutCollector
+from common.ppo.vector_env import make_vector_env
 from common.ppo.training_log import TrainingLog
 from common.ppo.update import PRESETS, Learner, PpoConfig, resolve_device
 

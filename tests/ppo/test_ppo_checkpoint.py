@@ -1,0 +1,107 @@
+import subprocess
+import sys
+import textwrap
+
+import pytest
+import torch
+
+from common.ppo import checkpoint
+from common.ppo.batch import batch_from_segments
+from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from common.ppo.update import Learner, PpoConfig
+from tests.ppo.segment_factory import make_segment
+from tests.ppo.test_ppo_learner import small_policy
+
+CONFIG = PpoConfig(epochs=3, minibatch_size=32, learning_rate=1e-3)
+
+
+def batch(number: int):
+    return batch_from_segments([make_segment(48, env_index=i, seed=number, ends=(20,), events={20: "collision"}) for i in range(2)], CONFIG)
+
+
+def weights(learner: Learner) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in learner.policy.state_dict().items()}
+
+
+def test_resumed_learner_makes_the_same_next_update(tmp_path):
+    original = Learner(small_policy(seed=0), CONFIG, "cpu", seed=7)
+    original.update(batch(1))
+    save_checkpoint(tmp_path, original, extra={"note": "after one update"})
+    draw_after_save = torch.rand(3)
+    metrics = original.update(batch(2))
+
+    resumed = Learner(small_policy(seed=99), CONFIG, "cpu", seed=123)  # different init and shuffling seed
+    extra = load_checkpoint(latest_checkpoint(tmp_path), resumed)
+    assert extra == {"note": "after one update"}
+    torch.testing.assert_close(torch.rand(3), draw_after_save)  # global RNG restored
+    resumed_metrics = resumed.update(batch(2))
+    for name, value in weights(original).items():
+        torch.testing.assert_close(weights(resumed)[name], value, rtol=0, atol=0)
+    assert resumed_metrics["loss/total"] == metrics["loss/total"]
+    assert (resumed.update_count, resumed.env_steps, resumed.learning_rate) == (2, original.env_steps, original.learning_rate)
+
+
+KILLED_RUN = textwrap.dedent(
+    """
+    import os, signal, sys
+    from common.ppo.checkpoint import save_checkpoint
+    from common.ppo.update import Learner
+    from tests.ppo.test_ppo_checkpoint import CONFIG, batch
+    from tests.ppo.test_ppo_learner import small_policy
+    learner = Learner(small_policy(seed=0), CONFIG, "cpu", seed=7)
+    learner.update(batch(1))
+    save_checkpoint(sys.argv[1], learner)
+    os.kill(os.getpid(), signal.SIGKILL)
+    """
+)
+
+
+def test_save_kill_resume_equals_an_uninterrupted_run(tmp_path):
+    result = subprocess.run([sys.executable, "-c", KILLED_RUN, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == -9, result.stderr
+    uninterrupted = Learner(small_policy(seed=0), CONFIG, "cpu", seed=7)
+    uninterrupted.update(batch(1))
+    uninterrupted.update(batch(2))
+    resumed = Learner(small_policy(seed=5), CONFIG, "cpu", seed=0)
+    load_checkpoint(latest_checkpoint(tmp_path), resumed)
+    resumed.update(batch(2))
+    for name, value in weights(uninterrupted).items():
+        torch.testing.assert_close(weights(resumed)[name], value, rtol=0, atol=0)
+
+
+def test_only_the_newest_checkpoints_are_kept(tmp_path):
+    learner = Learner(small_policy(), CONFIG, "cpu")
+    for update in range(5):
+        learner.update_count = update
+        save_checkpoint(tmp_path, learner, keep=2)
+    assert [p.name for p in list_checkpoints(tmp_path)] == ["checkpoint_000000003.pt", "checkpoint_000000004.pt"]
+    assert latest_checkpoint(tmp_path / "missing") is None
+
+
+def test_a_crash_while_writing_leaves_the_previous_checkpoints_intact(tmp_path, monkeypatch):
+    learner = Learner(small_policy(), CONFIG, "cpu")
+    save_checkpoint(tmp_path, learner)
+    learner.update_count = 1
+
+    def crash(payload, stream):
+        stream.write(b"half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(checkpoint.torch, "save", crash)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(tmp_path, learner)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["checkpoint_000000000.pt"]
+
+
+def test_loading_refuses_arbitrary_objects(tmp_path):
+    path = tmp_path / "checkpoint_000000001.pt"
+    torch.save({"format": 1, "learner": {}, "rng": {}, "extra": {"evil": Learner}}, path)
+    with pytest.raises(Exception, match="[Ww]eights only load failed|Unsupported global"):
+        load_checkpoint(path, Learner(small_policy(), CONFIG, "cpu"))
+
+
+def test_other_ppo_settings_are_refused_on_resume(tmp_path):
+    save_checkpoint(tmp_path, Learner(small_policy(), CONFIG, "cpu"))
+    other = Learner(small_policy(), PpoConfig(epochs=4), "cpu")
+    with pytest.raises(ValueError, match="other PPO settings"):
+        load_checkpoint(latest_checkpoint(tmp_path), other)
