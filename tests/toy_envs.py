@@ -9,8 +9,9 @@ TargetReach
     Action: Box([−1, −1], [1, 1]): a velocity; the point moves by 0.1 × action per step.
     Reward: 10 × (distance before − distance after) per step, so heading straight at the target at full
     speed earns about 10 × the initial distance and a random walk about 0.
-    Episode end: terminated on reaching the target (distance < 0.1) or on leaving the square [−1.5, 1.5]²
+    Episode end: terminated on reaching the target (distance < 0.1) or on leaving the square [−w, w]²
     (``info["event"] = "collision"``, reward −1); truncated after 25 steps.
+    Argument: ``arena_half_width`` w = 1.5.
 
 TargetReachBev
     The same task behind PlanRL's Dict observation: ``bev`` Box(uint8, (15, 144, 144)) with the point and
@@ -31,7 +32,8 @@ MAX_STEPS = 25
 class TargetReach(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self) -> None:
+    def __init__(self, arena_half_width: float = ARENA_HALF_WIDTH) -> None:
+        self.arena_half_width = arena_half_width
         self.observation_space = gym.spaces.Box(-2.0, 2.0, (4,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._position = np.zeros(2)
@@ -55,7 +57,7 @@ class TargetReach(gym.Env):
         reward = 10.0 * (before - after)
         info = {"event": None}
         terminated = bool(after < REACH_DISTANCE)
-        if np.any(np.abs(self._position) > ARENA_HALF_WIDTH):
+        if np.any(np.abs(self._position) > self.arena_half_width):
             terminated, reward, info["event"] = True, -1.0, "collision"
         return self._observation(), float(reward), terminated, False, info
 
@@ -63,8 +65,8 @@ class TargetReach(gym.Env):
 class TargetReachBev(TargetReach):
     BEV_SIZE = 144
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, arena_half_width: float = ARENA_HALF_WIDTH) -> None:
+        super().__init__(arena_half_width)
         self.observation_space = gym.spaces.Dict(
             bev=gym.spaces.Box(0, 255, (15, self.BEV_SIZE, self.BEV_SIZE), np.uint8),
             measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32),

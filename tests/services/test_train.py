@@ -1,0 +1,74 @@
+"""``planrl train --local`` end to end on the toy env: spawned env processes, checkpoints, CSV, resume."""
+
+import csv
+import subprocess
+import sys
+
+import pytest
+
+from common.config import ConfigError
+from common.ppo.update import PRESETS
+from services import cli, train
+from tests.toy_envs import TARGET_REACH_ID
+
+TINY = [
+    "--local", "--env-id", f"tests.toy_envs:{TARGET_REACH_ID}", "--num-envs", "2", "--seed", "1", "--no-progress",
+    "--preset", "small",
+    "--set", "ppo.samples_per_update=256", "--set", "ppo.epochs=2", "--set", "policy.head_hidden=32",
+    "--set", "checkpoint_every=2",
+]
+
+
+def run_train(arguments):
+    return subprocess.run(
+        [sys.executable, "-m", "services.cli", "train", *arguments], capture_output=True, text=True, timeout=300
+    )
+
+
+def read_csv(path):
+    with path.open(newline="") as stream:
+        return list(csv.DictReader(stream))
+
+
+def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
+    run_dir = tmp_path / "run"
+    first = run_train([*TINY, "--run-dir", str(run_dir), "--steps", "768"])
+    assert first.returncode == 0, first.stderr
+    checkpoints = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    assert checkpoints == ["checkpoint_000000002.pt", "checkpoint_000000003.pt"]
+    rows = read_csv(run_dir / "progress.csv")
+    assert [int(r["step"]) for r in rows] == [256, 512, 768]
+    for column in ("loss/policy", "loss/value", "loss/entropy", "loss/exploration", "entropy", "approx_kl",
+                   "clip_fraction", "explained_variance", "learning_rate", "episode_return", "episode_length",
+                   "events/collision"):
+        assert column in rows[0] and rows[-1][column] != "", column
+    assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / "tensorboard").iterdir())
+
+    second = run_train([*TINY, "--run-dir", str(run_dir), "--steps", "1024"])
+    assert second.returncode == 0, second.stderr
+    assert "resumed from" in second.stderr and "checkpoint_000000003.pt" in second.stderr
+    assert [int(r["step"]) for r in read_csv(run_dir / "progress.csv")] == [256, 512, 768, 1024]
+    assert (run_dir / "checkpoints" / "checkpoint_000000004.pt").exists()
+
+
+def test_train_without_local_explains_itself(capsys):
+    assert cli.main(["train"]) == 2
+    assert "--local" in capsys.readouterr().err
+
+
+def test_bad_settings_are_reported(capsys):
+    assert train.main(["--local", "--set", "ppo.epochs=0"]) == 2
+    assert "ppo.epochs must be positive" in capsys.readouterr().err
+
+
+def test_config_presets_file_and_overrides_stack(tmp_path):
+    path = tmp_path / "run.toml"
+    path.write_text('num_envs = 3\n[ppo]\nepochs = 7\n[env]\naction_mode = "control"\n')
+    config = train.build_config("small", path, ["ppo.minibatch_size=64"], "cpu")
+    assert config.num_envs == 3 and config.env == {"action_mode": "control"} and config.device == "cpu"
+    assert config.ppo.epochs == 7 and config.ppo.minibatch_size == 64
+    assert config.ppo.samples_per_update == PRESETS["small"].samples_per_update
+    assert config.segment_length == 1366  # ceil(4096 / 3)
+    assert train.build_config("auto", None, [], "cpu").ppo == PRESETS["small"]
+    with pytest.raises(ConfigError, match="does not exist"):
+        train.build_config("paper", tmp_path / "missing.toml", [], None)
