@@ -74,7 +74,8 @@ class PpoConfig:
     lr_halving_stops: int = 8
     """Every this many KL early stops, the learning rate is halved (Roach's lr_schedule_step)."""
     normalize_advantage: bool = True
-    """Normalise advantages to zero mean and unit std over the whole batch before the epochs."""
+    """Normalise advantages to zero mean and unit std over the whole batch, for every epoch (Roach, as read,
+    skips it in the first epoch by accident; not reproduced)."""
     exploration_steps: int = 100
     """N_z: steps before an event-ended episode's end that get the event's prior (paper)."""
     exploration_priors: tuple[tuple[str, int, float, float], ...] = PAPER_PRIORS

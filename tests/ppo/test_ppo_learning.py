@@ -1,6 +1,7 @@
 """PPO with the Beta policy learns the toy TargetReach task (seeded, bounded, a few seconds)."""
 
 import numpy as np
+import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
@@ -27,12 +28,22 @@ def evaluate_deterministic(policy: Policy, episodes: int, seed: int) -> float:
     return float(returns.mean())
 
 
-def test_ppo_learns_target_reach():
-    torch.manual_seed(0)
+@pytest.fixture
+def one_thread():
+    """Small MLPs run fastest on one thread, and a loaded shared machine is not oversubscribed."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_ppo_learns_target_reach(one_thread):
+    seed = 0  # seeds 0-3 all pass with these margins
+    torch.manual_seed(seed)
     envs = make_vector_env(TOY_ENV, 4, asynchronous=False)
     policy = Policy.build(PolicyConfig(head_hidden=64), envs.single_observation_space, envs.single_action_space)
-    learner = Learner(policy, TOY_PPO, "cpu", seed=0)
-    collector = RolloutCollector(envs, policy, TOY_PPO.samples_per_update // 4, seed=0)
+    learner = Learner(policy, TOY_PPO, "cpu", seed=seed)
+    collector = RolloutCollector(envs, policy, TOY_PPO.samples_per_update // 4, seed=seed)
     before = evaluate_deterministic(policy, 32, seed=1000)
     returns = []
     for _ in range(16):
