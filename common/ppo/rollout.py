@@ -18,6 +18,7 @@ from gymnasium.vector import AutoresetMode
 from common.policy import FLAT_OBSERVATION_KEY, Policy
 from common.ppo.segment import EVENTS, Segment, event_code
 
+
 def _as_dict(observations: Any) -> dict[str, np.ndarray]:
     if isinstance(observations, Mapping):
         return {key: np.asarray(value) for key, value in observations.items()}
