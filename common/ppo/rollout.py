@@ -72,12 +72,16 @@ class RolloutCollector:
         steps: dict[str, list[np.ndarray]] = {
             name: [] for name in ("unit_actions", "log_probs", "values", "rewards", "terminated", "truncated")
         }
-        observations: list[dict[str, np.ndarray]] = []
+        observations: dict[str, np.ndarray] = {}
+        """Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy."""
         events = np.zeros((length, num_envs), np.int8)
         truncation_values = np.zeros((length, num_envs), np.float32)
         finished: list[list[tuple[float, int, str | None]]] = [[] for _ in range(num_envs)]
         for t in range(length):
-            observations.append({k: v.copy() for k, v in _as_dict(self._observations).items()})
+            for key, value in _as_dict(self._observations).items():
+                if key not in observations:
+                    observations[key] = np.empty((num_envs, length, *value.shape[1:]), value.dtype)
+                observations[key][:, t] = value
             out = self.policy.act(self._observations)
             next_observations, rewards, terminated, truncated, infos = self.envs.step(out.action)
             for name, value in (
@@ -107,22 +111,24 @@ class RolloutCollector:
         self.env_steps += length * num_envs
 
         stacked = {name: np.stack(values) for name, values in steps.items()}
-        keys = observations[0].keys()
-        stacked_observations = {key: np.stack([o[key] for o in observations]) for key in keys}
         segments = []
         for i in range(num_envs):
             episodes = finished[i]
+
+            def column(array: np.ndarray) -> np.ndarray:
+                return np.ascontiguousarray(array[:, i])  # small per-step arrays: contiguous, wire-ready
+
             segments.append(
                 Segment(
-                    observations={key: stacked_observations[key][:, i] for key in keys},
-                    unit_actions=stacked["unit_actions"][:, i],
-                    log_probs=stacked["log_probs"][:, i],
-                    values=stacked["values"][:, i],
-                    rewards=stacked["rewards"][:, i],
-                    terminated=stacked["terminated"][:, i],
-                    truncated=stacked["truncated"][:, i],
-                    events=events[:, i].copy(),
-                    truncation_values=truncation_values[:, i].copy(),
+                    observations={key: buffer[i] for key, buffer in observations.items()},
+                    unit_actions=column(stacked["unit_actions"]),
+                    log_probs=column(stacked["log_probs"]),
+                    values=column(stacked["values"]),
+                    rewards=column(stacked["rewards"]),
+                    terminated=column(stacked["terminated"]),
+                    truncated=column(stacked["truncated"]),
+                    events=column(events),
+                    truncation_values=column(truncation_values),
                     bootstrap_value=float(bootstrap_values[i]),
                     policy_version=self.policy_version,
                     actor_id=self.actor_id,
