@@ -24,20 +24,22 @@ import math
 import random
 import sys
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from common.config import ConfigError, apply_overrides, from_dict, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments, episode_statistics
-from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, load_checkpoint, save_checkpoint
+from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
 from common.ppo.rollout import RolloutCollector
-from common.ppo.vector_env import make_vector_env
-from common.ppo.training_log import TrainingLog
+from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import PRESETS, Learner, PpoConfig, resolve_device
+from common.ppo.vector_env import make_vector_env
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
@@ -78,8 +80,6 @@ class TrainConfig:
 
 def build_config(preset: str, path: Path | None, overrides: list[str], device: str | None) -> TrainConfig:
     """Preset PPO settings, then the TOML file, then ``--set`` overrides, checked once."""
-    import tomllib
-
     if preset == "auto":
         preset = "paper" if resolve_device(device or "auto").type == "cuda" else "small"
     data: dict[str, Any] = {"ppo": to_dict(PRESETS[preset])}
@@ -99,8 +99,6 @@ def build_config(preset: str, path: Path | None, overrides: list[str], device: s
 
 def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False) -> int:
     """Run until ``config.total_steps`` env steps have been learned from; returns the exit status."""
-    from tqdm import tqdm
-
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     random.seed(config.seed)
@@ -109,9 +107,17 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         learner = Learner(policy, config.ppo, config.device, seed=config.seed)
         checkpoints = run_dir / "checkpoints"
-        last = latest_checkpoint(checkpoints) if resume else None
+        if not resume:
+            for old in list_checkpoints(checkpoints):
+                old.unlink()
+            (run_dir / CSV_NAME).unlink(missing_ok=True)
+        last = latest_checkpoint(checkpoints)
         if last is not None:
-            load_checkpoint(last, learner)
+            try:
+                load_checkpoint(last, learner)
+            except ValueError as error:
+                print(f"planrl train: cannot resume from {last}: {error}; or start over with --fresh", file=sys.stderr)
+                return 2
             print(f"resumed from {last} at {learner.env_steps} env steps", file=sys.stderr)
         # Fresh env seeds per resume point, so a resumed run does not replay the episodes it already saw.
         collector = RolloutCollector(
@@ -169,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--config", type=Path, help="TOML file with TrainConfig fields and [ppo], [policy], [env] tables")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting, e.g. ppo.epochs=10")
-    parser.add_argument("--fresh", action="store_true", help="ignore existing checkpoints in --run-dir and start over")
+    parser.add_argument("--fresh", action="store_true", help="start over: delete the checkpoints and progress.csv already in --run-dir")
     parser.add_argument("--in-process", action="store_true", help="step the envs in this process (debugging)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)

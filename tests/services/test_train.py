@@ -50,6 +50,12 @@ def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
     assert [int(r["step"]) for r in read_csv(run_dir / "progress.csv")] == [256, 512, 768, 1024]
     assert (run_dir / "checkpoints" / "checkpoint_000000004.pt").exists()
 
+    third = run_train([*TINY, "--run-dir", str(run_dir), "--steps", "256", "--fresh"])
+    assert third.returncode == 0, third.stderr
+    assert "resumed" not in third.stderr
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["checkpoint_000000001.pt"]
+    assert [int(r["step"]) for r in read_csv(run_dir / "progress.csv")] == [256]
+
 
 def test_train_without_local_explains_itself(capsys):
     assert cli.main(["train"]) == 2
