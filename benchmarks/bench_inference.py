@@ -24,6 +24,7 @@ OBSERVATIONS = gym.spaces.Dict(
     measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32),
 )
 ACTIONS = gym.spaces.Box(np.array([-3.2, -3.5], np.float32), np.array([3.5, 3.5], np.float32))
+SETTINGS = (("fp32 eager", False, "off"), ("channels_last + bf16 convs", True, "on"))
 
 
 def main() -> None:
@@ -40,19 +41,24 @@ def main() -> None:
         "measurements": rng.normal(size=(1, 6)).astype(np.float32),
     }
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, batch 1")
-    print(f"{'setting':<32} {'median ms':>10} {'p99 ms':>8}   paper {PAPER_INFERENCE_MS} ms")
-    for name, channels_last, bf16 in (("fp32 eager", False, "off"), ("channels_last + bf16 convs", True, "on")):
+    policies = []
+    for _, channels_last, bf16 in SETTINGS:
         torch.manual_seed(0)
-        policy = Policy.build(PolicyConfig(channels_last=channels_last, bf16_convolutions=bf16), OBSERVATIONS, ACTIONS)
-        policy = policy.to(args.device).eval()
+        config = PolicyConfig(channels_last=channels_last, bf16_convolutions=bf16)
+        policies.append(Policy.build(config, OBSERVATIONS, ACTIONS).to(args.device).eval())
+    for policy in policies:
         for _ in range(20):
             policy.act(observation)
-        times = []
-        for _ in range(args.calls):
+    # Settings take turns call by call, so a busy neighbour slows them all alike.
+    times: list[list[float]] = [[] for _ in SETTINGS]
+    for _ in range(args.calls):
+        for index, policy in enumerate(policies):
             started = time.perf_counter()
             policy.act(observation)  # returns numpy, so a GPU run is synchronised by the copy back
-            times.append((time.perf_counter() - started) * 1e3)
-        print(f"{name:<32} {np.median(times):>10.2f} {np.percentile(times, 99):>8.2f}")
+            times[index].append((time.perf_counter() - started) * 1e3)
+    print(f"{'setting':<32} {'median ms':>10} {'p99 ms':>8}   paper {PAPER_INFERENCE_MS} ms")
+    for (name, _, _), setting_times in zip(SETTINGS, times):
+        print(f"{name:<32} {np.median(setting_times):>10.2f} {np.percentile(setting_times, 99):>8.2f}")
 
 
 if __name__ == "__main__":

@@ -51,28 +51,34 @@ def synthetic_batch(size: int) -> RolloutBatch:
     )
 
 
-def measure(channels_last: bool, bf16: bool, steps: int, minibatch: int, device: str) -> list[float]:
+SETTINGS = (
+    # (name, channels_last, bf16 convolutions)
+    ("fp32 eager", False, False),
+    ("channels_last", True, False),
+    ("channels_last + bf16 convs", True, True),
+)
+
+
+def build_learner(channels_last: bool, bf16: bool, minibatch: int, device: str) -> Learner:
     torch.manual_seed(0)
     config = PolicyConfig(channels_last=channels_last, bf16_convolutions="on" if bf16 else "off")
     policy = Policy.build(config, OBSERVATIONS, ACTIONS)
     ppo = PpoConfig(samples_per_update=minibatch, minibatch_size=minibatch, epochs=1, target_kl=0.0)
-    learner = Learner(policy, ppo, device)
-    batch = synthetic_batch(minibatch)
-    for _ in range(2):  # warm-up: allocator, oneDNN primitive caches
-        learner.update(batch)
-    rates = []
-    for _ in range(steps):
-        started = time.perf_counter()
-        learner.update(batch)
-        if learner.device.type == "cuda":
-            torch.cuda.synchronize()
-        rates.append(minibatch / (time.perf_counter() - started))
-    return rates
+    return Learner(policy, ppo, device)
+
+
+def timed_step(learner: Learner, batch: RolloutBatch) -> float:
+    """Samples/s of one minibatch step."""
+    started = time.perf_counter()
+    learner.update(batch)
+    if learner.device.type == "cuda":
+        torch.cuda.synchronize()
+    return len(batch.log_probs) / (time.perf_counter() - started)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=5, help="timed minibatch steps per setting")
+    parser.add_argument("--steps", type=int, default=6, help="timed minibatch steps per setting")
     parser.add_argument("--minibatch", type=int, default=256)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help='"cpu", "cuda" or "auto"')
@@ -80,14 +86,19 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, minibatch {args.minibatch}")
+    batch = synthetic_batch(args.minibatch)
+    learners = [build_learner(channels_last, bf16, args.minibatch, args.device) for _, channels_last, bf16 in SETTINGS]
+    for learner in learners:  # warm-up: allocator, oneDNN primitive caches
+        for _ in range(2):
+            learner.update(batch)
+    # Settings take turns step by step, so a busy neighbour slows them all alike.
+    rates: list[list[float]] = [[] for _ in SETTINGS]
+    for _ in range(args.steps):
+        for index, learner in enumerate(learners):
+            rates[index].append(timed_step(learner, batch))
     print(f"{'setting':<32} {'median samples/s':>17} {'p99-slow samples/s':>19} {'min/Roach update':>17}")
-    for name, channels_last, bf16 in (
-        ("fp32 eager", False, False),
-        ("channels_last", True, False),
-        ("channels_last + bf16 convs", True, True),
-    ):
-        rates = measure(channels_last, bf16, args.steps, args.minibatch, args.device)
-        median, slow = float(np.median(rates)), float(np.percentile(rates, 1))
+    for (name, _, _), setting_rates in zip(SETTINGS, rates):
+        median, slow = float(np.median(setting_rates)), float(np.percentile(setting_rates, 1))
         print(f"{name:<32} {median:>17.0f} {slow:>19.0f} {PAPER_SAMPLE_PASSES / median / 60:>17.1f}")
     print("issue target on 2 CPU cores: >= 300 samples/s (notes: eager fp32 ~155, channels_last + bf16 ~307)")
 
