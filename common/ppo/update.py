@@ -8,10 +8,11 @@ KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped,
 
 Presets: ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs,
 lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 4096 samples per update, 4 epochs, lr 5e-5.
-It does 12× fewer minibatch passes per sample than the paper's schedule (on 2 cores one paper update
-costs ~13 min of CPU against ~1 min for the small one) and keeps the product of learning rate and
-optimiser steps per collected sample equal to the paper's (1e-5 × 960 / 12288 = 5e-5 × 64 / 4096 ≈ 7.8e-7),
-so the policy moves about as far per sample of experience; the KL early stop still guards each update.
+Each collected sample is passed through the network 4 times instead of 20, so an update costs 16,384
+sample passes (about a minute on 2 cores) instead of 245,760 (about 13 minutes with the fast CPU
+settings, 26 in plain fp32). The product of learning rate and optimiser steps per collected sample is
+the paper's (1e-5 × 960 / 12288 = 5e-5 × 64 / 4096 ≈ 7.8e-7), so the policy moves about as far per sample
+of experience; the KL early stop still guards each update.
 """
 
 from __future__ import annotations
