@@ -102,7 +102,11 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     random.seed(config.seed)
-    envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not in_process)
+    try:
+        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not in_process)
+    except ValueError as error:
+        print(f"planrl train: {error}", file=sys.stderr)
+        return 2
     try:
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         learner = Learner(policy, config.ppo, config.device, seed=config.seed)

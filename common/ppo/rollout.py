@@ -72,8 +72,8 @@ class RolloutCollector:
         steps: dict[str, list[np.ndarray]] = {
             name: [] for name in ("unit_actions", "log_probs", "values", "rewards", "terminated", "truncated")
         }
+        # Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy.
         observations: dict[str, np.ndarray] = {}
-        """Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy."""
         events = np.zeros((length, num_envs), np.int8)
         truncation_values = np.zeros((length, num_envs), np.float32)
         finished: list[list[tuple[float, int, str | None]]] = [[] for _ in range(num_envs)]

@@ -30,9 +30,18 @@ class EnvFactory:
     kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __call__(self) -> gym.Env:
-        if ":" not in self.env_id and self.env_id.startswith("PlanRL/") and self.env_id not in gym.registry:
-            importlib.import_module(PLANRL_ENV_MODULE)
+        register_env(self.env_id)
         return gym.make(self.env_id, **dict(self.kwargs))
+
+
+def register_env(env_id: str) -> None:
+    """Make sure a bare "PlanRL/…" id is registered (gymnasium itself handles "module:id")."""
+    if ":" in env_id or not env_id.startswith("PlanRL/") or env_id in gym.registry:
+        return
+    try:
+        importlib.import_module(PLANRL_ENV_MODULE)
+    except ModuleNotFoundError as error:
+        raise ValueError(f"env {env_id!r} needs the module {PLANRL_ENV_MODULE}, which is missing: {error}") from error
 
 
 def make_vector_env(
@@ -41,6 +50,7 @@ def make_vector_env(
     """``num_envs`` copies of ``env_id`` (each in its own spawned process when ``asynchronous``)."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+    register_env(env_id)  # here first, so a missing env is one clear error rather than one per process
     factories = [EnvFactory(env_id, dict(env_kwargs or {}))] * num_envs
     if asynchronous:
         return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.SAME_STEP)
