@@ -16,6 +16,7 @@ from collections.abc import Sequence
 # name -> (module with main(argv) -> int, one line of help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("services.render", "record an episode of the driving env to an MP4 or GIF"),
+    "train": ("services.train", "train on this machine: env processes + PPO learner (--local)"),
 }
 
 
