@@ -9,8 +9,10 @@ check is ours, following ``../shared/notes/roach_facts.md`` §3 and §6:
   only after the box has been wholly back on the road;
 - red light: the ego's rear point (0.8 half-lengths behind its centre, as Roach) crosses the stop line of
   a red light while heading along its lane;
-- stop sign: the ego's front crosses a stop line without having been below ``stop_speed`` inside the
-  ``stop_zone_length`` before it;
+- stop sign: the ego's centre crosses a stop line without having been below ``stop_speed`` inside the
+  ``stop_zone_length`` before it. The centre is the point ``Signal.distance`` is measured from, so a sign
+  reads 'off' from the step the stop is served until the ego has passed the line; the served stop is kept
+  until the ego approaches that line anew from beyond its zone, or the line drops out of the nearby ones;
 - route deviation: lateral distance to the route beyond ``route_deviation_distance``, or (leaderboard,
   with ``off_route_distance`` set) more than ``off_route_fraction`` of the route driven beyond it;
 - blocked: speed below ``blocked_speed`` for ``blocked_time``;
@@ -53,7 +55,7 @@ class RulesConfig:
     offroad_tolerance: float = 0.3
     """The road is grown by this much before the off-road test, so grazing a kerb does not count [m]."""
     stop_zone_length: float = 8.0
-    """Stretch before a stop line where the ego must stand once [m]."""
+    """Stretch before a stop line where the ego's centre must stand once [m]."""
     stop_speed: float = 0.1
     """Speed that counts as standing at a stop sign [m/s]."""
     red_light_rear_fraction: float = 0.8
@@ -208,8 +210,7 @@ class RuleChecker:
         self._last_hit: dict[str, float] = {}
         self._off_road = False
         self._standing_since: float | None = 0.0  # the ego starts standing at t = 0
-        self._stop_min_speed: dict[str, float] = {}
-        self._stopped_at: set[str] = set()
+        self._stop_served: set[str] = set()
         self._deviated = False
         self._off_route_driven = 0.0
         self._completed = False
@@ -245,9 +246,6 @@ class RuleChecker:
         back = self.config.red_light_rear_fraction * self.length / 2
         return np.array([ego.x - back * math.cos(ego.yaw), ego.y - back * math.sin(ego.yaw)])
 
-    def _front_point(self, ego: EgoState) -> np.ndarray:
-        return np.array([ego.x + self.length / 2 * math.cos(ego.yaw), ego.y + self.length / 2 * math.sin(ego.yaw)])
-
     def red_light(self, previous: EgoState, ego: EgoState, red_lines: list[StopLine]) -> bool:
         """The rear point crossed a red stop line this step, driving along its lane."""
         before, after = self._rear_point(previous), self._rear_point(ego)
@@ -258,29 +256,33 @@ class RuleChecker:
         )
 
     def stop_sign(self, previous: EgoState, ego: EgoState, stop_lines: list[StopLine]) -> bool:
-        """The front crossed a stop line without standing in the zone before it."""
-        before, after = self._front_point(previous), self._front_point(ego)
+        """The centre crossed a stop line without standing in the zone before it.
+
+        ``stop_lines`` are the lines near the ego; a lane's stop stays served (stood at, or passed) while the
+        ego is in its zone, on the line or beyond it, and is forgotten once the ego is seen upstream of the
+        zone again (a new approach, e.g. on a looping route) or the line is no longer near.
+        """
+        before, after = np.array([previous.x, previous.y]), np.array([ego.x, ego.y])
         heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
+        self._stop_served &= {stop.lane for stop in stop_lines}
         ran = False
         for stop in stop_lines:
             if heading @ stop.direction <= 0 or stop.lateral(after) > stop.half_width + 1.0:
                 continue
             distance = stop.signed_distance(after)
-            if 0.0 <= distance <= self.config.stop_zone_length:
-                lowest = min(self._stop_min_speed.get(stop.lane, math.inf), ego.speed)
-                self._stop_min_speed[stop.lane] = lowest
-                if lowest < self.config.stop_speed:
-                    self._stopped_at.add(stop.lane)
-            elif distance < 0.0 <= stop.signed_distance(before):
-                if stop.lane not in self._stopped_at:
-                    ran = True
-                self._stop_min_speed.pop(stop.lane, None)
-                self._stopped_at.discard(stop.lane)
+            if distance > self.config.stop_zone_length:
+                self._stop_served.discard(stop.lane)
+            elif distance >= 0.0:
+                if ego.speed < self.config.stop_speed:
+                    self._stop_served.add(stop.lane)
+            elif stop.signed_distance(before) >= 0.0:
+                ran = ran or stop.lane not in self._stop_served
+                self._stop_served.add(stop.lane)
         return ran
 
     def owes_stop(self, lane: str) -> bool:
-        """The ego has not yet stood at this stop line (drawn 'stop' until it has, then 'off')."""
-        return lane not in self._stopped_at
+        """The ego has not yet stood at (nor passed) this stop line: drawn 'stop' until then, then 'off'."""
+        return lane not in self._stop_served
 
     def deviation(self, progress: RouteProgress, driven: float, route_length: float) -> bool:
         """Beyond ``route_deviation_distance``, or (leaderboard) ``driven`` metres added up off route."""

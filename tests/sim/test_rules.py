@@ -78,3 +78,42 @@ def test_leaderboard_deviation_counts_distance_driven_off_route():
     strict = RuleChecker(RulesConfig(route_deviation_distance=3.5), area, 4.89, 2.09)
     assert [strict.deviation(RouteProgress(0, 0, d, 0), 1.0, 100.0) for d in (3.0, 3.6, 3.7, 1.0, 4.0)] == [
         False, True, False, False, True]
+
+
+def _stop_rules():
+    from common.sim.road_map import DrivableArea
+    from common.sim.rules import RuleChecker, RulesConfig, StopLine
+
+    area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
+    line = StopLine.at_lane_end("in", np.array([[0.0, 0.0], [50.0, 0.0]]), 3.2)  # line at x = 50, driving +x
+    return RuleChecker(RulesConfig(), area, 4.89, 2.09), line
+
+
+def _drive_through(rules, line, xs, speeds):
+    """Owed state before each step and whether the stop sign fired, for the ego centre at ``xs``."""
+    states, ran = [], []
+    previous = EgoState(xs[0], 0, 0, speeds[0], 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    for x, speed in zip(xs[1:], speeds[1:]):
+        states.append(rules.owes_stop("in"))
+        ego = EgoState(x, 0, 0, speed, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        ran.append(rules.stop_sign(previous, ego, [line]))
+        previous = ego
+    return states, ran
+
+
+def test_a_served_stop_stays_served_until_the_line_is_approached_anew():
+    rules, line = _stop_rules()
+    # the centre stands 5 m before the line (the reward's d0), then drives on: the front (2.45 m ahead of
+    # the centre) crosses at x = 47.55, the centre at x = 50; Signal.distance is measured from the centre
+    xs = [30.0, 40.0, 45.0, 45.0, 46.0, 47.0, 47.6, 48.5, 49.5, 50.5, 55.0, 60.0]
+    speeds = [6.0, 5.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 3.0, 5.0]
+    states, ran = _drive_through(rules, line, xs, speeds)
+    assert states == [True, True, False, False, False, False, False, False, False, False, False]
+    assert not any(ran)
+    # a new approach from beyond the zone (a looping route) owes the stop again, and running it fires
+    states, ran = _drive_through(rules, line, [20.0, 30.0, 45.0, 49.0, 51.0], [6.0, 6.0, 6.0, 6.0, 6.0])
+    assert states == [False, True, True, True]
+    assert ran == [False, False, False, True]
+    # once the line is no longer near, its stop is forgotten
+    rules.stop_sign(EgoState(51.0, 0, 0, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0), EgoState(52.0, 0, 0, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0), [])
+    assert rules.owes_stop("in")

@@ -140,6 +140,8 @@ def test_passing_a_stop_sign_without_stopping_is_detected(world, follower):
     assert fired(stopped, "stop_sign") == []
     states = [s.state for snap in stopped for s in snap.signals if s.kind == "stop_sign" and s.affects_ego]
     assert states[0] == "stop"
+    served = states.index("off")
+    assert set(states[served:]) == {"off"}  # served until passed: no second stop on the line
 
 
 def test_leaving_the_road_is_a_static_collision(world):
