@@ -6,6 +6,8 @@ of the same edge, which costs a fixed penalty so routes change lanes only when a
 is a chain of lane pieces (lane, from, to); its points follow the lane centres, internal junction lanes
 included, resampled about 1 m apart (CARLA's route planner uses the same 1 m hop). A lane change is the
 straight blend from one lane's centre to the next over the middle third of the piece of road.
+Random routes keep out of dead-end roads where any other way on exists: the turnaround at a dead end
+turns 180° within a few metres, which no car can drive.
 """
 
 from __future__ import annotations
@@ -59,6 +61,9 @@ class _Connection:
     """Internal junction lanes crossed on the way, in order."""
     length: float
     """Length of the internal lanes [m]."""
+    turnaround: bool = False
+    """A U-turn onto the opposite lane (SUMO builds them only at dead ends): about 180° within a few
+    metres, tighter than any car can steer, so random routes take one only when nothing else leads on."""
 
 
 _LOOP = "\0loop"
@@ -97,16 +102,13 @@ class LaneGraph:
                         continue
                     internal = self._internal_chain(net, connection.getViaLaneID(), target.getID())
                     length = sum(self.lengths.get(i, 0.0) for i in internal)
-                    found.append(_Connection(target.getID(), internal, length))
+                    found.append(_Connection(target.getID(), internal, length, connection.getDirection() == "t"))
                 self.connections[lane.getID()] = found
         # Lanes from which driving can go on for ever: a random walk must not enter a lane that only
-        # ends (the right lane of a dead-end road, whose turnaround leaves from the left lane).
-        self.endless = set(self.connections)
-        while True:
-            trapped = {lane for lane in self.endless if not any(c.to_lane in self.endless for c in self.connections[lane])}
-            if not trapped:
-                break
-            self.endless -= trapped
+        # ends (the right lane of a dead-end road, whose turnaround leaves from the left lane). ``onward``:
+        # the same without turnarounds, so random routes keep out of dead-end roads altogether.
+        self.endless = self._endless(lambda connection: True)
+        self.onward = self._endless(lambda connection: not connection.turnaround)
         starts = [self.shapes[lane][:-1] for lane in self.lanes]
         ends = [self.shapes[lane][1:] for lane in self.lanes]
         self._segment_start = np.concatenate(starts)
@@ -115,6 +117,23 @@ class LaneGraph:
         along = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.shapes[lane], axis=0), axis=1))[:-1]])
                  for lane in self.lanes]
         self._segment_offset = np.concatenate(along)
+
+    def _endless(self, usable) -> set[str]:
+        """Lanes from which ``usable`` connections lead on for ever (prune lanes that only end, repeatedly)."""
+        endless = set(self.connections)
+        while True:
+            trapped = {lane for lane in endless
+                       if not any(usable(c) and c.to_lane in endless for c in self.connections[lane])}
+            if not trapped:
+                return endless
+            endless -= trapped
+
+    def onward_connections(self, lane: str) -> list[_Connection]:
+        """Ways on from ``lane`` for a random route: into lanes that lead on without turnarounds, or (a
+        lane already inside a dead-end road, or a town with no through roads) any way on at all."""
+        connections = self.connections.get(lane, [])
+        return ([c for c in connections if not c.turnaround and c.to_lane in self.onward]
+                or [c for c in connections if c.to_lane in self.endless])
 
     @staticmethod
     def _internal_chain(net, via: str, destination: str) -> tuple[str, ...]:
@@ -234,7 +253,7 @@ class LaneGraph:
         pieces = [LanePiece(lane, s, self.lengths[lane])]
         total = self.lengths[lane] - s
         while total < length:
-            options = [c for c in self.connections.get(lane, []) if c.to_lane in self.endless]
+            options = self.onward_connections(lane)
             if not options:
                 raise RouteError(f"lane {lane} leads nowhere: every way on from it ends in a dead end")
             lane = options[int(rng.integers(len(options)))].to_lane
@@ -243,8 +262,9 @@ class LaneGraph:
         return pieces
 
     def random_start(self, rng: np.random.Generator, margin: float = 10.0) -> tuple[str, float]:
-        """A lane and a distance along it, lanes weighted by length, away from their ends."""
-        lanes = [lane for lane in self.lanes if self.lengths[lane] > 2 * margin + 5.0 and lane in self.endless]
+        """A lane and a distance along it, lanes weighted by length, away from their ends and dead ends."""
+        usable = self.onward or self.endless
+        lanes = [lane for lane in self.lanes if self.lengths[lane] > 2 * margin + 5.0 and lane in usable]
         weights = np.array([self.lengths[lane] for lane in lanes])
         lane = lanes[int(rng.choice(len(lanes), p=weights / weights.sum()))]
         return lane, float(rng.uniform(margin, self.lengths[lane] - margin))
@@ -327,7 +347,7 @@ def extend_route(
     end = graph.lengths[last.lane]
     if last.end < end - 1e-6:
         raise RouteError(f"only a route that ends at a lane end can be extended; this one stops {end - last.end:.1f} m short")
-    options = [c for c in graph.connections.get(last.lane, []) if c.to_lane in graph.endless]
+    options = graph.onward_connections(last.lane)
     if not options:
         raise RouteError(f"route ends on lane {last.lane}, a dead end; it cannot be extended")
     nxt = options[int(rng.integers(len(options)))].to_lane

@@ -19,7 +19,7 @@ from common.sim.world import WorldConfig
 
 TOWN = "grid_small"
 EMPTY = dict(towns=(TOWN,), vehicles=(0, 1), pedestrians=(0, 1))
-SEED = 0  # a route whose first 150 m have corners but no stop sign or dead-end turn
+SEED = 0  # a route whose first 150 m have a corner and a stop sign but no light
 
 
 def with_rules(**rules) -> WorldConfig:

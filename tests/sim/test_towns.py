@@ -102,6 +102,28 @@ def test_routes_follow_lanes_change_lanes_and_extend(built):
         plan_route(graph, np.array([start, start + 500.0]))
 
 
+def sharpest_turn(points: np.ndarray, within: float, spacing: float = 1.0) -> float:
+    """Largest heading change between route points ``within`` metres apart [deg]."""
+    step = np.diff(points, axis=0)
+    heading = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    k = int(round(within / spacing))
+    return float(np.degrees(np.abs(heading[k:] - heading[:-k]).max()))
+
+
+def test_random_routes_take_no_dead_end_turnarounds(built):
+    for name, town in built.items():
+        net = read_net(town.net_path)
+        turnarounds = [c for e in net.getEdges() for lane in e.getLanes() for c in lane.getOutgoing() if c.getDirection() == "t"]
+        assert turnarounds, f"{name} has no dead end to avoid"
+        graph = LaneGraph(net)
+        for seed in range(20):
+            rng = np.random.default_rng(seed)
+            route, pieces = random_route(graph, rng)
+            route, _ = extend_route(graph, route, pieces, rng, RoutesConfig(random_route_length=300.0))
+            # a turnaround turns about 180° within 10 m; the sharpest corner of a shipped town is ~140°
+            assert sharpest_turn(route.points, within=15.0) < 150.0, f"{name}, seed {seed}"
+
+
 def test_same_spec_and_seed_give_the_same_net(tmp_path):
     spec = TownSpec(size=3, lanes=2, mixed_lanes=True, jitter=8.0, curved_fraction=0.5, seed=9)
     one = towns.build_town("t", spec, tmp_path / "a").net_path.read_text().splitlines()
