@@ -7,7 +7,10 @@ line); borders between car lanes of one direction are dashed (the generated town
 changes, and sumolib does not read ``changeLeft``/``changeRight``). The drivable area is every car lane, internal
 junction lanes included, widened to its lane width. SUMO's junction polygons are not used: they take in
 the corners of the walking areas, so a car cutting a corner over the kerb would count as on the road.
-The raster closes the slivers left between internal lanes in the middle of a junction.
+Internal lanes do not quite tile a junction (slivers between fanning lanes, a hole where they cross), so
+each junction also gets polygons for those gaps: its internal lanes rasterised finely, closed by a
+disc of ``JUNCTION_CLOSE_RADIUS``, small enclosed holes filled. Every user of the road map (the off-road
+test, the BEV) sees the same surface; the kerb corners stay off it, being wider than the disc.
 """
 
 from __future__ import annotations
@@ -56,14 +59,54 @@ def lane_polygon(shape: np.ndarray, width: float) -> np.ndarray:
     return np.concatenate([left, right[::-1]])
 
 
+JUNCTION_CLOSE_RADIUS = 0.8
+"""Gaps between a junction's internal lanes narrower than about twice this are paved over [m]."""
+JUNCTION_HOLE_AREA = 25.0
+"""Holes enclosed by a junction's internal lanes up to this size are paved over; larger ones are
+islands (a traffic island between a slip lane and the main road) and stay off the road [m²]."""
+_GAP_RESOLUTION = 0.1
+"""Raster the junction gaps are found on [m/px]: finer than the 0.2 m off-road raster and the BEV."""
+
+
+def junction_gaps(internal: list[np.ndarray], adjoining: list[np.ndarray]) -> list[np.ndarray]:
+    """Polygons of the gaps between one junction's internal lane polygons and the ends of the lanes that
+    meet it (closed slivers, small enclosed holes), found within reach of the internal lanes.
+
+    Each gap polygon overlaps the lanes around it by a pixel, so no hairline is left between them.
+    """
+    points = np.concatenate(internal)
+    pad = 2 * JUNCTION_CLOSE_RADIUS + 1.0
+    origin = points.min(axis=0) - pad
+    width, height = np.ceil((points.max(axis=0) - origin + pad) / _GAP_RESOLUTION).astype(int)
+    lanes = np.zeros((height, width), np.uint8)
+    shift = 3
+    for polygon in internal + adjoining:  # one call per polygon: a single call would XOR overlapping ones
+        fixed = np.round((polygon - origin) * ((1 << shift) / _GAP_RESOLUTION)).astype(np.int32)
+        cv2.fillPoly(lanes, [fixed.reshape(-1, 1, 2)], 1, cv2.LINE_8, shift)
+    radius = int(round(JUNCTION_CLOSE_RADIUS / _GAP_RESOLUTION))
+    surface = cv2.morphologyEx(lanes, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1,) * 2))
+    contours, hierarchy = cv2.findContours(surface, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_NONE)
+    for contour, (_, _, _, parent) in zip(contours, hierarchy[0] if hierarchy is not None else ()):
+        if parent >= 0 and cv2.contourArea(contour) * _GAP_RESOLUTION**2 <= JUNCTION_HOLE_AREA:
+            cv2.drawContours(surface, [contour], -1, 1, cv2.FILLED)
+    gaps = surface & (1 - lanes)
+    gaps = cv2.dilate(gaps, np.ones((3, 3), np.uint8)) & surface  # into the lanes, never beyond the surface
+    contours, _ = cv2.findContours(gaps, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return [origin + (contour.reshape(-1, 2) + 0.5) * _GAP_RESOLUTION for contour in contours if len(contour) >= 3]
+
+
 def build_road_map(net: sumolib.net.Net, name: str) -> RoadMap:
     drivable: list[np.ndarray] = []
     solid: list[np.ndarray] = []
     dashed: list[np.ndarray] = []
+    polygon_of: dict[str, np.ndarray] = {}
+    internal: dict[str, list[np.ndarray]] = {}
     for edge in net.getEdges():
         lanes = [lane for lane in edge.getLanes() if is_car_lane(lane)]
         for lane in lanes:
-            drivable.append(lane_polygon(np.asarray(lane.getShape()), lane.getWidth()))
+            drivable.append(polygon_of.setdefault(lane.getID(), lane_polygon(np.asarray(lane.getShape()), lane.getWidth())))
+            if edge.getFunction() == "internal":  # edge ":<junction>_<k>"
+                internal.setdefault(edge.getID()[1:].rsplit("_", 1)[0], []).append(drivable[-1])
         if edge.getFunction() != "" or not lanes:
             continue
         for k, lane in enumerate(lanes):
@@ -74,6 +117,10 @@ def build_road_map(net: sumolib.net.Net, name: str) -> RoadMap:
                 solid.append(offset_polyline(shape, lane.getWidth() / 2))
             else:
                 dashed.append(offset_polyline(shape, lane.getWidth() / 2))
+    for junction, polygons in internal.items():
+        roads = net.getNode(junction).getIncoming() + net.getNode(junction).getOutgoing() if net.hasNode(junction) else []
+        adjoining = [polygon_of[lane.getID()] for edge in roads for lane in edge.getLanes() if lane.getID() in polygon_of]
+        drivable.extend(junction_gaps(polygons, adjoining))
     everything = np.concatenate(drivable + solid) if drivable else np.zeros((1, 2))
     bounds = (*everything.min(axis=0).tolist(), *everything.max(axis=0).tolist())
     return RoadMap(name, tuple(drivable), tuple(solid), tuple(dashed), tuple(float(b) for b in bounds))
@@ -105,8 +152,6 @@ class DrivableArea:
         ]
         for polygon in polygons:  # one call per polygon: a single call would XOR overlapping ones
             cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=shift)
-        sliver = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, sliver)
         grow = int(round(tolerance / resolution))
         if grow > 0:
             mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1)))

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from collections import Counter
 
+import cv2
 import numpy as np
 import pytest
 
 from common.sim import towns
-from common.sim.road_map import DrivableArea, build_road_map, read_net
+from common.sim.bev import BevMap
+from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.towns import JUNCTION_KINDS, TownSpec
 
@@ -75,6 +77,53 @@ def test_road_map_covers_lanes_and_not_the_sidewalk(built):
     middle = lambda lane: np.asarray(lane.getShape()).mean(axis=0)  # noqa: E731  straight edges: the mid-point
     assert area.contains(middle(car)[None])[0]
     assert not area.contains(middle(sidewalk)[None])[0]
+
+
+def holes_between_internal_lanes(net, resolution=0.05, clearance=0.3) -> np.ndarray:
+    """(N, 2) one point per hole that a junction's internal car lanes enclose, ``clearance`` m off them."""
+    by_junction = {}
+    for edge in net.getEdges():
+        for lane in edge.getLanes():
+            if edge.getFunction() == "internal" and is_car_lane(lane):
+                by_junction.setdefault(edge.getID()[1:].rsplit("_", 1)[0], []).append(
+                    lane_polygon(np.asarray(lane.getShape()), lane.getWidth()))
+    points = []
+    for polygons in by_junction.values():
+        corner = np.concatenate(polygons).min(axis=0) - 1.0
+        width, height = np.ceil((np.concatenate(polygons).max(axis=0) - corner + 1.0) / resolution).astype(int)
+        road = np.zeros((height, width), np.uint8)
+        for polygon in polygons:
+            cv2.fillPoly(road, [np.round((polygon - corner) / resolution * 8).astype(np.int32)], 1, cv2.LINE_8, 3)
+        count, label = cv2.connectedComponents(1 - road, connectivity=4)
+        distance = cv2.distanceTransform(1 - road, cv2.DIST_L2, 5) * resolution
+        for k in range(1, count):
+            rows, cols = np.nonzero(label == k)
+            if rows.min() == 0 or cols.min() == 0 or rows.max() == height - 1 or cols.max() == width - 1:
+                continue  # open to the outside of the junction: not a hole
+            best = int(np.argmax(distance[rows, cols]))
+            if distance[rows[best], cols[best]] > clearance:
+                points.append(corner + (np.array([cols[best], rows[best]]) + 0.5) * resolution)
+    return np.array(points).reshape(-1, 2)
+
+
+def test_junction_interiors_are_drivable_in_the_bev_and_sidewalks_are_not(built):
+    net = read_net(built["curvy_grid"].net_path)
+    road_map = build_road_map(net, "curvy_grid")
+    bev = BevMap(road_map)
+    ppm = bev.config.pixels_per_metre
+
+    def drivable(points):
+        rows = np.floor((bev.origin_y - points[:, 1]) * ppm).astype(int)
+        cols = np.floor((points[:, 0] - bev.origin_x) * ppm).astype(int)
+        return bev.drivable[rows, cols] > 0
+
+    holes = holes_between_internal_lanes(net)
+    assert len(holes) >= 10  # skewed junctions: internal lanes crossing at angles enclose uncovered spots
+    assert drivable(holes).all()
+    assert DrivableArea.from_road_map(road_map, tolerance=0.0).contains(holes).all()  # the off-road test agrees
+    sidewalks = np.array([np.asarray(lane.getShape()).mean(axis=0) for edge in net.getEdges()
+                          if edge.getFunction() == "walkingarea" for lane in edge.getLanes()])
+    assert len(sidewalks) > 20 and not drivable(sidewalks).any()
 
 
 def test_routes_follow_lanes_change_lanes_and_extend(built):
