@@ -1,0 +1,277 @@
+"""msgpack encoding of the schema's messages: arrays as raw bytes with dtype and shape, no pickle.
+
+The envelope is ``{"schema": SCHEMA_VERSION, "kind": <name>, "body": {...}}``. Decoding is strict: any
+malformed, truncated, oversized or other-version payload, an array whose bytes do not match its dtype and
+shape, a NaN, or an inconsistent shape raises ``WireError`` with the reason, and nothing else escapes.
+Services catch it, count it in ``Rejections`` and carry on.
+
+Observation arrays (the 15x192x192 BEV) are compressed with zstd level 1: ~0.13 ms and ~300x per frame on
+this machine (../shared/notes/zenoh_torch.md §6).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import logging
+import math
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any, TypeVar
+
+import msgpack
+import numpy as np
+import zstandard
+
+from common.wire.schema import (
+    SCHEMA_VERSION,
+    WIRE_DTYPES,
+    CheckpointAnnouncement,
+    EvaluationResult,
+    Heartbeat,
+    Message,
+    Rollout,
+    Weights,
+    WireError,
+)
+
+log = logging.getLogger(__name__)
+
+M = TypeVar("M", bound=Message)
+
+
+@dataclasses.dataclass(frozen=True)
+class DecodeLimits:
+    """Size bounds checked before any allocation, so a hostile or broken payload cannot exhaust memory."""
+
+    max_message_bytes: int = 256 * 1024 * 1024
+    """Largest encoded payload accepted [bytes]."""
+    max_array_bytes: int = 512 * 1024 * 1024
+    """Largest decoded (decompressed) array accepted [bytes]."""
+
+    def __post_init__(self) -> None:
+        if self.max_message_bytes <= 0 or self.max_array_bytes <= 0:
+            raise ValueError("DecodeLimits: sizes must be positive")
+
+
+DEFAULT_LIMITS = DecodeLimits()
+
+_ZSTD_LEVEL = 1
+# zstd contexts are not thread-safe and zenoh callbacks run on zenoh's threads: one pair per thread.
+_zstd = threading.local()
+
+
+def _compressor() -> zstandard.ZstdCompressor:
+    if not hasattr(_zstd, "compressor"):
+        _zstd.compressor = zstandard.ZstdCompressor(level=_ZSTD_LEVEL)
+        _zstd.decompressor = zstandard.ZstdDecompressor()
+    return _zstd.compressor
+
+
+def _decompressor() -> zstandard.ZstdDecompressor:
+    _compressor()
+    return _zstd.decompressor
+
+
+# ---------------------------------------------------------------------------------------------- arrays
+
+
+def pack_array(array: np.ndarray, *, compress: bool = False) -> dict[str, Any]:
+    """``{"dtype", "shape", "data"[, "zstd"]}`` of a numpy array (C order, native little-endian)."""
+    array = np.asarray(array)
+    if array.dtype.name not in WIRE_DTYPES:
+        raise WireError(f"dtype {array.dtype} is not allowed on the wire")
+    data = np.ascontiguousarray(array).astype(array.dtype.newbyteorder("<"), copy=False).tobytes()
+    packed: dict[str, Any] = {"dtype": array.dtype.name, "shape": list(array.shape)}
+    if compress:
+        packed["data"] = _compressor().compress(data)
+        packed["zstd"] = True
+    else:
+        packed["data"] = data
+    return packed
+
+
+def unpack_array(packed: object, name: str, limits: DecodeLimits = DEFAULT_LIMITS) -> np.ndarray:
+    """Inverse of ``pack_array``; checks dtype, shape and byte count before building the array."""
+    if not isinstance(packed, dict):
+        raise WireError(f"{name}: expected an array record, got {type(packed).__name__}")
+    unknown = set(packed) - {"dtype", "shape", "data", "zstd"}
+    if unknown:
+        raise WireError(f"{name}: unknown array fields {sorted(unknown)}")
+    dtype_name, shape, data = packed.get("dtype"), packed.get("shape"), packed.get("data")
+    if dtype_name not in WIRE_DTYPES:
+        raise WireError(f"{name}: dtype {dtype_name!r} is not allowed on the wire")
+    if not isinstance(shape, list) or not all(
+        isinstance(n, int) and not isinstance(n, bool) and 0 <= n for n in shape
+    ):
+        raise WireError(f"{name}: bad shape {shape!r}")
+    if not isinstance(data, bytes):
+        raise WireError(f"{name}: data is not bytes")
+    dtype = np.dtype(dtype_name).newbyteorder("<")
+    expected = math.prod(shape) * dtype.itemsize
+    if expected > limits.max_array_bytes:
+        raise WireError(f"{name}: {expected} bytes exceeds the {limits.max_array_bytes} byte limit")
+    compressed = packed.get("zstd", False)
+    if compressed is True:
+        try:
+            data = _decompressor().decompress(data, max_output_size=expected)
+        except zstandard.ZstdError as error:
+            raise WireError(f"{name}: zstd: {error}") from None
+    elif compressed is not False:
+        raise WireError(f"{name}: zstd flag must be true or false")
+    if len(data) != expected:
+        raise WireError(f"{name}: {len(data)} bytes for shape {shape} of {dtype_name} (need {expected})")
+    # frombuffer over bytes is read-only; copy so consumers (torch.from_numpy) may write.
+    return np.frombuffer(data, dtype=dtype).astype(dtype.newbyteorder("="), copy=True).reshape(shape)
+
+
+def _pack_arrays(arrays: Mapping[str, np.ndarray], *, compress: bool = False) -> dict[str, Any]:
+    return {name: pack_array(array, compress=compress) for name, array in arrays.items()}
+
+
+def _unpack_arrays(packed: object, name: str, limits: DecodeLimits) -> dict[str, np.ndarray]:
+    if not isinstance(packed, dict):
+        raise WireError(f"{name}: expected a map of arrays")
+    return {key: unpack_array(value, f"{name}[{key}]", limits) for key, value in packed.items()}
+
+
+# -------------------------------------------------------------------------------------------- messages
+
+_ROLLOUT_ARRAYS = (
+    "unit_actions",
+    "log_probs",
+    "values",
+    "rewards",
+    "terminated",
+    "truncated",
+    "events",
+    "truncation_values",
+)
+_ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence")
+
+
+def _rollout_body(message: Rollout) -> dict[str, Any]:
+    body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in _ROLLOUT_ARRAYS}
+    body["observations"] = _pack_arrays(message.observations, compress=True)
+    body["episode_stats"] = _pack_arrays(message.episode_stats)
+    body.update({name: getattr(message, name) for name in _ROLLOUT_SCALARS})
+    body["bootstrap_value"] = float(message.bootstrap_value)
+    for name in ("policy_version", "env_index", "sequence"):
+        body[name] = int(body[name])
+    return body
+
+
+def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Rollout:
+    _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations", "episode_stats"})
+    fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in _ROLLOUT_ARRAYS}
+    fields["observations"] = _unpack_arrays(body["observations"], "observations", limits)
+    fields["episode_stats"] = _unpack_arrays(body["episode_stats"], "episode_stats", limits)
+    fields.update({name: body[name] for name in _ROLLOUT_SCALARS})
+    return Rollout(**fields)
+
+
+def _weights_body(message: Weights) -> dict[str, Any]:
+    return {"version": int(message.version), "env_steps": int(message.env_steps), "arrays": _pack_arrays(message.arrays)}
+
+
+def _weights_from(body: dict[str, Any], limits: DecodeLimits) -> Weights:
+    _expect_fields(body, {"version", "env_steps", "arrays"})
+    return Weights(body["version"], _unpack_arrays(body["arrays"], "arrays", limits), body["env_steps"])
+
+
+def _plain_body(message: Any) -> dict[str, Any]:
+    body = dataclasses.asdict(message)
+    if isinstance(message, EvaluationResult):
+        body["routes"] = [dict(record) for record in message.routes]
+    return body
+
+
+def _plain_from(cls: type) -> Callable[[dict[str, Any], DecodeLimits], Any]:
+    names = {field.name for field in dataclasses.fields(cls)}
+
+    def build(body: dict[str, Any], limits: DecodeLimits) -> Any:
+        _expect_fields(body, names)
+        if cls is EvaluationResult:
+            if not isinstance(body["routes"], list):
+                raise WireError("routes: expected a list")
+            body = {**body, "routes": tuple(body["routes"])}
+        try:
+            return cls(**body)
+        except TypeError as error:
+            raise WireError(f"{cls.__name__}: {error}") from None
+
+    return build
+
+
+_KINDS: dict[str, tuple[type, Callable[[Any], dict[str, Any]], Callable[[dict[str, Any], DecodeLimits], Any]]] = {
+    "rollout": (Rollout, _rollout_body, _rollout_from),
+    "weights": (Weights, _weights_body, _weights_from),
+    "checkpoint": (CheckpointAnnouncement, _plain_body, _plain_from(CheckpointAnnouncement)),
+    "evaluation": (EvaluationResult, _plain_body, _plain_from(EvaluationResult)),
+    "heartbeat": (Heartbeat, _plain_body, _plain_from(Heartbeat)),
+}
+_KIND_OF = {cls: kind for kind, (cls, _, _) in _KINDS.items()}
+
+
+def _expect_fields(body: dict[str, Any], names: set[str]) -> None:
+    missing, unknown = names - set(body), set(body) - names
+    if missing or unknown:
+        raise WireError(f"fields missing {sorted(missing)} or unknown {sorted(unknown)}")
+
+
+def encode(message: Message) -> bytes:
+    """The msgpack envelope of ``message``."""
+    kind = _KIND_OF.get(type(message))
+    if kind is None:
+        raise TypeError(f"not a wire message: {type(message).__name__}")
+    body = _KINDS[kind][1](message)
+    return msgpack.packb({"schema": SCHEMA_VERSION, "kind": kind, "body": body}, use_bin_type=True)
+
+
+def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMITS) -> M:
+    """The message of type ``expect`` in ``payload``; ``WireError`` saying why when it is not one."""
+    if not isinstance(payload, (bytes, bytearray)):
+        raise WireError(f"payload is {type(payload).__name__}, not bytes")
+    if len(payload) > limits.max_message_bytes:
+        raise WireError(f"{len(payload)} bytes exceeds the {limits.max_message_bytes} byte message limit")
+    try:
+        # unpackb bounds every length field by len(payload), so a lying header cannot allocate more.
+        envelope = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
+    except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError, TypeError) as error:
+        raise WireError(f"not a msgpack message: {type(error).__name__}: {error}") from None
+    if not isinstance(envelope, dict) or set(envelope) != {"schema", "kind", "body"}:
+        raise WireError("not a PlanRL envelope (expected schema, kind, body)")
+    if envelope["schema"] != SCHEMA_VERSION:
+        raise WireError(f"schema version {envelope['schema']!r}, this build reads {SCHEMA_VERSION}")
+    kind = envelope["kind"]
+    expected_kind = _KIND_OF[expect]
+    if kind != expected_kind:
+        raise WireError(f"kind {kind!r}, expected {expected_kind!r}")
+    if not isinstance(envelope["body"], dict):
+        raise WireError("body is not a map")
+    try:
+        return _KINDS[kind][2](envelope["body"], limits)
+    except WireError:
+        raise
+    except (TypeError, ValueError, OverflowError) as error:
+        raise WireError(f"{kind}: {type(error).__name__}: {error}") from None
+
+
+class Rejections:
+    """Counts rejected messages by source and logs each reason, rate-limited per source."""
+
+    def __init__(self, log_every: int = 100) -> None:
+        self.counts: collections.Counter[str] = collections.Counter()
+        self.log_every = log_every
+        self._lock = threading.Lock()
+
+    def record(self, source: str, error: Exception) -> None:
+        with self._lock:
+            self.counts[source] += 1
+            count = self.counts[source]
+        if count == 1 or count % self.log_every == 0:
+            log.warning("rejected message #%d from %s: %s", count, source, error)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
