@@ -170,7 +170,7 @@ def test_random_bytes_raise_only_wire_errors(payload):
 
 @settings(max_examples=200, deadline=None)
 @given(st.data())
-def test_flipped_bytes_never_escape_as_other_errors(data, make_rollout):
+def test_flipped_bytes_never_escape_as_other_errors(make_rollout, data):
     payload = bytearray(encode(make_rollout(steps=2)))
     for _ in range(data.draw(st.integers(1, 4))):
         index = data.draw(st.integers(0, len(payload) - 1))
