@@ -138,6 +138,8 @@ def _unpack_arrays(packed: object, name: str, limits: DecodeLimits) -> dict[str,
 # -------------------------------------------------------------------------------------------- messages
 
 _ROLLOUT_ARRAYS = (
+    "episode_returns",
+    "episode_lengths",
     "unit_actions",
     "log_probs",
     "values",
@@ -147,13 +149,13 @@ _ROLLOUT_ARRAYS = (
     "events",
     "truncation_values",
 )
-_ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence")
+_ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence", "event_counts")
 
 
 def _rollout_body(message: Rollout) -> dict[str, Any]:
     body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in _ROLLOUT_ARRAYS}
     body["observations"] = _pack_arrays(message.observations, compress=True)
-    body["episode_stats"] = _pack_arrays(message.episode_stats)
+    body["event_counts"] = {name: int(count) for name, count in message.event_counts.items()}
     body.update({name: getattr(message, name) for name in _ROLLOUT_SCALARS})
     body["bootstrap_value"] = float(message.bootstrap_value)
     for name in ("policy_version", "env_index", "sequence"):
@@ -162,10 +164,9 @@ def _rollout_body(message: Rollout) -> dict[str, Any]:
 
 
 def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Rollout:
-    _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations", "episode_stats"})
+    _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations"})
     fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in _ROLLOUT_ARRAYS}
     fields["observations"] = _unpack_arrays(body["observations"], "observations", limits)
-    fields["episode_stats"] = _unpack_arrays(body["episode_stats"], "episode_stats", limits)
     fields.update({name: body[name] for name in _ROLLOUT_SCALARS})
     return Rollout(**fields)
 

@@ -16,18 +16,17 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from collections.abc import Mapping
 
 import numpy as np
 
-from common.sim.state import TerminalEvent
+from common.ppo.segment import EVENTS, Segment
 
 SCHEMA_VERSION = 1
 """Bumped whenever a message's fields or their meaning change; receivers reject other versions."""
 
-EVENT_COUNT = len(typing.get_args(TerminalEvent))
-"""Rollout.events holds 0 (no event) or a 1-based index into the TerminalEvent names."""
+EVENT_COUNT = len(EVENTS)
+"""Rollout.events holds 0 (no event) or a 1-based index into common.ppo.segment.EVENTS."""
 
 WIRE_DTYPES = frozenset(
     {"bool", "uint8", "int8", "int16", "int32", "int64", "uint16", "uint32", "float16", "float32", "float64"}
@@ -101,8 +100,12 @@ class Rollout:
     env_index: int
     sequence: int
     """Per (actor_id, env_index), increasing by one per segment; a gap means segments were dropped."""
-    episode_stats: Mapping[str, np.ndarray] = dataclasses.field(default_factory=dict)
-    """Per finished episode (1-D arrays, one entry each): returns, lengths, infraction counts; for logs."""
+    episode_returns: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.float32))
+    """(K,) undiscounted returns of the K episodes that ended inside this segment (for logs)."""
+    episode_lengths: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    """(K,) their lengths [steps]."""
+    event_counts: Mapping[str, int] = dataclasses.field(default_factory=dict)
+    """Episodes each TerminalEvent ended inside this segment."""
 
     def __post_init__(self) -> None:
         steps = _check_array("rewards", self.rewards)
@@ -137,12 +140,18 @@ class Rollout:
             _check_array(f"observations[{name}]", array)
             if array.ndim == 0 or array.shape[0] != length:
                 raise WireError(f"observations[{name}]: expected leading dimension {length}, got {array.shape}")
-        if not isinstance(self.episode_stats, Mapping):
-            raise WireError("episode_stats: expected a mapping of arrays")
-        for name, array in self.episode_stats.items():
-            _check_text("episode stat name", name)
-            if _check_array(f"episode_stats[{name}]", array).ndim != 1:
-                raise WireError(f"episode_stats[{name}]: expected a 1-D array, got {array.shape}")
+        returns = _check_array("episode_returns", self.episode_returns)
+        lengths = _check_array("episode_lengths", self.episode_lengths)
+        _check_dtype("episode_returns", returns, "f")
+        _check_dtype("episode_lengths", lengths, "iu")
+        if returns.ndim != 1 or lengths.shape != returns.shape:
+            raise WireError(f"episode_returns {returns.shape} and episode_lengths {lengths.shape}: need equal (K,)")
+        if not isinstance(self.event_counts, Mapping):
+            raise WireError("event_counts: expected a mapping of event names to counts")
+        for name, count in self.event_counts.items():
+            if name not in EVENTS:
+                raise WireError(f"event_counts: unknown event {name!r}")
+            _check_int(f"event_counts[{name}]", count)
         _check_finite("bootstrap_value", self.bootstrap_value)
         _check_int("policy_version", self.policy_version)
         _check_text("actor_id", self.actor_id)
@@ -153,6 +162,19 @@ class Rollout:
     def length(self) -> int:
         """T, the number of env steps carried."""
         return len(self.rewards)
+
+    @staticmethod
+    def from_segment(segment: Segment) -> Rollout:
+        """The wire form of a Segment (same fields), checked."""
+        return Rollout(**{field.name: getattr(segment, field.name) for field in dataclasses.fields(Rollout)})
+
+    def to_segment(self) -> Segment:
+        """The Segment the batch builder consumes."""
+        fields = {field.name: getattr(self, field.name) for field in dataclasses.fields(Rollout)}
+        fields["observations"] = dict(self.observations)
+        fields["event_counts"] = dict(self.event_counts)
+        fields["bootstrap_value"] = float(self.bootstrap_value)
+        return Segment(**fields)
 
     def check_spec(self, observation_spec: Mapping[str, tuple[tuple[int, ...], str]], action_dim: int) -> None:
         """Raise WireError unless the observations are ``{name: (per-step shape, dtype)}`` and A = action_dim.

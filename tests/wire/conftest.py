@@ -33,7 +33,9 @@ def build_rollout(steps: int = 8, **changes) -> Rollout:
         actor_id="actor-0",
         env_index=1,
         sequence=17,
-        episode_stats={"returns": np.array([4.5], np.float32), "lengths": np.array([120], np.int64)},
+        episode_returns=np.array([4.5], np.float32),
+        episode_lengths=np.array([120], np.int64),
+        event_counts={"red_light": 1},
     )
     fields.update(changes)
     return Rollout(**fields)

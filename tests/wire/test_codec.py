@@ -33,7 +33,8 @@ def assert_rollouts_equal(a: Rollout, b: Rollout) -> None:
         elif isinstance(x, dict):
             assert x.keys() == y.keys(), field.name
             for key in x:
-                assert x[key].dtype == y[key].dtype and np.array_equal(x[key], y[key]), (field.name, key)
+                assert np.asarray(x[key]).dtype == np.asarray(y[key]).dtype, (field.name, key)
+                assert np.array_equal(x[key], y[key]), (field.name, key)
         else:
             assert x == y, field.name
 
@@ -80,6 +81,13 @@ def test_weights_round_trip_keeps_names_dtypes_and_shapes():
 )
 def test_plain_messages_round_trip(message):
     assert decode(encode(message), type(message)) == message
+
+
+def test_segment_conversion_keeps_every_field(make_rollout):
+    rollout = make_rollout()
+    segment = rollout.to_segment()
+    assert segment.length == rollout.length and segment.event_counts == {"red_light": 1}
+    assert_rollouts_equal(Rollout.from_segment(segment), rollout)
 
 
 def test_wrong_schema_version_is_refused(make_rollout):
