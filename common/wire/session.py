@@ -186,6 +186,13 @@ def declare_publisher(session: zenoh.Session, key: str, stream: Stream) -> zenoh
     return session.declare_publisher(key, reliability=zenoh.Reliability.RELIABLE, **_QOS[stream])
 
 
+def put(session: zenoh.Session, key: str, payload: bytes, stream: Stream) -> None:
+    """One reliable sample on ``key`` with the QoS of ``stream`` (for keys that change, like checkpoint/<step>)."""
+    if stream not in _QOS:
+        raise ValueError(f"stream {stream!r}: one of {', '.join(_QOS)}")
+    session.put(key, payload, **_QOS[stream])
+
+
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """``tcp/<host>:<port>`` with a port the OS just reported free (for tests and one-machine runs)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:

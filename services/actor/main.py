@@ -1,0 +1,205 @@
+"""``planrl actor``: env processes acting with the newest weights, publishing rollout segments over zenoh.
+
+    planrl actor --connect tcp/127.0.0.1:7447 --set actor_id=actor-1 --set num_envs=4
+
+At start the actor asks the learner's queryable for the latest weights, so it never waits for the next
+broadcast; afterwards it takes the newest broadcast weights between segments. Every ``segment_length``
+steps each env's Segment is published on ``planrl/<run>/rollout/<actor_id>`` (BLOCK: experience is
+never dropped). An env whose simulator dies is restarted with fresh seeds and the segment in progress is
+dropped; the actor goes on. It holds the liveliness token ``planrl/<run>/alive/actor/<actor_id>``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import zlib
+from typing import Any
+
+import torch
+import zenoh
+
+from common.config import ConfigError
+from common.policy import Policy, PolicyConfig
+from common.ppo.rollout import RolloutCollector, make_vector_env
+from common.wire import keys
+from common.wire.codec import Rejections, decode, encode
+from common.wire.schema import Rollout, Weights, WireError
+from common.wire.session import WireConfig, declare_publisher, open_session
+from common.wire.tensors import state_dict_from_weights
+from services.lifecycle import (
+    Heartbeats,
+    PhaseTimer,
+    StopSignal,
+    add_service_arguments,
+    configure_logging,
+    load_service_config,
+    settings_line,
+)
+
+log = logging.getLogger("planrl.actor")
+
+DEFAULT_ENV_ID = "PlanRL/Town-v0"
+
+
+@dataclasses.dataclass(frozen=True)
+class ActorConfig:
+    """One actor process (DESIGN.md §5)."""
+
+    actor_id: str = "actor-0"
+    """Unique per actor in a run; becomes a zenoh key chunk."""
+    env_id: str = DEFAULT_ENV_ID
+    """gymnasium id of the env ("module:Namespace/Name-vN" also works)."""
+    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Keyword arguments for the env (e.g. EnvConfig fields of PlanRL/Town-v0)."""
+    num_envs: int = 2
+    """Env processes of this actor."""
+    segment_length: int = 128
+    """Steps per published segment [env steps]."""
+    seed: int | None = None
+    """Seed of the envs; None: derived from actor_id, so actors of a run drive different episodes."""
+    in_process: bool = False
+    """Step the envs in this process instead of spawned ones (debugging, fast tests)."""
+    max_segments: int = 0
+    """Stop after publishing this many segments per env; 0: run until stopped."""
+    torch_threads: int = 1
+    """CPU threads for inference (batch inference of a few envs does not scale past one or two)."""
+    policy: PolicyConfig = PolicyConfig()
+    wire: WireConfig = WireConfig()
+
+    def __post_init__(self) -> None:
+        try:
+            keys.check_name("actor_id", self.actor_id)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        for name in ("num_envs", "segment_length", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.max_segments < 0:
+            raise ConfigError(f"max_segments must not be negative, got {self.max_segments}")
+
+    @property
+    def env_seed(self) -> int:
+        return self.seed if self.seed is not None else zlib.crc32(self.actor_id.encode()) % 1_000_000
+
+
+class WeightsInbox:
+    """The newest weights: first by query (the learner's latest), then from the broadcast (RingChannel(1))."""
+
+    def __init__(self, session: zenoh.Session, run: str) -> None:
+        self.session, self.run = session, run
+        self.version = -1
+        self.rejections = Rejections()
+        self._broadcast = session.declare_subscriber(keys.weights(run), zenoh.handlers.RingChannel(1))
+
+    def query(self, timeout: float = 2.0) -> Weights | None:
+        for reply in self.session.get(keys.weights_latest(self.run), timeout=timeout):
+            if reply.ok:
+                return self._accept(reply.ok.payload.to_bytes(), "weights query")
+        return None
+
+    def poll(self) -> Weights | None:
+        sample = self._broadcast.try_recv()
+        return self._accept(sample.payload.to_bytes(), "weights broadcast") if sample is not None else None
+
+    def _accept(self, payload: bytes, source: str) -> Weights | None:
+        try:
+            weights = decode(payload, Weights)
+        except WireError as error:
+            self.rejections.record(source, error)
+            return None
+        return weights if weights.version > self.version else None
+
+
+def load_weights(policy: Policy, weights: Weights, inbox: WeightsInbox) -> bool:
+    try:
+        policy.load_state_dict(state_dict_from_weights(weights))
+    except RuntimeError as error:  # names or shapes of another network
+        inbox.rejections.record("weights", error)
+        return False
+    inbox.version = weights.version
+    return True
+
+
+def run_actor(config: ActorConfig, stop: StopSignal) -> int:
+    torch.set_num_threads(config.torch_threads)
+    run = config.wire.run
+    timer = PhaseTimer()
+    with open_session(config.wire) as session:
+        token = session.liveliness().declare_token(keys.alive(run, "actor", config.actor_id))
+        publisher = declare_publisher(session, keys.rollout(run, config.actor_id), "experience")
+        heartbeats = Heartbeats(session, run, "actor", config.actor_id)
+        inbox = WeightsInbox(session, run)
+        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
+        policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
+        policy.eval()
+        restarts = published = 0
+        try:
+            log.info("%s waiting for weights on %s", config.actor_id, keys.weights_latest(run))
+            while inbox.version < 0 and not stop.is_set():
+                weights = inbox.query() or inbox.poll()
+                if weights is not None:
+                    load_weights(policy, weights, inbox)
+                elif stop.wait(0.25):
+                    break
+            collector = _collector(config, envs, policy, session, restarts, inbox.version)
+            while not stop.is_set() and (config.max_segments == 0 or published < config.max_segments):
+                with timer.phase("weights"):
+                    weights = inbox.poll()
+                    if weights is not None and load_weights(policy, weights, inbox):
+                        collector.policy_version = inbox.version
+                with timer.phase("collect"):
+                    try:
+                        segments = collector.collect()
+                    except Exception as error:  # noqa: BLE001 - a simulator crash must not stop the actor
+                        restarts += 1
+                        log.warning("%s: env crashed (%s: %s); restart %d, segment dropped",
+                                    config.actor_id, type(error).__name__, error, restarts)
+                        envs.close(terminate=True)
+                        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
+                        collector = _collector(config, envs, policy, session, restarts, inbox.version)
+                        continue
+                with timer.phase("publish"):
+                    for segment in segments:
+                        publisher.put(encode(Rollout.from_segment(segment)))
+                published += 1
+                heartbeats.beat({"version": inbox.version, "segments": published, "env_steps": collector.env_steps,
+                                 "env_restarts": restarts, "weights_rejected": inbox.rejections.total, **timer.mean_ms()})
+        finally:
+            envs.close(terminate=True)
+            token.undeclare()
+    log.info("%s stopped (%s) after %d segments per env, %d env restarts",
+             config.actor_id, stop.reason or "done", published, restarts)
+    return 0
+
+
+def _collector(
+    config: ActorConfig, envs: Any, policy: Policy, session: zenoh.Session, restarts: int, version: int
+) -> RolloutCollector:
+    # A new incarnation (actor process or env restart) starts new sequence numbers: its segments carry
+    # their own id so the batch builder never chains them to the previous incarnation's.
+    incarnation = f"{config.actor_id}.{str(session.zid())[:8]}.{restarts}"
+    collector = RolloutCollector(envs, policy, config.segment_length, actor_id=incarnation,
+                                 seed=config.env_seed + 1000 * restarts)
+    collector.policy_version = max(0, version)
+    return collector
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="planrl actor", description=__doc__.split("\n\n")[0])
+    add_service_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose)
+    try:
+        config = load_service_config(ActorConfig, args)
+    except ConfigError as error:
+        print(f"planrl actor: {error}", file=sys.stderr)
+        return 2
+    log.info("actor %s", settings_line(config))
+    return run_actor(config, StopSignal(args.exit_with_parent))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

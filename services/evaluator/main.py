@@ -1,0 +1,236 @@
+"""``planrl evaluator``: scores every announced checkpoint, stores the results, answers queries.
+
+    planrl evaluator --connect tcp/127.0.0.1:7447 --set results_dir=runs/try1/evaluation --set episodes=20
+
+It learns about checkpoints from the learner's announcements (``planrl/<run>/checkpoint/<step>``) and,
+at start and every ``rescan_seconds``, from the learner's ``checkpoints`` queryable, so nothing written
+while it was down is missed. Each checkpoint not yet in the results file is scored (services/evaluator/
+scoring.py) and its result appended durably; a restart re-evaluates nothing. The best checkpoint within
+``step_budget`` env steps is copied to ``<results_dir>/best.pt``. Queries on ``planrl/<run>/results``:
+no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the best one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import torch
+import zenoh
+from gymnasium.vector import AutoresetMode
+
+from common.config import ConfigError, from_dict
+from common.policy import Policy, PolicyConfig
+from common.ppo.rollout import EnvFactory
+from common.wire import keys
+from common.wire.codec import Rejections, decode, encode
+from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
+from common.wire.session import WireConfig, open_session, put
+from services.evaluator.scoring import evaluate
+from services.evaluator.store import ResultStore, score_of
+from services.lifecycle import (
+    Heartbeats,
+    PhaseTimer,
+    StopSignal,
+    add_service_arguments,
+    configure_logging,
+    load_service_config,
+    settings_line,
+)
+
+log = logging.getLogger("planrl.evaluator")
+
+DEFAULT_ENV_ID = "PlanRL/Town-v0"
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluatorConfig:
+    """The evaluator process (DESIGN.md §5)."""
+
+    evaluator_id: str = "evaluator"
+    env_id: str = DEFAULT_ENV_ID
+    """gymnasium id of the evaluation env."""
+    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Keyword arguments for the evaluation env (evaluation mode, route suite entry, ...)."""
+    suite: str = ""
+    """Name recorded with the results; empty: the env id."""
+    episodes: int = 10
+    """Episodes per checkpoint."""
+    num_envs: int = 2
+    """Evaluation envs stepping in parallel."""
+    seed: int = 100_000
+    """Episode k of every checkpoint is seeded seed + k (apart from the training seeds)."""
+    in_process: bool = False
+    """Step the envs in this process (debugging, fast tests)."""
+    results_dir: str = "runs/default/evaluation"
+    """results.jsonl and best.pt go here."""
+    step_budget: int = 10_000_000
+    """Only checkpoints within this many env steps compete for best (paper: 10M)."""
+    rescan_seconds: float = 10.0
+    """How often to ask the learner for the checkpoints it keeps [s]."""
+    torch_threads: int = 1
+    wire: WireConfig = WireConfig()
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "num_envs", "step_budget", "torch_threads"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.rescan_seconds <= 0:
+            raise ConfigError(f"rescan_seconds must be positive, got {self.rescan_seconds}")
+
+
+def load_policy(path: str | Path, observation_space: gym.Space, action_space: gym.Space) -> Policy:
+    """The policy saved in a learner checkpoint (common.ppo.checkpoint layout; tensors only)."""
+    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    try:
+        policy_config = from_dict(PolicyConfig, payload["extra"]["learner_config"]["policy"])
+        weights = payload["learner"]["policy"]
+    except KeyError as error:
+        raise ValueError(f"{path}: not a learner checkpoint (missing {error})") from None
+    policy = Policy.build(policy_config, observation_space, action_space)
+    policy.load_state_dict(weights)
+    return policy.eval()
+
+
+class Pending:
+    """Announced checkpoints not yet evaluated, oldest first (from broadcasts and from queries)."""
+
+    def __init__(self) -> None:
+        self._by_step: dict[int, CheckpointAnnouncement] = {}
+        self._lock = threading.Lock()
+        self.rejections = Rejections()
+
+    def offer(self, source: str, payload: bytes) -> None:
+        try:
+            announcement = decode(payload, CheckpointAnnouncement)
+        except WireError as error:
+            self.rejections.record(source, error)
+            return
+        with self._lock:
+            self._by_step.setdefault(announcement.step, announcement)
+
+    def pop_oldest(self, done: ResultStore) -> CheckpointAnnouncement | None:
+        with self._lock:
+            for step in sorted(self._by_step):
+                announcement = self._by_step.pop(step)
+                if step not in done:
+                    return announcement
+        return None
+
+
+def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
+    torch.set_num_threads(config.torch_threads)
+    run = config.wire.run
+    store = ResultStore(config.results_dir, config.step_budget)
+    store_lock = threading.Lock()
+    pending = Pending()
+    timer = PhaseTimer()
+    suite = config.suite or config.env_id
+    probe = EnvFactory(config.env_id, config.env)()
+    spaces = probe.observation_space, probe.action_space
+    probe.close()
+
+    def make_envs() -> gym.vector.VectorEnv:
+        factories = [EnvFactory(config.env_id, config.env)] * config.num_envs
+        if config.in_process:
+            return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
+        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+
+    def answer(query: zenoh.Query) -> None:
+        parameters = query.parameters
+        with store_lock:
+            if parameters.get("best") is not None:
+                best = store.best()
+                selected = [best] if best is not None else []
+            elif parameters.get("step") is not None:
+                try:
+                    found = store.get(int(parameters.get("step")))
+                except ValueError:
+                    query.reply_err(f"step must be an integer, got {parameters.get('step')!r}".encode())
+                    return
+                selected = [found] if found is not None else []
+            else:
+                selected = store.all()
+        for result in selected:
+            query.reply(keys.evaluation(run, result.step), encode(result))
+
+    def rescan(session: zenoh.Session) -> None:
+        for reply in session.get(keys.checkpoints_query(run), timeout=5.0):
+            if reply.ok:
+                pending.offer("checkpoints query", reply.ok.payload.to_bytes())
+
+    with open_session(config.wire) as session:
+        token = session.liveliness().declare_token(keys.alive(run, "evaluator", config.evaluator_id))
+        subscriber = session.declare_subscriber(
+            keys.checkpoint_announcements(run), lambda s: pending.offer(str(s.key_expr), s.payload.to_bytes())
+        )
+        queryable = session.declare_queryable(keys.results_query(run), answer, complete=True)
+        heartbeats = Heartbeats(session, run, "evaluator", config.evaluator_id)
+        log.info("evaluator up: %d results on file in %s", len(store), store.path)
+        last_scan = 0.0
+        failures = 0
+        try:
+            while not stop.is_set():
+                if time.monotonic() - last_scan > config.rescan_seconds:
+                    with timer.phase("rescan"):
+                        rescan(session)
+                    last_scan = time.monotonic()
+                announcement = pending.pop_oldest(store)
+                if announcement is None:
+                    best = store.best()
+                    heartbeats.beat({"evaluated": len(store), "failures": failures, "best_step": best.step if best else -1,
+                                     "best_score": score_of(best) if best else 0.0, **timer.mean_ms()})
+                    stop.wait(0.2)
+                    continue
+                if not Path(announcement.path).is_file():
+                    log.warning("checkpoint %s of step %d is gone (pruned?); skipped", announcement.path, announcement.step)
+                    continue
+                try:
+                    with timer.phase("load"):
+                        policy = load_policy(announcement.path, *spaces)
+                    with timer.phase("evaluate"):
+                        metrics, records = evaluate(policy, make_envs, suite, config.episodes, config.seed)
+                except Exception as error:  # noqa: BLE001 - a broken file or a crashed env must not stop us
+                    failures += 1
+                    log.warning("checkpoint of step %d not evaluated (%s: %s)", announcement.step,
+                                type(error).__name__, error)
+                    continue
+                result = EvaluationResult(announcement.step, announcement.version, announcement.path, suite,
+                                          metrics, tuple(records), time.time())
+                with timer.phase("store"), store_lock:
+                    became_best = store.add(result)
+                put(session, keys.evaluation(run, result.step), encode(result), "announcement")
+                heartbeats.beat({"evaluated": len(store), "last_step": result.step, "last_score": score_of(result)},
+                                force=True)
+                log.info("step %d (version %d): score %.3f%s", result.step, result.version, score_of(result),
+                         "  best so far" if became_best else "")
+        finally:
+            for declared in (subscriber, queryable, token):
+                declared.undeclare()
+    log.info("evaluator stopped (%s) with %d results", stop.reason or "done", len(store))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="planrl evaluator", description=__doc__.split("\n\n")[0])
+    add_service_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose)
+    try:
+        config = load_service_config(EvaluatorConfig, args)
+    except ConfigError as error:
+        print(f"planrl evaluator: {error}", file=sys.stderr)
+        return 2
+    log.info("evaluator %s", settings_line(config))
+    return run_evaluator(config, StopSignal(args.exit_with_parent))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

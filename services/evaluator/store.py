@@ -1,0 +1,107 @@
+"""Durable evaluation results: one JSON line per evaluated checkpoint, appended and fsync'ed.
+
+A restarted evaluator reads the file back and does not evaluate a checkpoint again. A torn last line
+(the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
+score among those within the env-step budget (paper: the best within 10M steps); its file is copied
+beside the results as ``best.pt`` so it survives the learner's pruning of old checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from common.wire.schema import EvaluationResult, WireError
+
+log = logging.getLogger(__name__)
+
+SCORE_METRICS = ("driving_score", "mean_return")
+"""The score that ranks checkpoints: the leaderboard's driving score where the suite reports it, else
+the mean episode return (toy envs)."""
+
+
+def score_of(result: EvaluationResult) -> float:
+    for name in SCORE_METRICS:
+        if name in result.metrics:
+            return float(result.metrics[name])
+    raise ValueError(f"result of step {result.step} has none of the score metrics {SCORE_METRICS}")
+
+
+def result_to_json(result: EvaluationResult) -> dict:
+    return {
+        "step": result.step,
+        "version": result.version,
+        "checkpoint": result.checkpoint,
+        "suite": result.suite,
+        "metrics": dict(result.metrics),
+        "routes": [dict(record) for record in result.routes],
+        "evaluated_at": result.evaluated_at,
+    }
+
+
+def result_from_json(data: dict) -> EvaluationResult:
+    return EvaluationResult(**{**data, "routes": tuple(data["routes"])})
+
+
+class ResultStore:
+    """Results by checkpoint step, backed by ``<directory>/results.jsonl``."""
+
+    def __init__(self, directory: str | Path, step_budget: int) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.path = self.directory / "results.jsonl"
+        self.best_path = self.directory / "best.pt"
+        self.step_budget = step_budget
+        self._results: dict[int, EvaluationResult] = {}
+        if self.path.exists():
+            for number, line in enumerate(self.path.read_text().splitlines(), 1):
+                try:
+                    result = result_from_json(json.loads(line))
+                except (json.JSONDecodeError, TypeError, KeyError, WireError) as error:
+                    log.warning("%s line %d unreadable, ignored: %s", self.path, number, error)
+                    continue
+                self._results[result.step] = result
+
+    def __contains__(self, step: int) -> bool:
+        return step in self._results
+
+    def __len__(self) -> int:
+        return len(self._results)
+
+    def get(self, step: int) -> EvaluationResult | None:
+        return self._results.get(step)
+
+    def all(self) -> list[EvaluationResult]:
+        return [self._results[step] for step in sorted(self._results)]
+
+    def best(self) -> EvaluationResult | None:
+        """Highest score within the step budget; the earlier checkpoint wins a tie."""
+        within = [r for r in self.all() if r.step <= self.step_budget]
+        return max(within, key=score_of) if within else None
+
+    def add(self, result: EvaluationResult) -> bool:
+        """Store ``result`` durably; True when it became the best (and its checkpoint was copied)."""
+        previous = self.best()
+        with self.path.open("a") as stream:
+            stream.write(json.dumps(result_to_json(result)) + "\n")
+            stream.flush()
+            os.fsync(stream.fileno())
+        self._results[result.step] = result
+        became_best = self.best() is result and result is not previous
+        if became_best and Path(result.checkpoint).is_file():
+            self._copy_atomically(Path(result.checkpoint), self.best_path)
+        return became_best
+
+    def _copy_atomically(self, source: Path, target: Path) -> None:
+        handle, temporary = tempfile.mkstemp(prefix=".best_", suffix=".tmp", dir=self.directory)
+        os.close(handle)
+        try:
+            shutil.copyfile(source, temporary)
+            os.replace(temporary, target)
+        except BaseException:
+            Path(temporary).unlink(missing_ok=True)
+            raise

@@ -1,0 +1,100 @@
+"""The learner's inbox: rollout payloads from any actors, turned into the segments of the next PPO batch.
+
+Payloads are kept as they arrived (compressed: ~2-5 KB per step with a BEV instead of ~550 KB) and
+decoded only when a batch is assembled, so the zenoh callback stays cheap and experience that arrives
+during a long update costs little memory; the callback never blocks, so BLOCK publishers on the actors
+never stall on a learner that is busy updating. At assembly, each segment is
+
+- rejected (counted per actor) when it does not decode or does not fit the observation and action spaces;
+- dropped as stale (counted) when its policy version lags the learner's by more than ``max_policy_lag``,
+  or is ahead of it (weights of a learner incarnation that crashed before checkpointing);
+- otherwise kept, until the kept segments hold ``samples_per_update`` env steps.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+from collections.abc import Mapping
+
+from common.ppo.segment import Segment
+from common.wire.codec import Rejections, decode
+from common.wire.schema import Rollout, WireError
+
+
+class SegmentIntake:
+    """Thread-safe: ``offer`` from zenoh's callback thread, ``take`` from the learner loop."""
+
+    def __init__(
+        self,
+        observation_spec: Mapping[str, tuple[tuple[int, ...], str]],
+        action_dim: int,
+        max_policy_lag: int,
+        max_pending_payloads: int = 100_000,
+    ) -> None:
+        self.observation_spec = dict(observation_spec)
+        self.action_dim = action_dim
+        self.max_policy_lag = max_policy_lag
+        self._payloads: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=max_pending_payloads)
+        self._arrived = threading.Condition()
+        self._kept: list[Segment] = []
+        self.rejections = Rejections()
+        self.received = 0
+        self.stale_segments = 0
+        self.stale_steps = 0
+        self.accepted_steps = 0
+        self.steps_by_actor: collections.Counter[str] = collections.Counter()
+
+    def offer(self, source: str, payload: bytes) -> None:
+        with self._arrived:
+            self._payloads.append((source, payload))
+            self.received += 1
+            self._arrived.notify()
+
+    def take(self, policy_version: int, samples: int, timeout: float) -> list[Segment] | None:
+        """Segments holding at least ``samples`` fresh env steps, or None when ``timeout`` [s] passed first."""
+        with self._arrived:
+            if not self._payloads:
+                self._arrived.wait(timeout)
+            arrived = list(self._payloads)
+            self._payloads.clear()
+        for source, payload in arrived:
+            self._keep(source, payload, policy_version)
+        # Already kept segments may have gone stale when the version moved on since they arrived.
+        fresh = [s for s in self._kept if self._is_fresh(s.policy_version, policy_version)]
+        for segment in self._kept:
+            if not self._is_fresh(segment.policy_version, policy_version):
+                self.stale_segments += 1
+                self.stale_steps += segment.length
+        self._kept = fresh
+        if sum(s.length for s in self._kept) < samples:
+            return None
+        batch, total = [], 0
+        while self._kept and total < samples:
+            segment = self._kept.pop(0)
+            batch.append(segment)
+            total += segment.length
+        self.accepted_steps += total
+        return batch
+
+    @property
+    def pending_steps(self) -> int:
+        return sum(s.length for s in self._kept)
+
+    def _is_fresh(self, segment_version: int, policy_version: int) -> bool:
+        return 0 <= policy_version - segment_version <= self.max_policy_lag
+
+    def _keep(self, source: str, payload: bytes, policy_version: int) -> None:
+        try:
+            rollout = decode(payload, Rollout)
+            rollout.check_spec(self.observation_spec, self.action_dim)
+            segment = rollout.to_segment()
+        except (WireError, ValueError) as error:
+            self.rejections.record(source, error)
+            return
+        if not self._is_fresh(segment.policy_version, policy_version):
+            self.stale_segments += 1
+            self.stale_steps += segment.length
+            return
+        self.steps_by_actor[segment.actor_id] += segment.length
+        self._kept.append(segment)

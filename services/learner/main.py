@@ -1,0 +1,268 @@
+"""``planrl learner``: PPO updates on segments from any actors; weights, checkpoints and announcements out.
+
+    planrl learner --listen tcp/127.0.0.1:7447 --set run_dir=runs/try1 --set ppo.samples_per_update=4096
+
+Loop: take segments until one batch of ``ppo.samples_per_update`` fresh env steps is in (stale ones,
+older than ``max_policy_lag`` versions, are dropped and counted), build the batch (GAE, exploration
+tags), update, publish the new weights (DROP: a frozen actor never stalls the learner) and keep them
+for the ``weights/latest`` queryable, write a checkpoint atomically and announce it. A restarted learner
+resumes from its newest checkpoint. Alive actors are tracked by liveliness and reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import json
+import logging
+import random
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import zenoh
+
+from common.config import ConfigError, to_dict
+from common.policy import FLAT_OBSERVATION_KEY, Policy, PolicyConfig
+from common.ppo.batch import batch_from_segments, episode_statistics
+from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from common.ppo.rollout import EnvFactory
+from common.ppo.training_log import TrainingLog
+from common.ppo.update import Learner, PpoConfig
+from common.wire import keys
+from common.wire.codec import encode
+from common.wire.schema import CheckpointAnnouncement, WireError
+from common.wire.session import WireConfig, declare_publisher, open_session, put
+from common.wire.tensors import weights_from_state_dict
+from services.learner.intake import SegmentIntake
+from services.lifecycle import (
+    AlivePeers,
+    Heartbeats,
+    PhaseTimer,
+    StopSignal,
+    add_service_arguments,
+    configure_logging,
+    load_service_config,
+    settings_line,
+)
+
+log = logging.getLogger("planrl.learner")
+
+DEFAULT_ENV_ID = "PlanRL/Town-v0"
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """The learner process (DESIGN.md §5)."""
+
+    learner_id: str = "learner"
+    env_id: str = DEFAULT_ENV_ID
+    """gymnasium id of the actors' env; one instance is made at start to read the spaces."""
+    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Keyword arguments for the env, as the actors use them."""
+    total_steps: int = 10_000_000
+    """Env-step budget: the learner stops after learning from this many (paper: 10M)."""
+    max_policy_lag: int = 1
+    """Segments acted by weights more than this many versions older than the current ones are dropped."""
+    run_dir: str = "runs/default"
+    """Checkpoints go to <run_dir>/checkpoints, metrics to <run_dir>/progress.csv and TensorBoard."""
+    checkpoint_every: int = 1
+    """Updates between checkpoints; 1: a crash loses at most the data accepted since the last update."""
+    keep_checkpoints: int = 5
+    """Newest checkpoints kept (the evaluator copies the best one aside)."""
+    seed: int = 2021
+    """Seed of the policy init and the minibatch shuffling (Roach: 2021)."""
+    device: str = "auto"
+    """"auto" (cuda when available), "cpu", "cuda", ..."""
+    torch_threads: int = 0
+    """CPU threads for the update; 0: torch's default."""
+    resume: bool = True
+    """Continue from the newest checkpoint in run_dir when there is one."""
+    policy: PolicyConfig = PolicyConfig()
+    ppo: PpoConfig = PpoConfig()
+    wire: WireConfig = WireConfig()
+
+    def __post_init__(self) -> None:
+        for name in ("total_steps", "checkpoint_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.max_policy_lag < 0 or self.torch_threads < 0:
+            raise ConfigError("max_policy_lag and torch_threads must not be negative")
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        return Path(self.run_dir) / "checkpoints"
+
+
+def observation_spec(space: gym.Space) -> dict[str, tuple[tuple[int, ...], str]]:
+    """{segment observation key: (per-step shape, dtype)} of the env's observation space."""
+    if isinstance(space, gym.spaces.Dict):
+        return {name: (tuple(sub.shape), np.dtype(sub.dtype).name) for name, sub in space.spaces.items()}
+    return {FLAT_OBSERVATION_KEY: (tuple(space.shape), np.dtype(space.dtype).name)}
+
+
+class LatestWeights:
+    """The encoded newest weights, answered to every ``weights/latest`` query."""
+
+    def __init__(self) -> None:
+        self._payload: bytes | None = None
+        self._lock = threading.Lock()
+
+    def set(self, payload: bytes) -> None:
+        with self._lock:
+            self._payload = payload
+
+    def answer(self, query: zenoh.Query) -> None:
+        with self._lock:
+            payload = self._payload
+        if payload is not None:
+            query.reply(query.key_expr, payload)
+
+
+class CheckpointIndex:
+    """Announcements of the checkpoints on disk, in ``<checkpoint_dir>/announcements.jsonl``; answers the
+    ``checkpoints`` query so an evaluator that (re)starts late still sees every checkpoint kept."""
+
+    def __init__(self, directory: Path) -> None:
+        self.path = directory / "announcements.jsonl"
+        self._lock = threading.Lock()
+        self._announcements: dict[int, CheckpointAnnouncement] = {}
+        if self.path.exists():
+            for line in self.path.read_text().splitlines():
+                try:
+                    announcement = CheckpointAnnouncement(**json.loads(line))
+                except (json.JSONDecodeError, TypeError, WireError):
+                    continue  # a torn last line after a crash
+                self._announcements[announcement.step] = announcement
+
+    def add(self, announcement: CheckpointAnnouncement) -> None:
+        with self._lock:
+            self._announcements[announcement.step] = announcement
+            with self.path.open("a") as stream:
+                stream.write(json.dumps(dataclasses.asdict(announcement)) + "\n")
+
+    def answer(self, query: zenoh.Query) -> None:
+        existing = {str(path) for path in list_checkpoints(self.path.parent)}
+        with self._lock:
+            kept = [a for a in self._announcements.values() if a.path in existing]
+        for announcement in sorted(kept, key=lambda a: a.step):
+            query.reply(query.key_expr, encode(announcement))
+
+
+def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
+    torch.manual_seed(config.seed)
+    np.random.seed(config.seed)
+    random.seed(config.seed)
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
+    env = EnvFactory(config.env_id, config.env)()
+    observation_space, action_space = env.observation_space, env.action_space
+    env.close()
+    policy = Policy.build(config.policy, observation_space, action_space)
+    learner = Learner(policy, config.ppo, config.device, seed=config.seed)
+    checkpoint = latest_checkpoint(config.checkpoint_dir) if config.resume else None
+    if checkpoint is not None:
+        load_checkpoint(checkpoint, learner)
+        log.info("resumed from %s: version %d, %d env steps", checkpoint, learner.update_count, learner.env_steps)
+    config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    intake = SegmentIntake(observation_spec(observation_space), action_space.shape[0], config.max_policy_lag)
+    index = CheckpointIndex(config.checkpoint_dir)
+    latest = LatestWeights()
+    extra = {"learner_config": to_dict(config)}
+    run = config.wire.run
+    timer = PhaseTimer()
+    recent_returns: collections.deque[float] = collections.deque(maxlen=100)
+
+    with open_session(config.wire) as session, TrainingLog(config.run_dir) as training_log:
+        token = session.liveliness().declare_token(keys.alive(run, "learner", config.learner_id))
+        actors = AlivePeers(session, run, "actor")
+        subscriber = session.declare_subscriber(
+            keys.rollouts(run), lambda sample: intake.offer(keys.instance_of(sample.key_expr), sample.payload.to_bytes())
+        )
+        weights_publisher = declare_publisher(session, keys.weights(run), "weights")
+        weights_queryable = session.declare_queryable(keys.weights_latest(run), latest.answer, complete=True)
+        index_queryable = session.declare_queryable(keys.checkpoints_query(run), index.answer, complete=True)
+        heartbeats = Heartbeats(session, run, "learner", config.learner_id)
+
+        def publish_weights() -> None:
+            payload = encode(weights_from_state_dict(policy.state_dict(), learner.update_count, learner.env_steps))
+            latest.set(payload)
+            weights_publisher.put(payload)
+
+        def checkpoint_and_announce() -> None:
+            path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints)
+            announcement = CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path), time.time())
+            index.add(announcement)
+            put(session, keys.checkpoint(run, learner.env_steps), encode(announcement), "announcement")
+
+        def status() -> dict[str, float | int | str]:
+            return {
+                "version": learner.update_count, "env_steps": learner.env_steps, "total_steps": config.total_steps,
+                "actors": len(actors), "pending_steps": intake.pending_steps, "stale_segments": intake.stale_segments,
+                "rejected": intake.rejections.total,
+                "episode_return": float(np.mean(recent_returns)) if recent_returns else 0.0,
+                **timer.mean_ms(),
+            }
+
+        publish_weights()
+        if checkpoint is None:
+            checkpoint_and_announce()  # version 0: the evaluator's baseline, and a resume point
+        log.info("learner up: version %d; waiting for segments on %s", learner.update_count, keys.rollouts(run))
+        try:
+            while not stop.is_set() and learner.env_steps < config.total_steps:
+                with timer.phase("collect"):
+                    segments = intake.take(learner.update_count, config.ppo.samples_per_update, timeout=0.5)
+                if segments is None:
+                    heartbeats.beat(status())
+                    continue
+                with timer.phase("batch"):
+                    batch = batch_from_segments(segments, config.ppo)
+                with timer.phase("update"):
+                    metrics = learner.update(batch)
+                with timer.phase("publish"):
+                    publish_weights()
+                if learner.update_count % config.checkpoint_every == 0:
+                    with timer.phase("checkpoint"):
+                        checkpoint_and_announce()
+                for segment in segments:
+                    recent_returns.extend(segment.episode_returns.tolist())
+                current = status()
+                metrics.update(episode_statistics(segments), actors=len(actors), stale_segments=intake.stale_segments)
+                training_log.write(learner.env_steps, metrics)
+                heartbeats.beat(current, force=True)
+                log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  update %.1f s",
+                         learner.update_count, learner.env_steps, current["episode_return"], len(actors),
+                         intake.stale_segments, intake.rejections.total, metrics["update_seconds"])
+            if learner.update_count % config.checkpoint_every != 0:
+                checkpoint_and_announce()
+        finally:
+            for declared in (subscriber, weights_queryable, index_queryable, token):
+                declared.undeclare()
+            actors.undeclare()
+    log.info("learner stopped (%s) at version %d, %d env steps", stop.reason or "budget reached",
+             learner.update_count, learner.env_steps)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="planrl learner", description=__doc__.split("\n\n")[0])
+    add_service_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose)
+    try:
+        config = load_service_config(LearnerConfig, args)
+    except ConfigError as error:
+        print(f"planrl learner: {error}", file=sys.stderr)
+        return 2
+    log.info("learner %s", settings_line(config))
+    return run_learner(config, StopSignal(args.exit_with_parent))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,179 @@
+"""The process shell every service shares: stop on a signal or when the parent dies, named phase
+timings, alive peers by liveliness, and periodic heartbeats. No algorithm here."""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import contextlib
+import dataclasses
+import logging
+import os
+import signal
+import threading
+import time
+import tomllib
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any, TypeVar
+
+import zenoh
+
+from common.config import ConfigError, apply_overrides, from_dict
+from common.wire import keys
+from common.wire.codec import encode
+from common.wire.schema import Heartbeat
+from common.wire.session import declare_publisher
+
+
+class StopSignal:
+    """Set by SIGTERM or SIGINT (the first one; a second SIGINT raises KeyboardInterrupt as usual), or
+    when the parent that started us with ``--exit-with-parent`` is gone, so no service outlives ``planrl up``."""
+
+    def __init__(self, exit_with_parent: bool = False) -> None:
+        self.event = threading.Event()
+        self.parent = os.getppid() if exit_with_parent else None
+        self.reason = ""
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._on_signal)
+            signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, number: int, frame: object) -> None:
+        if self.event.is_set() and number == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.set(signal.Signals(number).name)
+
+    def set(self, reason: str) -> None:
+        self.reason = self.reason or reason
+        self.event.set()
+
+    def is_set(self) -> bool:
+        if self.parent is not None and os.getppid() != self.parent:
+            self.set("parent exited")
+        return self.event.is_set()
+
+    def wait(self, seconds: float) -> bool:
+        """Sleep up to ``seconds`` unless stopped; True when stopped."""
+        return self.event.wait(seconds) or self.is_set()
+
+
+class PhaseTimer:
+    """Accumulated wall time per named phase of a service loop: ``with timer.phase("update"): ...``."""
+
+    def __init__(self) -> None:
+        self.seconds: collections.Counter[str] = collections.Counter()
+        self.counts: collections.Counter[str] = collections.Counter()
+
+    @contextlib.contextmanager
+    def phase(self, name: str) -> Iterator[None]:
+        started = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[name] += time.perf_counter() - started
+            self.counts[name] += 1
+
+    def mean_ms(self) -> dict[str, float]:
+        return {f"ms/{name}": 1000 * self.seconds[name] / self.counts[name] for name in self.seconds}
+
+
+class AlivePeers:
+    """Instances of one service currently holding a liveliness token (history: those alive before us too)."""
+
+    def __init__(self, session: zenoh.Session, run: str, service: str) -> None:
+        self._alive: set[str] = set()
+        self._lock = threading.Lock()
+        self.joins = 0
+        self._subscriber = session.liveliness().declare_subscriber(
+            keys.alive_all(run, service), self._on_change, history=True
+        )
+
+    def _on_change(self, sample: zenoh.Sample) -> None:
+        instance = keys.instance_of(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(instance)
+                self.joins += 1
+            else:
+                self._alive.discard(instance)
+
+    def names(self) -> list[str]:
+        with self._lock:
+            return sorted(self._alive)
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._alive)
+
+    def undeclare(self) -> None:
+        self._subscriber.undeclare()
+
+
+class Heartbeats:
+    """Publishes this service's Heartbeat at most every ``period`` seconds (DROP: fan-out, never stalls)."""
+
+    def __init__(self, session: zenoh.Session, run: str, service: str, instance: str, period: float = 1.0) -> None:
+        self.service, self.instance, self.period = service, instance, period
+        self._publisher = declare_publisher(session, keys.heartbeat(run, service, instance), "heartbeat")
+        self._last = 0.0
+
+    def beat(self, status: dict[str, float | int | str], force: bool = False) -> None:
+        now = time.time()
+        if force or now - self._last >= self.period:
+            self._last = now
+            self._publisher.put(encode(Heartbeat(self.service, self.instance, now, status)))
+
+
+def configure_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
+C = TypeVar("C")
+
+
+def add_service_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every service shares: config file, overrides, and the zenoh flags (wire.* settings)."""
+    parser.add_argument("--config", type=Path, help="TOML file with this service's settings and a [wire] table")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a setting, e.g. num_envs=4 or wire.run=try2")
+    parser.add_argument("--run", help="run name; every zenoh key is under planrl/<run>/ (wire.run)")
+    parser.add_argument("--mode", choices=("peer", "client"), help="zenoh mode (wire.mode, default peer)")
+    parser.add_argument("--listen", action="append", metavar="ENDPOINT",
+                        help="zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; wire.listen)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="zenoh endpoint to connect to, e.g. tcp/router-host:7447 (repeatable; wire.connect)")
+    parser.add_argument("--exit-with-parent", action="store_true", help="stop when the parent process exits (planrl up)")
+    parser.add_argument("--verbose", action="store_true", help="debug logging")
+
+
+def load_service_config(cls: type[C], args: argparse.Namespace) -> C:
+    """``cls`` from the TOML file, then ``--set``, then the zenoh flags; ConfigError names what is wrong."""
+    data: dict[str, Any] = {}
+    if args.config is not None:
+        try:
+            data = tomllib.loads(args.config.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"config file {args.config} does not exist") from None
+        except tomllib.TOMLDecodeError as error:
+            raise ConfigError(f"config file {args.config}: {error}") from None
+    data = apply_overrides(data, args.set)
+    wire = data.setdefault("wire", {})
+    for flag in ("run", "mode", "listen", "connect"):
+        value = getattr(args, flag)
+        if value is not None:
+            wire[flag] = value
+    return from_dict(cls, data)
+
+
+def settings_line(config: Any) -> str:
+    """The top-level scalar settings on one line, for the start-up log."""
+    scalars = [
+        f"{f.name}={getattr(config, f.name)!r}"
+        for f in dataclasses.fields(config)
+        if not dataclasses.is_dataclass(getattr(config, f.name))
+    ]
+    return " ".join(scalars)
