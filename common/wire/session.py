@@ -1,8 +1,10 @@
 """Zenoh session options shared by every PlanRL service, and the quality of service of each stream.
 
-One machine: peers on loopback, the learner (or a ``planrl router``) listening on 127.0.0.1 and the others
-connecting to it. Several machines: a zenoh router in the middle (peers do not relay), everyone connecting
-to it. Multicast scouting is off everywhere: endpoints are explicit, so a run never joins a stranger's.
+One machine, simplest: peers, the learner listening on 127.0.0.1 and the actors connecting to it. With
+more parties (an evaluator, ``planrl results``) or several machines: a zenoh router in the middle and
+every service a *client* of it. Peers do not relay for each other, and in zenoh 1.10 a router did not
+forward between two peers that had no listen endpoint of their own (measured: 0 of 5 samples; clients
+of the same router: 5 of 5), so services behind a router run in client mode. Multicast scouting is off everywhere: endpoints are explicit, so a run never joins a stranger's.
 Measured choices (../shared/notes/zenoh_torch.md §1, §7):
 
 - connect retry 250 ms doubling to 1000 ms: a service started before its peer links up within ~0.25 s
@@ -22,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import socket
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -50,6 +53,8 @@ class WireConfig:
     """First wait before retrying a connect endpoint that is down [ms]."""
     connect_retry_max_ms: int = 1000
     """Longest wait between connect retries [ms]."""
+    client_wait_s: float = 60.0
+    """A client whose router is not up yet retries opening this long before giving up [s]."""
     shared_memory: bool = False
     """zenoh shared-memory transport between processes of one host."""
     tls_root_ca: str = ""
@@ -84,6 +89,8 @@ class WireConfig:
             raise ConfigError("wire.connect: a client needs at least one endpoint to connect to")
         if not 0 < self.connect_retry_init_ms <= self.connect_retry_max_ms:
             raise ConfigError("wire.connect_retry_*: need 0 < connect_retry_init_ms <= connect_retry_max_ms")
+        if self.client_wait_s < 0:
+            raise ConfigError(f"wire.client_wait_s must not be negative, got {self.client_wait_s}")
         uses_tls = any(e.startswith("tls/") for e in (*self.listen, *self.connect))
         if uses_tls and not self.tls_root_ca and not self.zenoh_config_file:
             raise ConfigError("wire.tls_root_ca: tls/ endpoints need the CA certificate file")
@@ -165,9 +172,18 @@ def zenoh_config(config: WireConfig) -> zenoh.Config:
 def open_session(config: WireConfig) -> zenoh.Session:
     """An open zenoh session; use it as ``with open_session(config) as session:``.
 
-    Never fork a process after this (a forked child's zenoh hangs): start workers with ``spawn``.
+    A peer opens at once and links up in the background. A client fails to open while its router is
+    down, so it is retried every connect_retry_max_ms for up to client_wait_s (services may start in any
+    order). Never fork a process after this (a forked child's zenoh hangs): start workers with ``spawn``.
     """
-    return zenoh.open(zenoh_config(config))
+    deadline = time.monotonic() + config.client_wait_s
+    while True:
+        try:
+            return zenoh.open(zenoh_config(config))
+        except zenoh.ZError as error:
+            if config.mode != "client" or "Unable to connect" not in str(error) or time.monotonic() > deadline:
+                raise
+            time.sleep(config.connect_retry_max_ms / 1000)
 
 
 _QOS: dict[str, dict[str, Any]] = {
@@ -191,6 +207,21 @@ def put(session: zenoh.Session, key: str, payload: bytes, stream: Stream) -> Non
     if stream not in _QOS:
         raise ValueError(f"stream {stream!r}: one of {', '.join(_QOS)}")
     session.put(key, payload, **_QOS[stream])
+
+
+def query(session: zenoh.Session, selector: str, timeout: float) -> tuple[list[bytes], list[str]]:
+    """(payloads of the good replies, texts of the error replies) to ``selector``, every reply kept.
+
+    zenoh consolidates replies on one key to the latest by default; a queryable answering several
+    records on its own key (all results, all checkpoints) needs consolidation off.
+    """
+    payloads, errors = [], []
+    for reply in session.get(selector, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
+        if reply.ok:
+            payloads.append(reply.ok.payload.to_bytes())
+        else:
+            errors.append(reply.err.payload.to_string())
+    return payloads, errors
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:

@@ -32,7 +32,7 @@ from common.ppo.rollout import EnvFactory
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
-from common.wire.session import WireConfig, open_session, put
+from common.wire.session import WireConfig, open_session, put, query
 from services.evaluator.scoring import evaluate
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
@@ -159,12 +159,11 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
             else:
                 selected = store.all()
         for result in selected:
-            query.reply(keys.evaluation(run, result.step), encode(result))
+            query.reply(query.key_expr, encode(result))
 
     def rescan(session: zenoh.Session) -> None:
-        for reply in session.get(keys.checkpoints_query(run), timeout=5.0):
-            if reply.ok:
-                pending.offer("checkpoints query", reply.ok.payload.to_bytes())
+        for payload in query(session, keys.checkpoints_query(run), timeout=5.0)[0]:
+            pending.offer("checkpoints query", payload)
 
     with open_session(config.wire) as session:
         token = session.liveliness().declare_token(keys.alive(run, "evaluator", config.evaluator_id))

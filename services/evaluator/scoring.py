@@ -54,7 +54,7 @@ def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed
                     "return": float(returns[index]),
                     "length": int(lengths[index]),
                     "event": event or "",
-                    "truncated": bool(truncated[index]),
+                    "truncated": int(truncated[index]),
                 }
             running[index] = next_episode if next_episode < episodes else None
             reset_seeds[index] = seed + next_episode if next_episode < episodes else None

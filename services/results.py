@@ -1,0 +1,121 @@
+"""``planrl results``: ask the evaluator of a run for its results, from any machine, and print the table.
+
+    planrl results --connect tcp/127.0.0.1:7447 --run default
+    planrl results --connect tcp/router-host:7447 --best
+
+Columns are the paper's (driving score, route completion, infraction penalty, collisions and infractions
+per km) where the evaluation suite reports them, else the toy envs' mean return and episode length.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+import zenoh
+
+from common.config import ConfigError
+from common.wire import keys
+from common.wire.codec import decode
+from common.wire.schema import EvaluationResult, WireError
+from common.wire.session import WireConfig, open_session, query
+from services.evaluator.store import result_to_json, score_of
+
+PAPER_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("driving_score", "DS"),
+    ("route_completion", "RC"),
+    ("infraction_penalty", "IP"),
+    ("success_rate", "SR"),
+    ("collisions_others_per_km", "Col.others/km"),
+    ("collisions_pedestrians_per_km", "Col.ped/km"),
+    ("collisions_vehicles_per_km", "Col.veh/km"),
+    ("red_light_per_km", "Red/km"),
+    ("stop_sign_per_km", "Stop/km"),
+    ("blocked_per_km", "Blocked/km"),
+)
+TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
+
+
+def query_results(session: zenoh.Session, run: str, selector: str = "", timeout: float = 10.0) -> list[EvaluationResult]:
+    """The evaluator's answer to ``results?<selector>``, sorted by step; replies that do not decode are skipped."""
+    key = keys.results_query(run) + (f"?{selector}" if selector else "")
+    payloads, errors = query(session, key, timeout)
+    for error in errors:
+        print(f"planrl results: evaluator error: {error}", file=sys.stderr)
+    results = []
+    for payload in payloads:
+        try:
+            results.append(decode(payload, EvaluationResult))
+        except WireError as error:
+            print(f"planrl results: skipped a reply: {error}", file=sys.stderr)
+    return sorted(results, key=lambda r: r.step)
+
+
+def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
+    """A fixed-width table: step, version, suite, then the paper's columns present (or the toy ones)."""
+    if not results:
+        return "no results yet"
+    present = {name for result in results for name in result.metrics}
+    columns = [c for c in PAPER_COLUMNS if c[0] in present] or [c for c in TOY_COLUMNS if c[0] in present]
+    header = ["step", "version", *[title for _, title in columns], "suite", ""]
+    rows = [
+        [
+            str(r.step),
+            str(r.version),
+            *[f"{r.metrics[name]:.3f}" if name in r.metrics else "-" for name, _ in columns],
+            r.suite,
+            "best" if r.step == best_step else "",
+        ]
+        for r in results
+    ]
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
+    return "\n".join("  ".join(cell.rjust(width) for cell, width in zip(row, widths)).rstrip() for row in [header, *rows])
+
+
+def wait_for_evaluator(session: zenoh.Session, run: str, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if any(reply.ok for reply in session.liveliness().get(keys.alive_all(run, "evaluator"), timeout=1.0)):
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="planrl results", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--run", default="default", help="run name (default: default)")
+    parser.add_argument("--connect", action="append", metavar="ENDPOINT",
+                        help="router or evaluator endpoint (repeatable; default tcp/127.0.0.1:7447)")
+    choice = parser.add_mutually_exclusive_group()
+    choice.add_argument("--best", action="store_true", help="only the best checkpoint within the step budget")
+    choice.add_argument("--step", type=int, help="only the checkpoint of this env step")
+    parser.add_argument("--json", action="store_true", help="print JSON lines instead of the table")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the evaluator (default 10)")
+    args = parser.parse_args(argv)
+    try:
+        config = WireConfig(run=args.run, mode="client", connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+    except ConfigError as error:
+        print(f"planrl results: {error}", file=sys.stderr)
+        return 2
+    with open_session(config) as session:
+        if not wait_for_evaluator(session, args.run, args.timeout):
+            print(f"planrl results: no evaluator of run {args.run!r} answered within {args.timeout} s "
+                  f"(endpoints {', '.join(config.connect)})", file=sys.stderr)
+            return 1
+        selector = "best" if args.best else (f"step={args.step}" if args.step is not None else "")
+        results = query_results(session, args.run, selector, args.timeout)
+        best = query_results(session, args.run, "best", args.timeout)
+    if args.json:
+        for result in results:
+            print(json.dumps(result_to_json(result)))
+    else:
+        print(format_table(results, best[0].step if best else None))
+        if best:
+            print(f"\nbest within the budget: step {best[0].step} (score {score_of(best[0]):.3f}), {best[0].checkpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
