@@ -16,6 +16,12 @@ from collections.abc import Sequence
 # name -> (module with main(argv) -> int, one line of help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("services.train", "train on this machine: env processes + PPO learner (--local)"),
+    "up": ("services.up", "a whole run on this machine: router, learner, actors, evaluator over zenoh"),
+    "learner": ("services.learner.main", "the PPO learner service (segments in, weights and checkpoints out)"),
+    "actor": ("services.actor.main", "an actor service: env processes acting with the newest weights"),
+    "evaluator": ("services.evaluator.main", "the evaluator service: scores checkpoints, answers queries"),
+    "results": ("services.results", "print a run's evaluation results, asked over zenoh"),
+    "router": ("services.router", "a zenoh router for runs across machines"),
 }
 
 

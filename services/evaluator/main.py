@@ -184,7 +184,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                 announcement = pending.pop_oldest(store)
                 if announcement is None:
                     best = store.best()
-                    heartbeats.beat({"evaluated": len(store), "failures": failures, "best_step": best.step if best else -1,
+                    heartbeats.beat({"idle": 1, "evaluated": len(store), "failures": failures, "best_step": best.step if best else -1,
                                      "best_score": score_of(best) if best else 0.0, **timer.mean_ms()})
                     stop.wait(0.2)
                     continue
@@ -206,7 +206,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                 with timer.phase("store"), store_lock:
                     became_best = store.add(result)
                 put(session, keys.evaluation(run, result.step), encode(result), "announcement")
-                heartbeats.beat({"evaluated": len(store), "last_step": result.step, "last_score": score_of(result)},
+                heartbeats.beat({"idle": 0, "evaluated": len(store), "last_step": result.step, "last_score": score_of(result)},
                                 force=True)
                 log.info("step %d (version %d): score %.3f%s", result.step, result.version, score_of(result),
                          "  best so far" if became_best else "")
