@@ -1,0 +1,57 @@
+"""The evaluator's durable store (best within the budget, restart without re-evaluation) and its
+deterministic scoring of a policy on parallel envs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import torch
+from gymnasium.vector import AutoresetMode
+
+from common.policy import Policy, PolicyConfig
+from common.ppo.rollout import EnvFactory
+from common.wire.schema import EvaluationResult
+from services.evaluator.scoring import evaluate, run_episodes
+from services.evaluator.store import ResultStore, score_of
+from tests.services.conftest import TOY_ENV
+
+
+def result(step: int, score: float, checkpoint: str = "/nowhere.pt") -> EvaluationResult:
+    return EvaluationResult(step, step // 100, checkpoint, "toy", {"mean_return": score}, ({"episode": 0},), 1.0)
+
+
+def test_store_keeps_the_best_within_the_budget_and_survives_restarts(tmp_path):
+    checkpoint = tmp_path / "checkpoint_000000003.pt"
+    checkpoint.write_bytes(b"weights")
+    store = ResultStore(tmp_path / "evaluation", step_budget=1000)
+    assert store.best() is None
+    assert store.add(result(100, 1.0))
+    assert store.add(result(500, 3.0, str(checkpoint)))
+    assert not store.add(result(900, 2.0))
+    assert not store.add(result(1500, 9.0)), "beyond the step budget, it cannot be the best"
+    assert store.best().step == 500 and (tmp_path / "evaluation" / "best.pt").read_bytes() == b"weights"
+    with store.path.open("a") as stream:
+        stream.write('{"step": 2000, "vers')  # the process died mid-line
+    reopened = ResultStore(tmp_path / "evaluation", step_budget=1000)
+    assert [r.step for r in reopened.all()] == [100, 500, 900, 1500]
+    assert 500 in reopened and 2000 not in reopened
+    assert score_of(reopened.best()) == 3.0
+
+
+def test_scoring_is_deterministic_and_counts_every_episode():
+    torch.manual_seed(0)
+    probe = EnvFactory(TOY_ENV)()
+    policy = Policy.build(PolicyConfig(), probe.observation_space, probe.action_space)
+    probe.close()
+
+    def make_envs():
+        return gym.vector.SyncVectorEnv([EnvFactory(TOY_ENV)] * 3, autoreset_mode=AutoresetMode.DISABLED)
+
+    metrics, records = evaluate(policy, make_envs, "toy", episodes=7, seed=50)
+    assert [r["episode"] for r in records] == list(range(7)) and metrics["episodes"] == 7
+    assert [r["seed"] for r in records] == list(range(50, 57))
+    envs = make_envs()
+    again = run_episodes(policy, envs, episodes=7, seed=50)
+    envs.close()
+    assert again == records, "the same policy and seeds must score the same"
+    assert abs(metrics["mean_return"] - sum(r["return"] for r in records) / 7) < 1e-9
+    assert all(1 <= r["length"] <= 25 for r in records)

@@ -1,0 +1,75 @@
+"""The learner's inbox on real segments from the toy env: fresh ones batched, stale, future, broken and
+mis-shaped ones dropped and counted."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from common.policy import Policy, PolicyConfig
+from common.ppo.rollout import RolloutCollector, make_vector_env
+from common.wire.codec import encode
+from common.wire.schema import Rollout
+from services.learner.intake import SegmentIntake
+from services.learner.main import observation_spec
+from tests.services.conftest import TOY_ENV
+
+
+@pytest.fixture(scope="module")
+def toy():
+    torch.manual_seed(0)
+    envs = make_vector_env(TOY_ENV, 2, asynchronous=False)
+    policy = Policy.build(PolicyConfig(), envs.single_observation_space, envs.single_action_space)
+    collector = RolloutCollector(envs, policy, segment_length=16, actor_id="a", seed=3)
+    segments = [segment for _ in range(3) for segment in collector.collect()]
+    spec = observation_spec(envs.single_observation_space)
+    envs.close()
+    return segments, spec
+
+
+def payload(segment, **changes) -> bytes:
+    return encode(Rollout.from_segment(dataclasses.replace(segment, **changes)))
+
+
+def test_batch_waits_for_enough_fresh_steps(toy):
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    assert intake.take(policy_version=0, samples=48, timeout=0.01) is None
+    for segment in segments[:2]:
+        intake.offer("actor-a", payload(segment))
+    assert intake.take(policy_version=0, samples=48, timeout=0.01) is None
+    assert intake.pending_steps == 32
+    intake.offer("actor-a", payload(segments[2]))
+    batch = intake.take(policy_version=0, samples=48, timeout=0.01)
+    assert [s.sequence for s in batch] == [0, 0, 1] and sum(s.length for s in batch) == 48
+    assert np.array_equal(batch[0].observations["obs"], segments[0].observations["obs"])
+    assert intake.accepted_steps == 48 and intake.steps_by_actor["a"] == 48
+
+
+def test_stale_and_future_versions_are_dropped_and_counted(toy):
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    intake.offer("actor-a", payload(segments[0], policy_version=3))  # lag 2: stale
+    intake.offer("actor-a", payload(segments[1], policy_version=6))  # from a lost future: dropped
+    intake.offer("actor-a", payload(segments[2], policy_version=4))  # lag 1: kept
+    assert intake.take(policy_version=5, samples=1, timeout=0.01) is not None
+    assert intake.stale_segments == 2 and intake.stale_steps == 32
+    # A kept segment that goes stale while waiting for the batch to fill is dropped too.
+    intake.offer("actor-a", payload(segments[3], policy_version=5))
+    assert intake.take(policy_version=5, samples=1000, timeout=0.01) is None
+    assert intake.take(policy_version=7, samples=1000, timeout=0.01) is None
+    assert intake.stale_segments == 3 and intake.pending_steps == 0
+
+
+def test_broken_and_misshaped_payloads_are_rejected_per_source(toy):
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    intake.offer("actor-x", b"\x92\x01")
+    wide = dataclasses.replace(segments[0], observations={"obs": np.zeros((16, 5), np.float32)})
+    intake.offer("actor-y", encode(Rollout.from_segment(wide)))
+    intake.offer("actor-z", payload(segments[0], unit_actions=np.full((16, 3), 0.5, np.float32)))
+    assert intake.take(policy_version=0, samples=1, timeout=0.01) is None
+    assert intake.rejections.counts == {"actor-x": 1, "actor-y": 1, "actor-z": 1}
