@@ -44,6 +44,7 @@ class SegmentIntake:
         self.stale_steps = 0
         self.accepted_steps = 0
         self.steps_by_actor: collections.Counter[str] = collections.Counter()
+        """Env steps kept per actor (the actor id of the rollout key)."""
 
     def offer(self, source: str, payload: bytes) -> None:
         with self._arrived:
@@ -96,5 +97,5 @@ class SegmentIntake:
             self.stale_segments += 1
             self.stale_steps += segment.length
             return
-        self.steps_by_actor[segment.actor_id] += segment.length
+        self.steps_by_actor[source] += segment.length
         self._kept.append(segment)

@@ -245,8 +245,9 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             for declared in (subscriber, weights_queryable, index_queryable, token):
                 declared.undeclare()
             actors.undeclare()
-    log.info("learner stopped (%s) at version %d, %d env steps", stop.reason or "budget reached",
-             learner.update_count, learner.env_steps)
+    log.info("learner stopped (%s) at version %d, %d env steps; steps kept by actor: %s",
+             stop.reason or "budget reached", learner.update_count, learner.env_steps,
+             json.dumps(dict(sorted(intake.steps_by_actor.items()))))
     return 0
 
 

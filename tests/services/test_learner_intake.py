@@ -46,7 +46,7 @@ def test_batch_waits_for_enough_fresh_steps(toy):
     batch = intake.take(policy_version=0, samples=48, timeout=0.01)
     assert [s.sequence for s in batch] == [0, 0, 1] and sum(s.length for s in batch) == 48
     assert np.array_equal(batch[0].observations["obs"], segments[0].observations["obs"])
-    assert intake.accepted_steps == 48 and intake.steps_by_actor["a"] == 48
+    assert intake.accepted_steps == 48 and intake.steps_by_actor["actor-a"] == 48
 
 
 def test_stale_and_future_versions_are_dropped_and_counted(toy):
