@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
+import re
+import socket
 import sys
 import zlib
 from typing import Any
@@ -48,8 +50,9 @@ DEFAULT_ENV_ID = "PlanRL/Town-v0"
 class ActorConfig:
     """One actor process (DESIGN.md §5)."""
 
-    actor_id: str = "actor-0"
-    """Unique per actor in a run; becomes a zenoh key chunk."""
+    actor_id: str = ""
+    """Unique per actor in a run; becomes a zenoh key chunk. Empty: this host's name (distinct per
+    container when compose scales the actor service)."""
     env_id: str = DEFAULT_ENV_ID
     """gymnasium id of the env ("module:Namespace/Name-vN" also works)."""
     env: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -70,6 +73,9 @@ class ActorConfig:
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
+        if not self.actor_id:
+            host = re.sub(r"[^A-Za-z0-9_.\-]", "-", socket.gethostname()) or "actor"
+            object.__setattr__(self, "actor_id", host)
         try:
             keys.check_name("actor_id", self.actor_id)
         except ValueError as error:
