@@ -247,6 +247,8 @@ def up(config: UpConfig, extra: dict[str, list[str]]) -> int:
             progress.close()
             if stop.is_set():
                 print(f"\nplanrl up: stopping ({stop.reason})", file=sys.stderr)
+            elif status != 0:
+                print(f"planrl up: see {services.log_dir / 'learner.log'}", file=sys.stderr)
             else:
                 print(format_table(query_results(session, config.run, timeout=5.0)))
             heartbeats.undeclare()

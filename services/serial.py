@@ -1,0 +1,112 @@
+"""``planrl serial``: the actor, learner and evaluator parts wired in one process, without zenoh.
+
+    planrl serial --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 8192 --run-dir runs/serial
+
+For debugging and tests. The same parts the services build (RolloutCollector, the wire codec, the
+learner's SegmentIntake, Learner, checkpoints, scoring, ResultStore), run in the services' order, with
+every message encoded and decoded as on the wire but handed over by a function call: the acting policy
+is a separate network that only ever sees decoded Weights messages, as an actor's does.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+from gymnasium.vector import AutoresetMode
+
+from common.policy import Policy, PolicyConfig
+from common.ppo.batch import batch_from_segments
+from common.ppo.checkpoint import save_checkpoint
+from common.ppo.rollout import EnvFactory, RolloutCollector, make_vector_env
+from common.ppo.update import PRESETS, Learner
+from common.wire.codec import decode, encode
+from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
+from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
+from services.evaluator.main import load_policy
+from services.evaluator.scoring import evaluate
+from services.evaluator.store import ResultStore, score_of
+from services.learner.intake import SegmentIntake
+from services.learner.main import observation_spec
+from services.results import format_table
+
+
+def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, segment_length: int = 64,
+               preset: str = "small", samples_per_update: int | None = None, episodes: int = 4,
+               seed: int = 0) -> ResultStore:
+    """Train until ``total_steps``, evaluating every checkpoint; returns the evaluator's store."""
+    torch.manual_seed(seed)
+    ppo = PRESETS[preset]
+    if samples_per_update is not None:
+        ppo = dataclasses.replace(ppo, samples_per_update=samples_per_update)
+    envs = make_vector_env(env_id, num_envs, asynchronous=False)
+    spaces = envs.single_observation_space, envs.single_action_space
+    learner = Learner(Policy.build(PolicyConfig(), *spaces), ppo, "cpu", seed=seed)
+    acting = Policy.build(PolicyConfig(), *spaces).eval()
+    intake = SegmentIntake(observation_spec(spaces[0]), spaces[1].shape[0], max_policy_lag=1)
+    store = ResultStore(run_dir / "evaluation", step_budget=total_steps)
+    collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
+    extra = {"learner_config": {"policy": dataclasses.asdict(PolicyConfig())}}
+
+    def broadcast() -> None:  # learner -> actor
+        weights = decode(encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count)), Weights)
+        acting.load_state_dict(state_dict_from_weights(weights))
+        collector.policy_version = weights.version
+
+    def make_eval_envs() -> gym.vector.VectorEnv:
+        return gym.vector.SyncVectorEnv([EnvFactory(env_id)] * num_envs, autoreset_mode=AutoresetMode.DISABLED)
+
+    def checkpoint_and_evaluate() -> None:  # learner -> evaluator
+        path = save_checkpoint(run_dir / "checkpoints", learner, extra)
+        announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
+                                                            time.time())), CheckpointAnnouncement)
+        metrics, records = evaluate(load_policy(announcement.path, *spaces), make_eval_envs, env_id, episodes,
+                                    seed + 100_000)
+        store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
+                                   tuple(records), time.time()))
+
+    try:
+        broadcast()
+        checkpoint_and_evaluate()
+        while learner.env_steps < total_steps:
+            for segment in collector.collect():  # actor -> learner
+                intake.offer("serial", encode(Rollout.from_segment(segment)))
+            segments = intake.take(learner.update_count, ppo.samples_per_update, timeout=0.0)
+            if segments is None:
+                continue
+            metrics = learner.update(batch_from_segments(segments, ppo))
+            broadcast()
+            checkpoint_and_evaluate()
+            print(f"version {learner.update_count}  env steps {learner.env_steps}  "
+                  f"score {score_of(store.all()[-1]):.3f}  approx kl {metrics['approx_kl']:.4f}", file=sys.stderr)
+    finally:
+        envs.close()
+    return store
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="planrl serial", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env-id", default="PlanRL/Town-v0", help="gymnasium env id (default PlanRL/Town-v0)")
+    parser.add_argument("--steps", type=int, default=100_000, help="env-step budget (default 100000)")
+    parser.add_argument("--run-dir", type=Path, default=Path("runs/serial"), help="checkpoints and results")
+    parser.add_argument("--num-envs", type=int, default=2, help="envs stepped in this process (default 2)")
+    parser.add_argument("--segment-length", type=int, default=64, help="steps per segment (default 64)")
+    parser.add_argument("--preset", choices=tuple(PRESETS), default="small", help="PPO preset (default small)")
+    parser.add_argument("--samples-per-update", type=int, help="override the preset's samples per update")
+    parser.add_argument("--episodes", type=int, default=4, help="evaluation episodes per checkpoint (default 4)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    store = run_serial(args.env_id, args.steps, args.run_dir, args.num_envs, args.segment_length, args.preset,
+                       args.samples_per_update, args.episodes, args.seed)
+    best = store.best()
+    print(format_table(store.all(), best.step if best else None))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
