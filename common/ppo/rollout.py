@@ -3,13 +3,11 @@
 The vector env must reset finished envs in the same step (``AutoresetMode.SAME_STEP``): the step that
 ends an episode then carries the final observation and info in ``infos["final_obs"]`` /
 ``infos["final_info"]``, which is what the truncation bootstrap and the event tag need.
-``make_vector_env`` builds such an env (in processes started with "spawn", or in-process for debugging).
+``common.ppo.vector_env.make_vector_env`` builds such an env.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import importlib
 from collections.abc import Mapping
 from typing import Any
 
@@ -19,38 +17,6 @@ from gymnasium.vector import AutoresetMode
 
 from common.policy import FLAT_OBSERVATION_KEY, Policy
 from common.ppo.segment import EVENTS, Segment, event_code
-
-PLANRL_ENV_MODULE = "common.sim.env"
-"""Importing it registers the PlanRL/... env ids (needed inside freshly spawned env processes)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvFactory:
-    """A picklable ``gym.make(env_id, **kwargs)`` for env processes.
-
-    ``env_id`` may be "module:Namespace/Name-vN" (gymnasium imports the module first); a bare "PlanRL/…"
-    id imports ``common.sim.env``, where PlanRL's envs register themselves.
-    """
-
-    env_id: str
-    kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-    def __call__(self) -> gym.Env:
-        if ":" not in self.env_id and self.env_id.startswith("PlanRL/") and self.env_id not in gym.registry:
-            importlib.import_module(PLANRL_ENV_MODULE)
-        return gym.make(self.env_id, **dict(self.kwargs))
-
-
-def make_vector_env(
-    env_id: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None, asynchronous: bool = True
-) -> gym.vector.VectorEnv:
-    """``num_envs`` copies of ``env_id`` (each in its own spawned process when ``asynchronous``)."""
-    if num_envs < 1:
-        raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-    factories = [EnvFactory(env_id, dict(env_kwargs or {}))] * num_envs
-    if asynchronous:
-        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.SAME_STEP)
-    return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
 def _as_dict(observations: Any) -> dict[str, np.ndarray]:
@@ -106,12 +72,16 @@ class RolloutCollector:
         steps: dict[str, list[np.ndarray]] = {
             name: [] for name in ("unit_actions", "log_probs", "values", "rewards", "terminated", "truncated")
         }
-        observations: list[dict[str, np.ndarray]] = []
+        observations: dict[str, np.ndarray] = {}
+        """Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy."""
         events = np.zeros((length, num_envs), np.int8)
         truncation_values = np.zeros((length, num_envs), np.float32)
         finished: list[list[tuple[float, int, str | None]]] = [[] for _ in range(num_envs)]
         for t in range(length):
-            observations.append({k: v.copy() for k, v in _as_dict(self._observations).items()})
+            for key, value in _as_dict(self._observations).items():
+                if key not in observations:
+                    observations[key] = np.empty((num_envs, length, *value.shape[1:]), value.dtype)
+                observations[key][:, t] = value
             out = self.policy.act(self._observations)
             next_observations, rewards, terminated, truncated, infos = self.envs.step(out.action)
             for name, value in (
@@ -141,22 +111,24 @@ class RolloutCollector:
         self.env_steps += length * num_envs
 
         stacked = {name: np.stack(values) for name, values in steps.items()}
-        keys = observations[0].keys()
-        stacked_observations = {key: np.stack([o[key] for o in observations]) for key in keys}
         segments = []
         for i in range(num_envs):
             episodes = finished[i]
+
+            def column(array: np.ndarray) -> np.ndarray:
+                return np.ascontiguousarray(array[:, i])  # small per-step arrays: contiguous, wire-ready
+
             segments.append(
                 Segment(
-                    observations={key: stacked_observations[key][:, i] for key in keys},
-                    unit_actions=stacked["unit_actions"][:, i],
-                    log_probs=stacked["log_probs"][:, i],
-                    values=stacked["values"][:, i],
-                    rewards=stacked["rewards"][:, i],
-                    terminated=stacked["terminated"][:, i],
-                    truncated=stacked["truncated"][:, i],
-                    events=events[:, i].copy(),
-                    truncation_values=truncation_values[:, i].copy(),
+                    observations={key: buffer[i] for key, buffer in observations.items()},
+                    unit_actions=column(stacked["unit_actions"]),
+                    log_probs=column(stacked["log_probs"]),
+                    values=column(stacked["values"]),
+                    rewards=column(stacked["rewards"]),
+                    terminated=column(stacked["terminated"]),
+                    truncated=column(stacked["truncated"]),
+                    events=column(events),
+                    truncation_values=column(truncation_values),
                     bootstrap_value=float(bootstrap_values[i]),
                     policy_version=self.policy_version,
                     actor_id=self.actor_id,
