@@ -23,7 +23,8 @@ from gymnasium.vector import AutoresetMode
 from common.policy import Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments
 from common.ppo.checkpoint import save_checkpoint
-from common.ppo.rollout import EnvFactory, RolloutCollector, make_vector_env
+from common.ppo.rollout import RolloutCollector
+from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import PRESETS, Learner
 from common.wire.codec import decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights

@@ -25,7 +25,8 @@ import zenoh
 
 from common.config import ConfigError
 from common.policy import Policy, PolicyConfig
-from common.ppo.rollout import RolloutCollector, make_vector_env
+from common.ppo.rollout import RolloutCollector
+from common.ppo.vector_env import make_vector_env
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import Rollout, Weights, WireError
@@ -116,7 +117,9 @@ class WeightsInbox:
         except WireError as error:
             self.rejections.record(source, error)
             return None
-        return weights if weights.version > self.version else None
+        # Any other version is news: newer from a running learner, or older from one that resumed from
+        # its last checkpoint after a crash (whose segments would otherwise all look "from the future").
+        return weights if weights.version != self.version else None
 
 
 def load_weights(policy: Policy, weights: Weights, inbox: WeightsInbox) -> bool:

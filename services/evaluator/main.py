@@ -28,7 +28,7 @@ from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError, from_dict
 from common.policy import Policy, PolicyConfig
-from common.ppo.rollout import EnvFactory
+from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError

@@ -32,7 +32,7 @@ from common.config import ConfigError, to_dict
 from common.policy import FLAT_OBSERVATION_KEY, Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments, episode_statistics
 from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
-from common.ppo.rollout import EnvFactory
+from common.ppo.vector_env import EnvFactory
 from common.ppo.training_log import TrainingLog
 from common.ppo.update import Learner, PpoConfig
 from common.wire import keys
@@ -225,11 +225,12 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                     batch = batch_from_segments(segments, config.ppo)
                 with timer.phase("update"):
                     metrics = learner.update(batch)
-                with timer.phase("publish"):
-                    publish_weights()
+                # Checkpoint before publishing: actors then never act with weights a resumed learner lacks.
                 if learner.update_count % config.checkpoint_every == 0:
                     with timer.phase("checkpoint"):
                         checkpoint_and_announce()
+                with timer.phase("publish"):
+                    publish_weights()
                 for segment in segments:
                     recent_returns.extend(segment.episode_returns.tolist())
                 current = status()

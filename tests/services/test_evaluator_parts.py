@@ -8,7 +8,7 @@ import torch
 from gymnasium.vector import AutoresetMode
 
 from common.policy import Policy, PolicyConfig
-from common.ppo.rollout import EnvFactory
+from common.ppo.vector_env import EnvFactory
 from common.wire.schema import EvaluationResult
 from services.evaluator.scoring import evaluate, run_episodes
 from services.evaluator.store import ResultStore, score_of

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
-from common.ppo.rollout import RolloutCollector, make_vector_env
+from common.ppo.rollout import RolloutCollector
+from common.ppo.vector_env import make_vector_env
 from common.wire.codec import encode
 from common.wire.schema import Rollout
 from services.learner.intake import SegmentIntake
