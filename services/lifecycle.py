@@ -13,7 +13,8 @@ import signal
 import threading
 import time
 import tomllib
-from collections.abc import Iterator
+import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -134,6 +135,9 @@ def configure_logging(verbose: bool = False) -> None:
 
 C = TypeVar("C")
 
+DEFAULT_ENV_ID = "PlanRL/Town-v0"
+"""The env every service uses unless told otherwise (the env contract's gymnasium id)."""
+
 
 def add_service_arguments(parser: argparse.ArgumentParser) -> None:
     """The options every service shares: config file, overrides, and the zenoh flags (wire.* settings)."""
@@ -177,3 +181,18 @@ def settings_line(config: Any) -> str:
         if not dataclasses.is_dataclass(getattr(config, f.name))
     ]
     return " ".join(scalars)
+
+
+def service_main(prog: str, doc: str, cls: type[C], run: Callable[[C, StopSignal], int], argv: list[str] | None) -> int:
+    """The ``main`` of a service: its options, its config checked once, logging, then ``run``."""
+    parser = argparse.ArgumentParser(prog=prog, description=doc.split("\n\n")[0])
+    add_service_arguments(parser)
+    args = parser.parse_args(argv)
+    configure_logging(args.verbose)
+    try:
+        config = load_service_config(cls, args)
+    except ConfigError as error:
+        print(f"{prog}: {error}", file=sys.stderr)
+        return 2
+    logging.getLogger(prog.replace(" ", ".")).info("%s", settings_line(config))
+    return run(config, StopSignal(args.exit_with_parent))

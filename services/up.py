@@ -31,10 +31,9 @@ from common.wire import keys
 from common.wire.codec import decode
 from common.wire.schema import Heartbeat, WireError
 from common.wire.session import WireConfig, open_session
-from services.lifecycle import StopSignal
+from services.lifecycle import DEFAULT_ENV_ID, StopSignal
 from services.results import format_table, query_results
 
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
 GRACE_SECONDS = 15.0
 MAX_RESTARTS = 5
 

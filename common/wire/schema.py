@@ -72,40 +72,31 @@ def _check_text(name: str, value: object) -> None:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Rollout:
-    """One env's T consecutive steps, as an actor publishes them (contract: common.ppo.segment.Segment)."""
+    """One env's T consecutive steps as an actor publishes them: the fields, names and meaning of
+    ``common.ppo.segment.Segment`` (see there), with the shapes and dtypes checked here."""
 
     observations: Mapping[str, np.ndarray]
-    """Observation arrays by name, each (T, ...); travel zstd-compressed."""
+    """(T, ...) per key; travel zstd-compressed."""
     unit_actions: np.ndarray
-    """(T, A) float32 Beta samples in (0, 1)."""
+    """(T, A) in [0, 1]."""
+    # Each (T,): float log_probs, values, rewards, truncation_values; bool terminated, truncated;
+    # integer events (0..EVENT_COUNT).
     log_probs: np.ndarray
-    """(T,) float32 log-probability of unit_actions under the acting policy."""
     values: np.ndarray
-    """(T,) float32 value estimates of observations."""
     rewards: np.ndarray
-    """(T,) float32."""
     terminated: np.ndarray
-    """(T,) bool: the episode ended on this step (MDP terminal)."""
     truncated: np.ndarray
-    """(T,) bool: the episode was cut on this step (time limit); bootstraps from truncation_values."""
     events: np.ndarray
-    """(T,) int8: 0, or 1 + index of the TerminalEvent that ended the episode on this step."""
     truncation_values: np.ndarray
-    """(T,) float32: value of the final observation where truncated, else 0."""
     bootstrap_value: float
-    """Value of the observation after the last step."""
     policy_version: int
-    """Version of the weights that chose these actions."""
     actor_id: str
     env_index: int
     sequence: int
-    """Per (actor_id, env_index), increasing by one per segment; a gap means segments were dropped."""
     episode_returns: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.float32))
-    """(K,) undiscounted returns of the K episodes that ended inside this segment (for logs)."""
+    """(K,) of the K episodes that ended inside the segment."""
     episode_lengths: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    """(K,) their lengths [steps]."""
     event_counts: Mapping[str, int] = dataclasses.field(default_factory=dict)
-    """Episodes each TerminalEvent ended inside this segment."""
 
     def __post_init__(self) -> None:
         steps = _check_array("rewards", self.rewards)

@@ -11,7 +11,6 @@ dropped; the actor goes on. It holds the liveliness token ``planrl/<run>/alive/a
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import re
@@ -33,18 +32,14 @@ from common.wire.schema import Rollout, Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
 from services.lifecycle import (
+    DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
     StopSignal,
-    add_service_arguments,
-    configure_logging,
-    load_service_config,
-    settings_line,
+    service_main,
 )
 
 log = logging.getLogger("planrl.actor")
-
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -197,17 +192,7 @@ def _collector(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="planrl actor", description=__doc__.split("\n\n")[0])
-    add_service_arguments(parser)
-    args = parser.parse_args(argv)
-    configure_logging(args.verbose)
-    try:
-        config = load_service_config(ActorConfig, args)
-    except ConfigError as error:
-        print(f"planrl actor: {error}", file=sys.stderr)
-        return 2
-    log.info("actor %s", settings_line(config))
-    return run_actor(config, StopSignal(args.exit_with_parent))
+    return service_main("planrl actor", __doc__, ActorConfig, run_actor, argv)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the be
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import logging
 import sys
@@ -36,18 +35,14 @@ from common.wire.session import WireConfig, open_session, put, query
 from services.evaluator.scoring import evaluate
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
+    DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
     StopSignal,
-    add_service_arguments,
-    configure_logging,
-    load_service_config,
-    settings_line,
+    service_main,
 )
 
 log = logging.getLogger("planrl.evaluator")
-
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -218,17 +213,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="planrl evaluator", description=__doc__.split("\n\n")[0])
-    add_service_arguments(parser)
-    args = parser.parse_args(argv)
-    configure_logging(args.verbose)
-    try:
-        config = load_service_config(EvaluatorConfig, args)
-    except ConfigError as error:
-        print(f"planrl evaluator: {error}", file=sys.stderr)
-        return 2
-    log.info("evaluator %s", settings_line(config))
-    return run_evaluator(config, StopSignal(args.exit_with_parent))
+    return service_main("planrl evaluator", __doc__, EvaluatorConfig, run_evaluator, argv)
 
 
 if __name__ == "__main__":

@@ -11,7 +11,6 @@ resumes from its newest checkpoint. Alive actors are tracked by liveliness and r
 
 from __future__ import annotations
 
-import argparse
 import collections
 import dataclasses
 import json
@@ -32,9 +31,9 @@ from common.config import ConfigError, to_dict
 from common.policy import FLAT_OBSERVATION_KEY, Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments, episode_statistics
 from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
-from common.ppo.vector_env import EnvFactory
 from common.ppo.training_log import TrainingLog
 from common.ppo.update import Learner, PpoConfig
+from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import encode
 from common.wire.schema import CheckpointAnnouncement, WireError
@@ -43,18 +42,14 @@ from common.wire.tensors import weights_from_state_dict
 from services.learner.intake import SegmentIntake
 from services.lifecycle import (
     AlivePeers,
+    DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
     StopSignal,
-    add_service_arguments,
-    configure_logging,
-    load_service_config,
-    settings_line,
+    service_main,
 )
 
 log = logging.getLogger("planrl.learner")
-
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,17 +248,7 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="planrl learner", description=__doc__.split("\n\n")[0])
-    add_service_arguments(parser)
-    args = parser.parse_args(argv)
-    configure_logging(args.verbose)
-    try:
-        config = load_service_config(LearnerConfig, args)
-    except ConfigError as error:
-        print(f"planrl learner: {error}", file=sys.stderr)
-        return 2
-    log.info("learner %s", settings_line(config))
-    return run_learner(config, StopSignal(args.exit_with_parent))
+    return service_main("planrl learner", __doc__, LearnerConfig, run_learner, argv)
 
 
 if __name__ == "__main__":
