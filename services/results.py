@@ -23,17 +23,16 @@ from common.wire.schema import EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, query
 from services.evaluator.store import result_to_json, score_of
 
-PAPER_COLUMNS: tuple[tuple[str, str], ...] = (
+PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummary fields
     ("driving_score", "DS"),
     ("route_completion", "RC"),
     ("infraction_penalty", "IP"),
     ("success_rate", "SR"),
     ("collisions_others_per_km", "Col.others/km"),
-    ("collisions_pedestrians_per_km", "Col.ped/km"),
-    ("collisions_vehicles_per_km", "Col.veh/km"),
-    ("red_light_per_km", "Red/km"),
-    ("stop_sign_per_km", "Stop/km"),
-    ("blocked_per_km", "Blocked/km"),
+    ("collisions_pedestrian_per_km", "Col.ped/km"),
+    ("collisions_vehicle_per_km", "Col.veh/km"),
+    ("red_lights_per_km", "Red/km"),
+    ("agent_blocked_per_km", "Blocked/km"),
 )
 TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
 

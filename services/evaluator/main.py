@@ -32,7 +32,7 @@ from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
-from services.evaluator.scoring import evaluate
+from services.evaluator.scoring import evaluate, evaluate_suite
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
     DEFAULT_ENV_ID,
@@ -57,7 +57,7 @@ class EvaluatorConfig:
     suite: str = ""
     """Name recorded with the results; empty: the env id."""
     episodes: int = 10
-    """Episodes per checkpoint."""
+    """Episodes per checkpoint; with a route suite (env mode "eval"), every route of the suite instead."""
     num_envs: int = 2
     """Evaluation envs stepping in parallel."""
     seed: int = 100_000
@@ -127,13 +127,26 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     store_lock = threading.Lock()
     pending = Pending()
     timer = PhaseTimer()
-    suite = config.suite or config.env_id
+    # A PlanRL env in evaluation mode drives each route of its suite once; any other env runs episodes.
+    route_count = 0
+    suite = config.suite or str(config.env.get("suite", "")) or config.env_id
+    if config.env.get("mode") == "eval":
+        from common.sim.suites import load_suite
+
+        carla_dir = config.env.get("carla_dir")
+        route_count = len(load_suite(str(config.env["suite"]), Path(carla_dir) if carla_dir else None).entries)
     probe = EnvFactory(config.env_id, config.env)()
     spaces = probe.observation_space, probe.action_space
     probe.close()
 
     def make_envs() -> gym.vector.VectorEnv:
         factories = [EnvFactory(config.env_id, config.env)] * config.num_envs
+        if config.in_process:
+            return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
+        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+
+    def make_route_envs(indices: list[int]) -> gym.vector.VectorEnv:
+        factories = [EnvFactory(config.env_id, {**config.env, "route_index": index}) for index in indices]
         if config.in_process:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
         return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
@@ -190,7 +203,11 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     with timer.phase("load"):
                         policy = load_policy(announcement.path, *spaces)
                     with timer.phase("evaluate"):
-                        metrics, records = evaluate(policy, make_envs, suite, config.episodes, config.seed)
+                        if route_count:
+                            metrics, records = evaluate_suite(policy, make_route_envs, route_count,
+                                                              config.num_envs, config.seed)
+                        else:
+                            metrics, records = evaluate(policy, make_envs, suite, config.episodes, config.seed)
                 except Exception as error:  # noqa: BLE001 - a broken file or a crashed env must not stop us
                     failures += 1
                     log.warning("checkpoint of step %d not evaluated (%s: %s)", announcement.step,
