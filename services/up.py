@@ -57,7 +57,10 @@ class UpConfig:
     preset: str = "small"
     """PPO preset of common.ppo.update.PRESETS ("small" for a laptop, "paper" for Roach's schedule)."""
     evaluation_episodes: int = 4
-    """Episodes per checkpoint in the evaluator."""
+    """Episodes per checkpoint in the evaluator (envs without route suites)."""
+    evaluation_suite: str = "procedural_smoke"
+    """Route suite of a PlanRL/... env's evaluator (common.sim.suites); the smoke suite's three short
+    routes keep up with training on a laptop, "procedural_eval" (24 routes) is the real benchmark."""
     port: int = 7447
     """Loopback port of the zenoh router."""
     in_process_envs: bool = False
@@ -111,6 +114,8 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
         commands[f"actor-{index}"] = [*base, "actor", *wire, *settings(actor, "actor")]
     evaluator = {"env_id": config.env_id, "results_dir": str(run_dir / "evaluation"),
                  "episodes": config.evaluation_episodes, "in_process": config.in_process_envs}
+    if config.env_id.startswith("PlanRL/"):
+        evaluator.update({"env.mode": "eval", "env.suite": config.evaluation_suite})
     commands["evaluator"] = [*base, "evaluator", *wire, *settings(evaluator, "evaluator")]
     return commands
 
@@ -271,6 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default=defaults.preset, help='PPO preset: "small" (default) or "paper"')
     parser.add_argument("--episodes", type=int, default=defaults.evaluation_episodes,
                         help="evaluation episodes per checkpoint (default: %(default)s)")
+    parser.add_argument("--suite", default=defaults.evaluation_suite,
+                        help="evaluation route suite of a PlanRL env (default: %(default)s)")
     parser.add_argument("--port", type=int, default=defaults.port, help="loopback port of the router (default: %(default)s)")
     parser.add_argument("--in-process-envs", action="store_true", help="no env processes: step envs inside each service")
     for service in ("learner", "actor", "evaluator"):
@@ -281,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = UpConfig(run=args.run, run_dir=args.run_dir, env_id=args.env_id, actors=args.actors,
                           envs_per_actor=args.envs_per_actor, total_steps=args.steps, preset=args.preset,
-                          evaluation_episodes=args.episodes, port=args.port, in_process_envs=args.in_process_envs)
+                          evaluation_episodes=args.episodes, evaluation_suite=args.suite, port=args.port, in_process_envs=args.in_process_envs)
         preset_overrides(config.preset)
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)
