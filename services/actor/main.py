@@ -139,7 +139,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         policy.eval()
-        restarts = published = 0
+        restarts = published = steps_before_restarts = 0
         try:
             log.info("%s waiting for weights on %s", config.actor_id, keys.weights_latest(run))
             while inbox.version < 0 and not stop.is_set():
@@ -161,6 +161,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         restarts += 1
                         log.warning("%s: env crashed (%s: %s); restart %d, segment dropped",
                                     config.actor_id, type(error).__name__, error, restarts)
+                        steps_before_restarts += collector.env_steps
                         envs.close(terminate=True)
                         envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
                         collector = _collector(config, envs, policy, session, restarts, inbox.version)
@@ -169,8 +170,9 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                     for segment in segments:
                         publisher.put(encode(Rollout.from_segment(segment)))
                 published += 1
-                heartbeats.beat({"version": inbox.version, "segments": published, "env_steps": collector.env_steps,
-                                 "env_restarts": restarts, "weights_rejected": inbox.rejections.total, **timer.mean_ms()})
+                heartbeats.beat({"version": inbox.version, "segments": published,
+                                 "env_steps": steps_before_restarts + collector.env_steps, "env_restarts": restarts,
+                                 "weights_rejected": inbox.rejections.total, **timer.mean_ms()})
         finally:
             envs.close(terminate=True)
             token.undeclare()
