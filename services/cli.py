@@ -17,6 +17,13 @@ from collections.abc import Sequence
 COMMANDS: dict[str, tuple[str, str]] = {
     "render": ("services.render", "record an episode of the driving env to an MP4 or GIF"),
     "train": ("services.train", "train on this machine: env processes + PPO learner (--local)"),
+    "up": ("services.up", "a whole run on this machine: router, learner, actors, evaluator over zenoh"),
+    "learner": ("services.learner.main", "the PPO learner service (segments in, weights and checkpoints out)"),
+    "actor": ("services.actor.main", "an actor service: env processes acting with the newest weights"),
+    "evaluator": ("services.evaluator.main", "the evaluator service: scores checkpoints, answers queries"),
+    "results": ("services.results", "print a run's evaluation results, asked over zenoh"),
+    "router": ("services.router", "a zenoh router for runs across machines"),
+    "serial": ("services.serial", "actor, learner and evaluator parts in one process, no zenoh (debugging)"),
 }
 
 
