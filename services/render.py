@@ -10,7 +10,6 @@ The picture shows the BEV in colour, the planned trajectory in green and a capti
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -40,22 +39,14 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _checkpoint_policy(path: Path, env) -> Policy:
-    """A deterministic policy from a training checkpoint (needs common.policy, from the ppo work)."""
-    if importlib.util.find_spec("common.policy") is None:
-        raise SystemExit("planrl render: --policy checkpoint needs common.policy, which this install lacks")
-    import torch
+    """The checkpoint's policy, acting deterministically (the Beta mode) on one observation at a time."""
+    from common.ppo.checkpoint import load_policy
 
-    from common.policy import Policy as Network
-    from common.policy import PolicyConfig
-
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    network = Network.build(PolicyConfig(), env.observation_space, env.action_space)
-    network.load_state_dict(checkpoint["model"] if "model" in checkpoint else checkpoint)
-    network.eval()
+    network = load_policy(path, env.observation_space, env.action_space)
 
     def act(observation: dict[str, np.ndarray]) -> np.ndarray:
-        with torch.no_grad():
-            return np.asarray(network.act(observation, deterministic=True).action, np.float32).reshape(-1)
+        batch = {key: value[None] for key, value in observation.items()}
+        return np.asarray(network.act(batch, deterministic=True).action, np.float32)[0]
 
     return act
 

@@ -22,14 +22,13 @@ from gymnasium.vector import AutoresetMode
 
 from common.policy import Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments
-from common.ppo.checkpoint import save_checkpoint
+from common.ppo.checkpoint import load_policy, save_checkpoint
 from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import PRESETS, Learner
 from common.wire.codec import decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
-from services.evaluator.main import load_policy
 from services.evaluator.scoring import evaluate
 from services.evaluator.store import ResultStore, score_of
 from services.learner.intake import SegmentIntake
@@ -52,7 +51,6 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
     intake = SegmentIntake(observation_spec(spaces[0]), spaces[1].shape[0], max_policy_lag=1)
     store = ResultStore(run_dir / "evaluation", step_budget=total_steps)
     collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
-    extra = {"learner_config": {"policy": dataclasses.asdict(PolicyConfig())}}
 
     def broadcast() -> None:  # learner -> actor
         weights = decode(encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count)), Weights)
@@ -63,7 +61,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
         return gym.vector.SyncVectorEnv([EnvFactory(env_id)] * num_envs, autoreset_mode=AutoresetMode.DISABLED)
 
     def checkpoint_and_evaluate() -> None:  # learner -> evaluator
-        path = save_checkpoint(run_dir / "checkpoints", learner, extra)
+        path = save_checkpoint(run_dir / "checkpoints", learner)
         announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
                                                             time.time())), CheckpointAnnouncement)
         metrics, records = evaluate(load_policy(announcement.path, *spaces), make_eval_envs, env_id, episodes,

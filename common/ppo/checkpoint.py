@@ -2,7 +2,7 @@
 
 A checkpoint is one torch file holding only tensors and plain data: the Learner's state (weights,
 optimiser, learning rate, KL-stop count, update and env-step counters, shuffling generator, PPO settings),
-the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
+the policy's settings (so the policy alone can be rebuilt from the file), the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
 dict (e.g. the run configuration). It is written to a temporary file in the same directory, flushed to
 disk and renamed over the final name, so a crash leaves either the old set of files or the new one.
 Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers.
@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from common.config import from_dict, to_dict
+from common.policy import Policy, PolicyConfig
 from common.ppo.update import Learner
 
 FORMAT_VERSION = 1
@@ -88,6 +90,7 @@ def save_checkpoint(
     payload = {
         "format": FORMAT_VERSION,
         "learner": learner.state_dict(),
+        "policy_config": to_dict(learner.policy.config),
         "rng": _rng_state(),
         "extra": extra or {},
     }
@@ -123,3 +126,13 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     if restore_rng:
         _restore_rng(payload["rng"])
     return payload["extra"]
+
+
+def load_policy(path: str | Path, observation_space: Any, action_space: Any) -> Policy:
+    """The policy alone, in eval mode, from a checkpoint (for evaluation, rendering and distillation)."""
+    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{path}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+    policy = Policy.build(from_dict(PolicyConfig, payload["policy_config"]), observation_space, action_space)
+    policy.load_state_dict(payload["learner"]["policy"])
+    return policy.eval()

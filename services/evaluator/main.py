@@ -26,7 +26,7 @@ import zenoh
 from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError, from_dict
-from common.policy import Policy, PolicyConfig
+from common.ppo.checkpoint import load_policy
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
@@ -79,19 +79,6 @@ class EvaluatorConfig:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.rescan_seconds <= 0:
             raise ConfigError(f"rescan_seconds must be positive, got {self.rescan_seconds}")
-
-
-def load_policy(path: str | Path, observation_space: gym.Space, action_space: gym.Space) -> Policy:
-    """The policy saved in a learner checkpoint (common.ppo.checkpoint layout; tensors only)."""
-    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
-    try:
-        policy_config = from_dict(PolicyConfig, payload["extra"]["learner_config"]["policy"])
-        weights = payload["learner"]["policy"]
-    except KeyError as error:
-        raise ValueError(f"{path}: not a learner checkpoint (missing {error})") from None
-    policy = Policy.build(policy_config, observation_space, action_space)
-    policy.load_state_dict(weights)
-    return policy.eval()
 
 
 class Pending:

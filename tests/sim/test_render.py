@@ -93,3 +93,24 @@ def test_planrl_render_records_an_episode(tmp_path, capsys):
         assert gif.n_frames == 6 and gif.size == (384, 384)  # the reset frame and five steps
     assert "5 steps" in capsys.readouterr().out
     assert command.main(["--out", str(tmp_path / "x.avi")]) == 2
+
+
+def test_planrl_render_drives_a_checkpoint(tmp_path):
+    import gymnasium as gym
+
+    from common.policy import Policy, PolicyConfig
+    from common.ppo.checkpoint import save_checkpoint
+    from common.ppo.update import PRESETS, Learner
+    import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
+    from services import render as command
+
+    env = gym.make("PlanRL/Town-v0")
+    spaces = env.observation_space, env.action_space
+    env.close()
+    learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
+    checkpoint = save_checkpoint(tmp_path / "checkpoints", learner)
+    out = tmp_path / "expert.gif"
+    argv = ["--policy", "checkpoint", "--checkpoint", str(checkpoint), "--steps", "3", "--out", str(out)]
+    assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames == 4
