@@ -124,6 +124,24 @@ class Heartbeats:
             self._last = now
             self._publisher.put(encode(Heartbeat(self.service, self.instance, now, status)))
 
+    @contextlib.contextmanager
+    def in_background(self, status: Callable[[], dict[str, float | int | str]]) -> Iterator[None]:
+        """Beat every period from a thread while the block runs, so a minutes-long step (a PPO update)
+        still shows the service alive and what it is doing."""
+        done = threading.Event()
+
+        def loop() -> None:
+            while not done.wait(self.period):
+                self.beat(status(), force=True)
+
+        thread = threading.Thread(target=loop, name=f"{self.service}-heartbeat", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            done.set()
+            thread.join()
+
 
 def configure_logging(verbose: bool = False) -> None:
     logging.basicConfig(

@@ -165,7 +165,7 @@ class Services:
 
 class Progress:
     """Latest heartbeat per service, rendered as one tqdm bar over the learner's env steps (on a terminal;
-    otherwise one line per new policy version)."""
+    otherwise a line per new policy version, and every 30 s)."""
 
     def __init__(self, total_steps: int) -> None:
         from tqdm import tqdm
@@ -173,7 +173,7 @@ class Progress:
         self.latest: dict[str, Heartbeat] = {}
         self.interactive = sys.stderr.isatty()
         self.bar = tqdm(total=total_steps, unit="step", dynamic_ncols=True, smoothing=0.1, disable=not self.interactive)
-        self._shown_version = -1
+        self._shown_version, self._shown_at = -1, time.monotonic()
 
     def on_sample(self, sample: Any) -> None:
         try:
@@ -188,16 +188,18 @@ class Progress:
         if learner is None:
             return
         status = learner.status
-        self.bar.n = int(status.get("env_steps", 0))
-        postfix = {"v": status.get("version"), "actors": status.get("actors"),
+        # Steps the learner holds for its next update count too: with thousands of steps per update, the
+        # trained count alone would stand still for minutes.
+        self.bar.n = int(status.get("env_steps", 0)) + int(status.get("pending_steps", 0))
+        postfix = {"v": status.get("version"), "learner": status.get("phase"), "actors": status.get("actors"),
                    "ret": f"{float(status.get('episode_return', 0.0)):.2f}", "stale": status.get("stale_segments")}
         if evaluator is not None and int(evaluator.status.get("best_step", -1)) >= 0:
             postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
         if self.interactive:
             self.bar.set_postfix(postfix, refresh=False)
             self.bar.refresh()
-        elif status.get("version") != self._shown_version:
-            self._shown_version = status.get("version")
+        elif status.get("version") != self._shown_version or time.monotonic() - self._shown_at > 30:
+            self._shown_version, self._shown_at = status.get("version"), time.monotonic()
             fields = "  ".join(f"{key} {value}" for key, value in postfix.items())
             print(f"env steps {self.bar.n}/{self.bar.total}  {fields}", file=sys.stderr, flush=True)
 

@@ -196,9 +196,11 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             index.add(announcement)
             put(session, keys.checkpoint(run, learner.env_steps), encode(announcement), "announcement")
 
+        phase = "collecting"
+
         def status() -> dict[str, float | int | str]:
             return {
-                "version": learner.update_count, "env_steps": learner.env_steps, "total_steps": config.total_steps,
+                "phase": phase, "version": learner.update_count, "env_steps": learner.env_steps, "total_steps": config.total_steps,
                 "actors": len(actors), "pending_steps": intake.pending_steps, "stale_segments": intake.stale_segments,
                 "rejected": intake.rejections.total,
                 "episode_return": float(np.mean(recent_returns)) if recent_returns else 0.0,
@@ -216,10 +218,13 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                 if segments is None:
                     heartbeats.beat(status())
                     continue
-                with timer.phase("batch"):
-                    batch = batch_from_segments(segments, config.ppo)
-                with timer.phase("update"):
-                    metrics = learner.update(batch)
+                phase = "learning"
+                with heartbeats.in_background(status):
+                    with timer.phase("batch"):
+                        batch = batch_from_segments(segments, config.ppo)
+                    with timer.phase("update"):
+                        metrics = learner.update(batch)
+                phase = "collecting"
                 # Checkpoint before publishing: actors then never act with weights a resumed learner lacks.
                 if learner.update_count % config.checkpoint_every == 0:
                     with timer.phase("checkpoint"):
