@@ -75,6 +75,8 @@ processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
 | rule_brake      | whether the emergency-brake rule overrode action[0] this step                    |
 | route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
 | town, route_id  | the town's name; the suite entry's id in evaluation ("" in training)             |
+| route_record    | evaluation only, on the step that ends the route: the leaderboard record          |
+|                 | (common.sim.metrics.RouteRecord as a dict)                                        |
 
 ## Version history
 - v0: first version.
@@ -99,6 +101,7 @@ from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_traje
 from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.reward import REWARD_KEYS, RewardConfig, compute_reward
 from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
+from common.sim.metrics import RouteRecorder
 from common.sim.routes import RouteError
 from common.sim.rules import RulesConfig
 from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
@@ -226,6 +229,7 @@ class PlanRLEnv(gymnasium.Env):
         self._town = ""
         self._route_id = ""
         self._suite: Suite | None = None
+        self._recorder: RouteRecorder | None = None
         self.timings: dict[str, float] = dict.fromkeys(("world", "raster", "planner", "controller", "reward"),
                                                        0.0)
         """Seconds spent per phase since construction; the benchmark reads them."""
@@ -245,6 +249,7 @@ class PlanRLEnv(gymnasium.Env):
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
+            self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length)
         self.timings["world"] += time.perf_counter() - started
 
         if self._town not in self._bev_maps:
@@ -298,13 +303,17 @@ class PlanRLEnv(gymnasium.Env):
         self._count_infractions(snapshot.events)
 
         terminated, truncated, event = self._episode_end(snapshot.events)
+        if self._recorder is not None:
+            self._recorder.add(snapshot)
         started = time.perf_counter()
         terms = compute_reward(snapshot, control.steer, self._previous_steer, event, self.config.reward)
         self.timings["reward"] += time.perf_counter() - started
         self._previous_steer = control.steer
         observation = self._observe(snapshot)
-        return observation, float(terms.total), terminated, truncated, self._info(snapshot, event, terms, control,
-                                                                                   fired)
+        info = self._info(snapshot, event, terms, control, fired)
+        if self._recorder is not None and (terminated or truncated):
+            info["route_record"] = dataclasses.asdict(self._recorder.record())
+        return observation, float(terms.total), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None or self._bev is None:

@@ -70,58 +70,36 @@ def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed
     return [records[k] for k in range(episodes)]
 
 
-def final_info_fields(infos: dict, index: int) -> dict[str, float | int | str]:
-    """The scalar info entries of env ``index`` at its episode's end (and ``infractions.<name>`` counts)."""
+def final_info_fields(infos: dict, index: int, prefix: str = "") -> dict[str, float | int | str]:
+    """The scalar info entries of env ``index`` at its episode's end; nested dicts (``infractions``,
+    ``route_record``) come flattened as ``<key>.<name>``."""
     fields: dict[str, float | int | str] = {}
     for key, value in infos.items():
         if key.startswith("_") or key == "event":
             continue
-        if key == "infractions" and isinstance(value, dict):
-            fields.update({f"infractions.{name}": int(counts[index]) for name, counts in value.items()
-                           if not name.startswith("_")})
+        if isinstance(value, dict):
+            fields.update(final_info_fields(value, index, f"{prefix}{key}."))
         elif isinstance(value, np.ndarray) and value.ndim == 1:
             item = value[index]
             if isinstance(item, (str, np.str_)):
-                fields[key] = str(item)
+                fields[prefix + key] = str(item)
             elif isinstance(item, (bool, np.bool_)):
-                fields[key] = int(item)
+                fields[prefix + key] = int(item)
             elif isinstance(item, (int, np.integer, float, np.floating)) and np.isfinite(item):
-                fields[key] = item.item() if hasattr(item, "item") else item
+                fields[prefix + key] = item.item() if hasattr(item, "item") else item
     return fields
 
 
 def route_record(record: dict) -> Any:
-    """A leaderboard RouteRecord from one evaluation route's final info (PlanRL/Town-v0 eval mode)."""
-    from common.sim.metrics import PENALTY, RouteRecord
+    """The leaderboard RouteRecord the PlanRL env (eval mode) reported at the end of a route."""
+    from common.sim.metrics import RouteRecord
 
-    completed = bool(record["terminated"]) and not record["event"]
-    completion = 100.0 if completed else 100.0 * min(float(record.get("route_completion", 0.0)), 1.0)
-    counts = {
-        "collisions_pedestrian": record.get("infractions.collision_pedestrian", 0),
-        "collisions_vehicle": record.get("infractions.collision_vehicle", 0),
-        "collisions_static": record.get("infractions.collision_static", 0),
-        "red_lights": record.get("infractions.red_light", 0),
-        "stop_signs": record.get("infractions.stop_sign", 0),
-    }
-    penalty = float(np.prod([PENALTY[name] ** count for name, count in counts.items()]))
-    along = float(record.get("distance_along", 0.0))
-    fraction = float(record.get("route_completion", 0.0))
-    return RouteRecord(
-        route_id=str(record.get("route_id", record["episode"])),
-        town=str(record.get("town", "")),
-        route_length=along / fraction if fraction > 0 else along,
-        route_completion=completion,
-        infraction_penalty=penalty,
-        driving_score=completion * penalty,
-        success=completed and counts["collisions_pedestrian"] + counts["collisions_vehicle"]
-        + counts["collisions_static"] == 0,
-        **counts,
-        blocked=int(record["event"] == "blocked"),
-        route_deviations=int(record["event"] == "route_deviation"),
-        timeouts=int(record["truncated"]),
-        km_driven=along / 1000.0,
-        duration=0.1 * record["length"],
-    )
+    try:
+        values = {field.name: record[f"route_record.{field.name}"] for field in dataclasses.fields(RouteRecord)}
+    except KeyError as missing:
+        raise ValueError(f"the env reported no route record (missing {missing}); is it a PlanRL env in eval mode?") \
+            from None
+    return RouteRecord(**{**values, "success": bool(values["success"])})
 
 
 def summarize(records: list[dict]) -> dict[str, float]:
@@ -156,6 +134,7 @@ def evaluate_suite(
     from common.sim.metrics import summarize as summarize_routes
 
     records: list[dict] = []
+    route_records = []
     for start in range(0, routes, num_envs):
         indices = list(range(start, min(start + num_envs, routes)))
         envs = make_route_envs(indices)
@@ -166,6 +145,8 @@ def evaluate_suite(
         for route_index, record in zip(indices, wave):
             leaderboard = dataclasses.asdict(route_record(record))
             leaderboard = {k: int(v) if isinstance(v, bool) else v for k, v in leaderboard.items()}
-            records.append({**record, **leaderboard, "route_index": route_index})
-    summary = dataclasses.asdict(summarize_routes([route_record(r) for r in records]))
+            episode = {k: v for k, v in record.items() if not k.startswith("route_record.")}
+            records.append({**episode, **leaderboard, "route_index": route_index})
+            route_records.append(route_record(record))
+    summary = dataclasses.asdict(summarize_routes(route_records))
     return {name: float(value) for name, value in summary.items()}, records
