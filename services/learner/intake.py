@@ -8,7 +8,10 @@ never stall on a learner that is busy updating. At assembly, each segment is
 - rejected (counted per actor) when it does not decode or does not fit the observation and action spaces;
 - dropped as stale (counted) when its policy version lags the learner's by more than ``max_policy_lag``,
   or is ahead of it (weights of a learner incarnation that crashed before checkpointing);
-- otherwise kept, until the kept segments hold ``samples_per_update`` env steps.
+- otherwise kept, until the kept segments hold ``samples_per_update`` env steps;
+- dropped as surplus (counted), oldest first, beyond what the next update needs: payloads are decoded
+  newest first and only until the update is covered, so a learner slower than its actors holds about one
+  batch of decoded segments, not everything that arrived during its last update.
 """
 
 from __future__ import annotations
@@ -42,9 +45,11 @@ class SegmentIntake:
         self.received = 0
         self.stale_segments = 0
         self.stale_steps = 0
+        self.surplus_segments = 0
+        """Fresh segments dropped, oldest first, because more arrived than the next update uses."""
         self.accepted_steps = 0
         self.steps_by_actor: collections.Counter[str] = collections.Counter()
-        """Env steps kept per actor (the actor id of the rollout key)."""
+        """Fresh env steps received per actor (the actor id of the rollout key)."""
 
     def offer(self, source: str, payload: bytes) -> None:
         with self._arrived:
@@ -59,15 +64,29 @@ class SegmentIntake:
                 self._arrived.wait(timeout)
             arrived = list(self._payloads)
             self._payloads.clear()
-        for source, payload in arrived:
-            self._keep(source, payload, policy_version)
         # Already kept segments may have gone stale when the version moved on since they arrived.
         fresh = [s for s in self._kept if self._is_fresh(s.policy_version, policy_version)]
         for segment in self._kept:
             if not self._is_fresh(segment.policy_version, policy_version):
                 self.stale_segments += 1
                 self.stale_steps += segment.length
-        self._kept = fresh
+        # Newest first, and only as many as the next update needs: actors that outrun the learner send
+        # far more during one update than it can use, and a decoded step weighs 0.55 MB (the BEV).
+        arrivals: list[Segment] = []
+        needed = samples
+        for index in range(len(arrived) - 1, -1, -1):
+            if needed <= 0:
+                self.surplus_segments += index + 1
+                break
+            source, payload = arrived[index]
+            segment = self._keep(source, payload, policy_version)
+            if segment is not None:
+                arrivals.append(segment)
+                needed -= segment.length
+        self._kept = fresh + arrivals[::-1]
+        while self._kept and sum(s.length for s in self._kept) - self._kept[0].length >= samples:
+            self._kept.pop(0)
+            self.surplus_segments += 1
         if sum(s.length for s in self._kept) < samples:
             return None
         batch, total = [], 0
@@ -85,17 +104,18 @@ class SegmentIntake:
     def _is_fresh(self, segment_version: int, policy_version: int) -> bool:
         return 0 <= policy_version - segment_version <= self.max_policy_lag
 
-    def _keep(self, source: str, payload: bytes, policy_version: int) -> None:
+    def _keep(self, source: str, payload: bytes, policy_version: int) -> Segment | None:
+        """The payload's segment if it is valid and fresh; otherwise None, with the reason counted."""
         try:
             rollout = decode(payload, Rollout)
             rollout.check_spec(self.observation_spec, self.action_dim)
             segment = rollout.to_segment()
         except (WireError, ValueError) as error:
             self.rejections.record(source, error)
-            return
+            return None
         if not self._is_fresh(segment.policy_version, policy_version):
             self.stale_segments += 1
             self.stale_steps += segment.length
-            return
+            return None
         self.steps_by_actor[source] += segment.length
-        self._kept.append(segment)
+        return segment

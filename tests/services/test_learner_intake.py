@@ -56,8 +56,9 @@ def test_stale_and_future_versions_are_dropped_and_counted(toy):
     intake.offer("actor-a", payload(segments[0], policy_version=3))  # lag 2: stale
     intake.offer("actor-a", payload(segments[1], policy_version=6))  # from a lost future: dropped
     intake.offer("actor-a", payload(segments[2], policy_version=4))  # lag 1: kept
-    assert intake.take(policy_version=5, samples=1, timeout=0.01) is not None
-    assert intake.stale_segments == 2 and intake.stale_steps == 32
+    assert intake.take(policy_version=5, samples=17, timeout=0.01) is None  # 16 fresh steps kept
+    assert intake.stale_segments == 2 and intake.stale_steps == 32 and intake.pending_steps == 16
+    assert intake.take(policy_version=5, samples=16, timeout=0.01) is not None
     # A kept segment that goes stale while waiting for the batch to fill is dropped too.
     intake.offer("actor-a", payload(segments[3], policy_version=5))
     assert intake.take(policy_version=5, samples=1000, timeout=0.01) is None
@@ -74,3 +75,14 @@ def test_broken_and_misshaped_payloads_are_rejected_per_source(toy):
     intake.offer("actor-z", payload(segments[0], unit_actions=np.full((16, 3), 0.5, np.float32)))
     assert intake.take(policy_version=0, samples=1, timeout=0.01) is None
     assert intake.rejections.counts == {"actor-x": 1, "actor-y": 1, "actor-z": 1}
+
+
+def test_a_slow_learner_keeps_only_the_newest_batch_of_a_flood(toy):
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    for segment in segments:  # 6 segments of 16 steps, sequences 0, 0, 1, 1, 2, 2
+        intake.offer("actor-a", payload(segment))
+    batch = intake.take(policy_version=0, samples=32, timeout=0.01)
+    assert [s.sequence for s in batch] == [2, 2]  # the newest two; older ones never decoded
+    assert intake.surplus_segments == 4 and intake.pending_steps == 0
+    assert intake.rejections.total == 0 and intake.stale_segments == 0
