@@ -1,7 +1,7 @@
 """``planrl up``: a whole training run on this machine, one command: zenoh router, learner, N actors and an
 evaluator as separate processes wired over zenoh on loopback, with one progress display.
 
-    planrl up                                   # PlanRL/Town-v0, 2 actors x 2 envs, the small PPO preset
+    planrl up                                   # PlanRL/Town-v0, 1 actor x 2 envs, the small PPO preset
     planrl up --actors 4 --steps 2000000 --run-dir runs/try2
     planrl up --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 30000   # a toy task: a minute
 
@@ -48,8 +48,8 @@ class UpConfig:
     """Checkpoints, evaluation results, progress.csv, TensorBoard files and service logs."""
     env_id: str = DEFAULT_ENV_ID
     """gymnasium id of the env every service uses."""
-    actors: int = 2
-    """Actor processes."""
+    actors: int = 1
+    """Actor processes (on 2 cores one actor already outruns the learner; add actors with cores)."""
     envs_per_actor: int = 2
     """Env processes per actor."""
     total_steps: int = 10_000_000

@@ -7,12 +7,13 @@ KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped,
 ``lr_halving_stops``-th such early stop halves the learning rate.
 
 Presets: ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs,
-lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 4096 samples per update, 4 epochs, lr 5e-5.
-Each collected sample is passed through the network 4 times instead of 20, so an update costs 16,384
-sample passes (about a minute on 2 cores) instead of 245,760 (about 13 minutes with the fast CPU
-settings, 26 in plain fp32). The product of learning rate and optimiser steps per collected sample is
-the paper's (1e-5 × 960 / 12288 = 5e-5 × 64 / 4096 ≈ 7.8e-7), so the policy moves about as far per sample
-of experience; the KL early stop still guards each update.
+lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 2048 samples per update, 4 epochs, lr 5e-5.
+Each collected sample is passed through the network 4 times instead of 20, so an update costs 8,192
+sample passes instead of 245,760 (about 13 minutes alone on 2 cores with the fast CPU settings, 26 in
+plain fp32; measured inside ``planrl up`` on 2 cores, where the actors share the CPU, about 40–50 samples
+per second, i.e. 2–3 minutes per small update). The product of learning rate and optimiser steps per
+collected sample is the paper's (1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 ≈ 7.8e-7), so the policy moves
+about as far per sample of experience; the KL early stop still guards each update.
 """
 
 from __future__ import annotations
@@ -106,7 +107,7 @@ class PpoConfig:
 
 PRESETS: dict[str, PpoConfig] = {
     "paper": PpoConfig(),
-    "small": PpoConfig(samples_per_update=4096, epochs=4, learning_rate=5e-5),
+    "small": PpoConfig(samples_per_update=2048, epochs=4, learning_rate=5e-5),
 }
 
 

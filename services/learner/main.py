@@ -196,13 +196,14 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             index.add(announcement)
             put(session, keys.checkpoint(run, learner.env_steps), encode(announcement), "announcement")
 
-        phase = "collecting"
+        phase, learning_steps = "collecting", 0
 
         def status() -> dict[str, float | int | str]:
             return {
-                "phase": phase, "version": learner.update_count, "env_steps": learner.env_steps, "total_steps": config.total_steps,
-                "actors": len(actors), "pending_steps": intake.pending_steps, "stale_segments": intake.stale_segments,
-                "rejected": intake.rejections.total,
+                "phase": phase, "version": learner.update_count, "env_steps": learner.env_steps,
+                "total_steps": config.total_steps, "actors": len(actors),
+                "pending_steps": intake.pending_steps + learning_steps, "stale_segments": intake.stale_segments,
+                "surplus_segments": intake.surplus_segments, "rejected": intake.rejections.total,
                 "episode_return": float(np.mean(recent_returns)) if recent_returns else 0.0,
                 **timer.mean_ms(),
             }
@@ -218,13 +219,13 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                 if segments is None:
                     heartbeats.beat(status())
                     continue
-                phase = "learning"
+                phase, learning_steps = "learning", sum(segment.length for segment in segments)
                 with heartbeats.in_background(status):
                     with timer.phase("batch"):
                         batch = batch_from_segments(segments, config.ppo)
                     with timer.phase("update"):
                         metrics = learner.update(batch)
-                phase = "collecting"
+                phase, learning_steps = "collecting", 0
                 # Checkpoint before publishing: actors then never act with weights a resumed learner lacks.
                 if learner.update_count % config.checkpoint_every == 0:
                     with timer.phase("checkpoint"):
@@ -234,7 +235,8 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                 for segment in segments:
                     recent_returns.extend(segment.episode_returns.tolist())
                 current = status()
-                metrics.update(episode_statistics(segments), actors=len(actors), stale_segments=intake.stale_segments)
+                metrics.update(episode_statistics(segments), actors=len(actors), stale_segments=intake.stale_segments,
+                               surplus_segments=intake.surplus_segments)
                 training_log.write(learner.env_steps, metrics)
                 heartbeats.beat(current, force=True)
                 log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  update %.1f s",

@@ -74,7 +74,7 @@ def test_config_presets_file_and_overrides_stack(tmp_path):
     assert config.num_envs == 3 and config.env == {"action_mode": "control"} and config.device == "cpu"
     assert config.ppo.epochs == 7 and config.ppo.minibatch_size == 64
     assert config.ppo.samples_per_update == PRESETS["small"].samples_per_update
-    assert config.segment_length == 1366  # ceil(4096 / 3)
+    assert config.segment_length == 683  # ceil(2048 / 3)
     assert train.build_config("auto", None, [], "cpu").ppo == PRESETS["small"]
     with pytest.raises(ConfigError, match="does not exist"):
         train.build_config("paper", tmp_path / "missing.toml", [], None)
