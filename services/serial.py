@@ -64,10 +64,11 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
         path = save_checkpoint(run_dir / "checkpoints", learner)
         announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
                                                             time.time())), CheckpointAnnouncement)
-        metrics, records = evaluate(load_policy(announcement.path, *spaces), make_eval_envs, env_id, episodes,
+        checkpoint = path.read_bytes()
+        metrics, records = evaluate(load_policy(checkpoint, *spaces), make_eval_envs, env_id, episodes,
                                     seed + 100_000)
         store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
-                                   tuple(records), time.time()))
+                                   tuple(records), time.time()), checkpoint)
 
     try:
         broadcast()

@@ -10,6 +10,7 @@ Loading uses ``torch.load(weights_only=True)``, which refuses anything but tenso
 
 from __future__ import annotations
 
+import io
 import os
 import random
 import re
@@ -128,11 +129,14 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     return payload["extra"]
 
 
-def load_policy(path: str | Path, observation_space: Any, action_space: Any) -> Policy:
-    """The policy alone, in eval mode, from a checkpoint (for evaluation, rendering and distillation)."""
-    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
+def load_policy(source: str | Path | bytes, observation_space: Any, action_space: Any) -> Policy:
+    """The policy alone, in eval mode, from a checkpoint file or its bytes (for evaluation, rendering and
+    distillation; bytes let a reader keep exactly what it scored while the learner prunes old files)."""
+    name = "checkpoint bytes" if isinstance(source, bytes) else str(source)
+    payload = torch.load(io.BytesIO(source) if isinstance(source, bytes) else Path(source), map_location="cpu",
+                         weights_only=True)
     if payload.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{path}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+        raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
     policy = Policy.build(from_dict(PolicyConfig, payload["policy_config"]), observation_space, action_space)
     policy.load_state_dict(payload["learner"]["policy"])
     return policy.eval()

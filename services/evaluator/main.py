@@ -188,7 +188,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     continue
                 try:
                     with timer.phase("load"):
-                        policy = load_policy(announcement.path, *spaces)
+                        checkpoint = Path(announcement.path).read_bytes()
+                        policy = load_policy(checkpoint, *spaces)
                     with timer.phase("evaluate"):
                         if route_count:
                             metrics, records = evaluate_suite(policy, make_route_envs, route_count,
@@ -203,7 +204,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                 result = EvaluationResult(announcement.step, announcement.version, announcement.path, suite,
                                           metrics, tuple(records), time.time())
                 with timer.phase("store"), store_lock:
-                    became_best = store.add(result)
+                    became_best = store.add(result, checkpoint)
                 put(session, keys.evaluation(run, result.step), encode(result), "announcement")
                 heartbeats.beat({"idle": 0, "evaluated": len(store), "last_step": result.step, "last_score": score_of(result)},
                                 force=True)

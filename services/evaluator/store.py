@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -83,8 +82,9 @@ class ResultStore:
         within = [r for r in self.all() if r.step <= self.step_budget]
         return max(within, key=score_of) if within else None
 
-    def add(self, result: EvaluationResult) -> bool:
-        """Store ``result`` durably; True when it became the best (and its checkpoint was copied)."""
+    def add(self, result: EvaluationResult, checkpoint: bytes | None = None) -> bool:
+        """Store ``result`` durably; True when it became the best, and then ``checkpoint`` (the bytes that
+        were scored) is written to best.pt: the learner may have pruned the file since."""
         previous = self.best()
         with self.path.open("a") as stream:
             stream.write(json.dumps(result_to_json(result)) + "\n")
@@ -92,15 +92,17 @@ class ResultStore:
             os.fsync(stream.fileno())
         self._results[result.step] = result
         became_best = self.best() is result and result is not previous
-        if became_best and Path(result.checkpoint).is_file():
-            self._copy_atomically(Path(result.checkpoint), self.best_path)
+        if became_best and checkpoint is not None:
+            self._write_atomically(checkpoint, self.best_path)
         return became_best
 
-    def _copy_atomically(self, source: Path, target: Path) -> None:
+    def _write_atomically(self, data: bytes, target: Path) -> None:
         handle, temporary = tempfile.mkstemp(prefix=".best_", suffix=".tmp", dir=self.directory)
-        os.close(handle)
         try:
-            shutil.copyfile(source, temporary)
+            with os.fdopen(handle, "wb") as stream:
+                stream.write(data)
+                stream.flush()
+                os.fsync(stream.fileno())
             os.replace(temporary, target)
         except BaseException:
             Path(temporary).unlink(missing_ok=True)

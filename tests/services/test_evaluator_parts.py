@@ -20,13 +20,12 @@ def result(step: int, score: float, checkpoint: str = "/nowhere.pt") -> Evaluati
 
 
 def test_store_keeps_the_best_within_the_budget_and_survives_restarts(tmp_path):
-    checkpoint = tmp_path / "checkpoint_000000003.pt"
-    checkpoint.write_bytes(b"weights")
     store = ResultStore(tmp_path / "evaluation", step_budget=1000)
     assert store.best() is None
     assert store.add(result(100, 1.0))
-    assert store.add(result(500, 3.0, str(checkpoint)))
-    assert not store.add(result(900, 2.0))
+    # The checkpoint file may be pruned by now: best.pt comes from the bytes that were scored.
+    assert store.add(result(500, 3.0, str(tmp_path / "pruned.pt")), b"weights")
+    assert not store.add(result(900, 2.0), b"other weights")
     assert not store.add(result(1500, 9.0)), "beyond the step budget, it cannot be the best"
     assert store.best().step == 500 and (tmp_path / "evaluation" / "best.pt").read_bytes() == b"weights"
     with store.path.open("a") as stream:
