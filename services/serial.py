@@ -29,7 +29,7 @@ from common.ppo.update import PRESETS, Learner
 from common.wire.codec import decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
-from services.evaluator.scoring import evaluate
+from common.evaluation import evaluate
 from services.evaluator.store import ResultStore, score_of
 from services.learner.intake import SegmentIntake
 from services.learner.main import observation_spec

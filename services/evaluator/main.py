@@ -32,7 +32,7 @@ from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
-from services.evaluator.scoring import evaluate, evaluate_suite
+from common.evaluation import evaluate, evaluate_suite
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
     DEFAULT_ENV_ID,

@@ -10,7 +10,7 @@ from gymnasium.vector import AutoresetMode
 from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.wire.schema import EvaluationResult
-from services.evaluator.scoring import evaluate, run_episodes
+from common.evaluation import evaluate, run_episodes
 from services.evaluator.store import ResultStore, score_of
 from tests.services.conftest import TOY_ENV
 

@@ -8,7 +8,7 @@ import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
 from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.sim.suites import load_suite
-from services.evaluator.scoring import evaluate_suite, route_record
+from common.evaluation import evaluate_suite, route_record
 
 ENV = {"mode": "eval", "suite": "procedural_smoke", "evaluation_rules": {"blocked_time": 3.0}}
 

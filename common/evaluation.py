@@ -1,4 +1,4 @@
-"""Scoring one policy: the seam between the evaluator service and the simulator's evaluation suites.
+"""Scoring one policy with its deterministic actions: what the evaluator service runs on each checkpoint.
 
 Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs stepping in parallel:
 
