@@ -4,9 +4,9 @@
 
 It learns about checkpoints from the learner's announcements (``planrl/<run>/checkpoint/<step>``) and,
 at start and every ``rescan_seconds``, from the learner's ``checkpoints`` queryable, so nothing written
-while it was down is missed. Each checkpoint not yet in the results file is scored (services/evaluator/
-scoring.py) and its result appended durably; a restart re-evaluates nothing. The best checkpoint within
-``step_budget`` env steps is copied to ``<results_dir>/best.pt``. Queries on ``planrl/<run>/results``:
+while it was down is missed. Each checkpoint not yet in the results file is scored (common/evaluation.py)
+and its result appended durably; a restart re-evaluates nothing. The best checkpoint within
+``step_budget`` env steps is written to ``<results_dir>/best.pt``. Queries on ``planrl/<run>/results``:
 no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the best one.
 """
 
