@@ -68,15 +68,21 @@ def main(argv: Sequence[str] | None = None) -> int:
                        rule_brake=args.rule_brake, towns=(args.town,),
                        vehicles=(args.vehicles, args.vehicles + 1),
                        pedestrians=(args.pedestrians, args.pedestrians + 1))
+    from common.sim.world import WorldError
+
     env = PlanRLEnv(config, render_mode="rgb_array")
     try:
-        observation, _ = env.reset(seed=args.seed)
-        env.action_space.seed(args.seed)
-        if args.policy == "checkpoint":
-            policy = _checkpoint_policy(args.checkpoint, env)
-        elif args.policy == "random":
+        try:
+            observation, _ = env.reset(seed=args.seed)
+            env.action_space.seed(args.seed)
+            if args.policy == "checkpoint":
+                policy = _checkpoint_policy(args.checkpoint, env)
+        except (WorldError, ValueError, OSError) as error:
+            print(f"planrl render: {error}", file=sys.stderr)
+            return 2
+        if args.policy == "random":
             policy = lambda _: env.action_space.sample()  # noqa: E731
-        else:
+        elif args.policy == "scripted":
             driver = ScriptedDriver(geometry=env.world.config.ego.geometry)
             policy = lambda _: driver.act(env.snapshot, env.route, args.mode)  # noqa: E731
         total, event, steps = 0.0, None, 0

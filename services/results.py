@@ -94,11 +94,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the evaluator (default 10)")
     args = parser.parse_args(argv)
     try:
-        config = WireConfig(run=args.run, mode="client", connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]))
+        config = WireConfig(run=args.run, mode="client", connect=tuple(args.connect or ["tcp/127.0.0.1:7447"]),
+                            client_wait_s=args.timeout)
     except ConfigError as error:
         print(f"planrl results: {error}", file=sys.stderr)
         return 2
-    with open_session(config) as session:
+    try:
+        session = open_session(config)
+    except zenoh.ZError as error:
+        print(f"planrl results: nothing to ask at {', '.join(config.connect)} within {args.timeout} s "
+              f"(is the run's router up?): {error}", file=sys.stderr)
+        return 1
+    with session:
         if not wait_for_evaluator(session, args.run, args.timeout):
             print(f"planrl results: no evaluator of run {args.run!r} answered within {args.timeout} s "
                   f"(endpoints {', '.join(config.connect)})", file=sys.stderr)

@@ -114,3 +114,10 @@ def test_planrl_render_drives_a_checkpoint(tmp_path):
     assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
     with Image.open(out) as gif:
         assert gif.n_frames == 4
+
+
+def test_planrl_render_reports_a_bad_town_without_a_traceback(tmp_path, capsys):
+    from services import render as command
+
+    assert command.main(["--town", "nowhere", "--out", str(tmp_path / "x.gif")]) == 2
+    assert "unknown town 'nowhere'" in capsys.readouterr().err
