@@ -11,8 +11,10 @@ WORKDIR /opt/planrl
 COPY pyproject.toml README.md ./
 COPY common ./common
 COPY services ./services
-# The CPU build of torch first (the default wheel would pull CUDA), then PlanRL and the rest.
-RUN pip install --no-cache-dir torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu \
+# torch first, then PlanRL and the rest. The default torch wheel is the CUDA build (several GB); for
+# CPU-only actor machines pass PyTorch's CPU wheel index: --build-arg TORCH_INDEX_URL=<index url>.
+ARG TORCH_INDEX_URL=
+RUN pip install --no-cache-dir torch==2.13.0 ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} \
  && pip install --no-cache-dir .
 
 # Checkpoints, evaluation results and logs: the compose file mounts the shared volume here.
