@@ -108,9 +108,18 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
     commands = {"router": [*base, "router", "--listen", config.endpoint, "--exit-with-parent"]}
     learner = {"env_id": config.env_id, "run_dir": str(run_dir), "total_steps": config.total_steps}
     commands["learner"] = [*base, "learner", *wire, *settings(learner, "learner", preset_overrides(config.preset))]
+    # On one machine actors and learner share the cores: each actor collects its share of the learner's
+    # next update, then waits for the new weights instead of producing experience that would go stale.
+    from common.ppo.update import PRESETS
+
+    samples = PRESETS[config.preset].samples_per_update
+    for override in extra.get("learner", []):
+        key, _, value = override.partition("=")
+        if key.strip() == "ppo.samples_per_update" and value.strip().isdigit():
+            samples = int(value)
     for index in range(config.actors):
         actor = {"actor_id": f"actor-{index}", "env_id": config.env_id, "num_envs": config.envs_per_actor,
-                 "in_process": config.in_process_envs}
+                 "in_process": config.in_process_envs, "steps_per_version": -(-samples // config.actors)}
         commands[f"actor-{index}"] = [*base, "actor", *wire, *settings(actor, "actor")]
     evaluator = {"env_id": config.env_id, "results_dir": str(run_dir / "evaluation"),
                  "episodes": config.evaluation_episodes, "in_process": config.in_process_envs}

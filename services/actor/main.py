@@ -16,7 +16,9 @@ import logging
 import re
 import socket
 import sys
+import time
 import zlib
+from collections.abc import Callable
 from typing import Any
 
 import torch
@@ -65,6 +67,14 @@ class ActorConfig:
     """Stop after publishing this many segments per env; 0: run until stopped."""
     torch_threads: int = 1
     """CPU threads for inference (batch inference of a few envs does not scale past one or two)."""
+    steps_per_version: int = 0
+    """Pause after this many env steps with one policy version until newer weights arrive (for at most
+    version_wait_s); 0: never. Where actors and learner share the cores, experience beyond what the
+    learner's next update takes is dropped anyway, and collecting it only slows the update (planrl up
+    sets this)."""
+    version_wait_s: float = 120.0
+    """Longest pause for newer weights [s]: if another actor died, the learner may need more steps than the
+    others would send, and waiting for ever would stall the run."""
     policy: PolicyConfig = PolicyConfig()
     wire: WireConfig = WireConfig()
 
@@ -79,8 +89,9 @@ class ActorConfig:
         for name in ("num_envs", "segment_length", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.max_segments < 0:
-            raise ConfigError(f"max_segments must not be negative, got {self.max_segments}")
+        for name in ("max_segments", "steps_per_version", "version_wait_s"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
 
     @property
     def env_seed(self) -> int:
@@ -127,6 +138,19 @@ def load_weights(policy: Policy, weights: Weights, inbox: WeightsInbox) -> bool:
     return True
 
 
+def wait_for_new_weights(
+    inbox: WeightsInbox, timeout: float, stop: StopSignal, beat: Callable[[], None]
+) -> Weights | None:
+    """Newer weights, or None once ``timeout`` [s] passed or the actor is stopping."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not stop.wait(0.1):
+        beat()
+        weights = inbox.poll()
+        if weights is not None:
+            return weights
+    return None
+
+
 def run_actor(config: ActorConfig, stop: StopSignal) -> int:
     torch.set_num_threads(config.torch_threads)
     run = config.wire.run
@@ -149,11 +173,25 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                 elif stop.wait(0.25):
                     break
             collector = _collector(config, envs, policy, session, restarts, inbox.version)
+
+            def status(waiting: int) -> dict[str, float | int | str]:
+                return {"version": inbox.version, "segments": published, "waiting_for_weights": waiting,
+                        "env_steps": steps_before_restarts + collector.env_steps, "env_restarts": restarts,
+                        "weights_rejected": inbox.rejections.total, **timer.mean_ms()}
+
+            version_steps = 0  # env steps collected with the current weights
             while not stop.is_set() and (config.max_segments == 0 or published < config.max_segments):
                 with timer.phase("weights"):
                     weights = inbox.poll()
+                    if weights is None and 0 < config.steps_per_version <= version_steps:
+                        weights = wait_for_new_weights(inbox, config.version_wait_s, stop,
+                                                       lambda: heartbeats.beat(status(waiting=1)))
+                        version_steps = 0  # new weights, or waited long enough: collect another share
                     if weights is not None and load_weights(policy, weights, inbox):
                         collector.policy_version = inbox.version
+                        version_steps = 0
+                if stop.is_set():
+                    break
                 with timer.phase("collect"):
                     try:
                         segments = collector.collect()
@@ -170,9 +208,8 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                     for segment in segments:
                         publisher.put(encode(Rollout.from_segment(segment)))
                 published += 1
-                heartbeats.beat({"version": inbox.version, "segments": published,
-                                 "env_steps": steps_before_restarts + collector.env_steps, "env_restarts": restarts,
-                                 "weights_rejected": inbox.rejections.total, **timer.mean_ms()})
+                version_steps += sum(segment.length for segment in segments)
+                heartbeats.beat(status(waiting=0))
         finally:
             envs.close(terminate=True)
             token.undeclare()
