@@ -13,6 +13,13 @@ lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO
 the rules (``common.sim.rules``) run. A reset starts SUMO afresh with the seed, so a seed and the same
 controls give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
 
+SUMO's walkers keep to sidewalks, walking areas and crossings; one standing on a car lane (a staged
+jaywalker) is placed with ``hold_pedestrian``. SUMO files a person moved off its pedestrian network under
+the edge it left, however far away, and a context subscription gathers persons by the edges near the ego,
+so the world reads held walkers directly (a person moved there with ``libsumo.person.moveToXY`` instead
+is missing from the snapshot, so from the BEV, the hazard rule and the collision check). For the same
+reason ``on_road`` is true for a walker on a crossing by SUMO's edge, or on the car surface by position.
+
 libsumo holds one simulation per process and a second start silently replaces the first, so only one
 open World per process is allowed. A SUMO failure raises WorldError naming the cause; the world is then
 closed and the next reset rebuilds it.
@@ -26,12 +33,13 @@ import math
 import weakref
 from pathlib import Path
 
+import cv2
 import libsumo
 import numpy as np
 from libsumo import constants as tc
 
 from common.sim.ego import EgoModel, EgoModelConfig
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, read_net
+from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
@@ -51,7 +59,8 @@ class WorldConfig:
     step_length: float = 0.1
     """Simulated time per step [s] (10 Hz, as Roach and the paper)."""
     perception_radius: float = 50.0
-    """Agents within this distance of the ego are reported [m] (the BEV reaches 30.4 m ahead)."""
+    """Agents within this distance of the ego's front bumper (its SUMO position) are reported [m] (the BEV
+    reaches 30.4 m ahead)."""
     signal_radius: float = 50.0
     """Lights and stop signs whose stop line is within this distance are reported [m] (Roach: 50)."""
     lateral_resolution: float | None = 0.8
@@ -103,6 +112,7 @@ class _TownData:
     stop_middles: np.ndarray
     sidewalks: dict[str, tuple[np.ndarray, float]]
     crossings: frozenset[str]
+    road_off_walkways: DrivableArea
     lane_index: dict[str, int]
 
 
@@ -110,6 +120,11 @@ _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
+_SHIFT = 3
+"""Fixed-point bits of polygon vertices given to OpenCV (sub-pixel exact rasters)."""
+_ROAD_DEPTH = 0.5
+"""How far inside the car surface, away from any walkway, a walker off the pedestrian network must be to
+count as on the road [m]: SUMO stands walkers waiting at a corner up to about 0.3 m over an internal lane."""
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
@@ -128,6 +143,7 @@ class World:
         self._running = False
         self._ego = EgoModel(config.ego)
         self._person_size = (0.0, 0.0)
+        self._held: dict[str, tuple[float, float]] = {}
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -165,6 +181,7 @@ class World:
         if len(self.route.points) < 2:
             raise RouteError("the route has fewer than two points")
         self._rng = rng
+        self._held = {}
         start, second = self.route.points[0], self.route.points[1]
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
@@ -194,6 +211,24 @@ class World:
         self._last_driven = 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
         self.distance_driven += self._last_driven
         return self._observe(ego)
+
+    def hold_pedestrian(self, person: str, x: float, y: float) -> None:
+        """Stand pedestrian ``person`` at (x, y), a car lane included, from now until the episode ends or
+        this is called again (to move it); a person not in the simulation is added (type
+        ``traffic.pedestrian_type``). The snapshot reports it wherever it stands."""
+        if not self._running:
+            raise WorldError("hold_pedestrian() before reset(), or after close() or a SUMO failure: call reset() first")
+
+        def place() -> None:
+            try:
+                libsumo.person.getTypeID(person)
+            except libsumo.TraCIException:  # not in the simulation
+                sidewalk = next(iter(self._data.sidewalks))  # any: the walker is moved off it at once
+                libsumo.person.add(person, sidewalk.rsplit("_", 1)[0], 0.0, typeID=self.config.traffic.pedestrian_type)
+            libsumo.person.moveToXY(person, "", x, y, keepRoute=2)
+
+        self._guard(place, f"placing pedestrian {person}")
+        self._held[person] = (float(x), float(y))
 
     def close(self) -> None:
         """End the simulation; the World can be reset again afterwards."""
@@ -260,15 +295,21 @@ class World:
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.config.perception_radius, _VEHICLE_VARS)
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_PERSON_VARIABLE, self.config.perception_radius, _PERSON_VARS)
 
-    def _move_ego(self, ego) -> None:
+    def _front(self, ego) -> tuple[float, float]:
+        """The ego's front bumper centre: where SUMO places it, and the centre of the perception radius."""
         half = self.config.ego.geometry.length / 2
-        front_x, front_y = ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)
-        # SUMO positions a vehicle by its front bumper, angle clockwise from north in degrees.
+        return ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)
+
+    def _move_ego(self, ego) -> None:
+        front_x, front_y = self._front(ego)
+        # angle clockwise from north in degrees
         libsumo.vehicle.moveToXY(_EGO, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
         libsumo.vehicle.setSpeed(_EGO, max(ego.speed, 0.0))
 
     def _advance(self, ego) -> None:
         self._move_ego(ego)
+        for person, (x, y) in self._held.items():
+            libsumo.person.moveToXY(person, "", x, y, keepRoute=2)  # else SUMO walks it on from there
         libsumo.simulationStep()
         if self._steps % 10 == 9:  # once a simulated second
             self._traffic.replenish(_EGO)
@@ -318,6 +359,7 @@ class World:
                     for lane in edge.getLanes() if lane.allows("pedestrian") and not lane.allows("passenger")
                 },
                 crossings=frozenset(edge.getID() for edge in net.getEdges() if edge.getFunction() == "crossing"),
+                road_off_walkways=_road_off_walkways(road_map, net),
                 lane_index={
                     lane.getID(): lane.getIndex() for edge in net.getEdges() for lane in edge.getLanes()
                 },
@@ -329,8 +371,7 @@ class World:
     def _observe(self, ego, first: bool = False) -> Snapshot:
         data = self._data
         time = self.time
-        results = self._guard(lambda: libsumo.vehicle.getContextSubscriptionResults(_EGO), "reading agents")
-        vehicles, pedestrians = self._agents(results)
+        vehicles, pedestrians = self._guard(lambda: self._agents(ego), "reading agents")
         progress = self._tracker.update(ego.x, ego.y, ego.yaw)
         signals, red_lines, stop_lines = self._guard(lambda: self._signals(ego, progress.distance_along), "reading lights")
         if first:
@@ -354,9 +395,9 @@ class World:
             self._tracker.replace(self.route)
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
 
-    def _agents(self, results: dict) -> tuple[Boxes, Boxes]:
-        vehicle_rows, person_rows = [], []
-        for agent, values in results.items():
+    def _agents(self, ego) -> tuple[Boxes, Boxes]:
+        vehicle_rows, persons = [], {}
+        for agent, values in libsumo.vehicle.getContextSubscriptionResults(_EGO).items():
             if agent == _EGO or tc.VAR_POSITION not in values:
                 continue  # the ego itself, or the person-type entry of the libsumo size bug
             (x, y), angle, speed = values[tc.VAR_POSITION], values[tc.VAR_ANGLE], values[tc.VAR_SPEED]
@@ -366,11 +407,19 @@ class World:
                 # front bumper → box centre
                 vehicle_rows.append((agent, x - length / 2 * math.cos(yaw), y - length / 2 * math.sin(yaw), yaw, speed, length, width))
             else:
-                road = values.get(tc.VAR_ROAD_ID, "")
-                person_rows.append((agent, x, y, yaw, speed, road in self._data.crossings))
+                persons[agent] = (agent, x, y, yaw, speed, values[tc.VAR_ROAD_ID] in self._data.crossings)
+        front_x, front_y = self._front(ego)
+        for person in self._held:
+            x, y = libsumo.person.getPosition(person)
+            if math.hypot(x - front_x, y - front_y) <= self.config.perception_radius:
+                yaw = math.radians(90.0 - libsumo.person.getAngle(person))
+                on_crossing = libsumo.person.getRoadID(person) in self._data.crossings
+                persons[person] = (person, x, y, yaw, libsumo.person.getSpeed(person), on_crossing)
         vehicle_rows.sort()
-        person_rows.sort()
-        return _boxes(vehicle_rows), _person_boxes(person_rows, self._person_size)
+        pedestrians = _person_boxes(sorted(persons.values()), self._person_size)
+        # Off SUMO's pedestrian network the edge says nothing; where the walker stands does.
+        pedestrians.on_road[:] |= self._data.road_off_walkways.contains(pedestrians.xy)
+        return _boxes(vehicle_rows), pedestrians
 
     def _signals(self, ego, distance_along: float):
         """Signals near the ego, and the red and stop lines the rules test this step."""
@@ -449,6 +498,25 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
         tuple(ids), np.stack([x, y], axis=1), np.array(yaw), np.array(speed),
         np.full(n, size[0]), np.full(n, size[1]), np.array(on_road, bool),
     )
+
+
+def _road_off_walkways(road_map: RoadMap, net) -> DrivableArea:
+    """The drivable surface less sidewalks, walking areas and crossings, shrunk by ``_ROAD_DEPTH``: a
+    walker here has been placed off SUMO's pedestrian network onto the road."""
+    area = DrivableArea.from_road_map(road_map, tolerance=0.0)
+    scale = (1 << _SHIFT) / area.resolution
+    for edge in net.getEdges():
+        for lane in edge.getLanes():
+            if not lane.allows("pedestrian") or lane.allows("passenger"):
+                continue
+            shape = np.asarray(lane.getShape())
+            # A walking area's lane shape is its outline; sidewalks and crossings have centre lines.
+            polygon = shape if edge.getFunction() == "walkingarea" else lane_polygon(shape, lane.getWidth())
+            points = np.round((polygon - area.origin) * scale).astype(np.int32).reshape(-1, 1, 2)
+            cv2.fillPoly(area.mask, [points], 0, lineType=cv2.LINE_8, shift=_SHIFT)
+    depth = int(round(_ROAD_DEPTH / area.resolution))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * depth + 1, 2 * depth + 1))
+    return dataclasses.replace(area, mask=cv2.erode(area.mask, disc))
 
 
 def _traffic_lights(net) -> list[_LightLane]:

@@ -9,6 +9,8 @@ import libsumo
 import numpy as np
 import pytest
 
+from common.sim.bev import BevMap, render_bev, route_ahead, world_to_pixels
+from common.sim.reward import hazard_pedestrian_distance
 from common.sim.routes import LanePiece, RoutesConfig
 from common.config import ConfigError, from_dict
 from common.sim.rules import RulesConfig, route_time_limit
@@ -73,26 +75,55 @@ def test_driving_into_a_stopped_vehicle_is_a_vehicle_collision(world, follower):
     assert not fired(seen, "collision_static"), "following the route must stay on the road"
 
 
-def test_driving_into_a_pedestrian_is_a_pedestrian_collision(world, follower):
-    # Seed 4: seed 3's route (since routes avoid dead ends) holds the walker on lane A1B1_2, where the
-    # ego's context subscription never reports it; a world issue of its own, not this test's subject.
-    snapshot = world.reset(TOWN, seed=4, pedestrians=5)
+def test_a_walker_on_the_road_ahead_is_seen_by_the_bev_the_hazard_rule_and_the_collision_check(world, follower):
+    snapshot = world.reset(TOWN, seed=3, pedestrians=5)
     arc = world.route.arc_length
     spot = world.route.points[int(np.searchsorted(arc, 30.0))]
-    sidewalk = next(lane for lane in libsumo.lane.getIDList() if libsumo.lane.getAllowed(lane) == ("pedestrian",))
+    # The walker starts on the sidewalk farthest from the spot and is held on the ego's lane: SUMO keeps
+    # a person moved off its pedestrian network filed under that far edge.
+    sidewalks = [lane for lane in libsumo.lane.getIDList()
+                 if not lane.startswith(":") and libsumo.lane.getAllowed(lane) == ("pedestrian",)]
+    sidewalk = max(sidewalks, key=lambda lane: np.linalg.norm(np.array(libsumo.lane.getShape(lane)) - spot, axis=1).min())
     libsumo.person.add("walker", libsumo.lane.getEdgeID(sidewalk), 1.0)
-    libsumo.person.appendWaitingStage("walker", 1000.0)
-    seen = [snapshot]
+    world.hold_pedestrian("walker", *spot)
+    bev_map = BevMap(world.road_map)
+    seen, hazards = [snapshot], []
     for _ in range(120):
-        # Hold the walker on the road (SUMO pedestrians never leave sidewalks and crossings by themselves).
-        libsumo.person.moveToXY("walker", "", spot[0], spot[1], keepRoute=2)
         snapshot = world.step(follower(snapshot, world.route, 8.0))
         seen.append(snapshot)
+        hazards.append(hazard_pedestrian_distance(snapshot.ego, snapshot.pedestrians))
         if snapshot.events.collision_pedestrian:
             break
+    assert libsumo.person.getRoadID("walker") == libsumo.lane.getEdgeID(sidewalk)  # still registered far away
+    assert all("walker" in s.pedestrians.ids for s in seen[1:])
+    n = next(n for n, s in enumerate(seen) if s.progress.distance_along > 12.0)  # the walker 18 m ahead
+    ahead = seen[n]
+    k = ahead.pedestrians.ids.index("walker")
+    np.testing.assert_allclose(ahead.pedestrians.xy[k], spot, atol=1e-6)
+    assert ahead.pedestrians.on_road[k]
+    bev = render_bev(bev_map, seen[: n + 1], route_ahead(world.route.points, arc, ahead.progress.distance_along, 80.0))
+    col, row = np.round(world_to_pixels(spot[None], ahead.ego.x, ahead.ego.y, ahead.ego.yaw, bev_map.config)[0]).astype(int)
+    assert bev[10, row, col] == 255  # the pedestrian channel at t = 0
+    near = [h for h in hazards if h is not None]
+    assert near and min(near) < 5.0 and max(near) <= 9.5  # the hazard rule slows for it within its range
     assert seen[-1].events.collision_pedestrian == ("walker",)
     assert not any(s.events.collision_vehicle for s in seen)
     assert 25.0 < seen[-1].progress.distance_along < 30.0
+
+
+def test_a_held_pedestrian_is_added_if_new_and_moves_when_held_elsewhere(world):
+    with pytest.raises(WorldError, match="call reset"):
+        world.hold_pedestrian("jaywalker", 0.0, 0.0)
+    world.reset(TOWN, seed=3)
+    spot = world.route.points[int(np.searchsorted(world.route.arc_length, 12.0))]
+    world.hold_pedestrian("jaywalker", *spot)
+    for _ in range(20):
+        snapshot = world.step(VehicleControl(brake=1.0))
+    assert snapshot.pedestrians.ids == ("jaywalker",) and bool(snapshot.pedestrians.on_road[0])
+    np.testing.assert_allclose(snapshot.pedestrians.xy[0], spot, atol=1e-6)
+    world.hold_pedestrian("jaywalker", spot[0] + 80.0, spot[1])  # out of the perception radius
+    assert world.step(VehicleControl(brake=1.0)).pedestrians.ids == ()
+    assert libsumo.person.getPosition("jaywalker") == pytest.approx((spot[0] + 80.0, spot[1]))
 
 
 def test_running_a_red_light_is_detected_and_green_is_not(world, follower):
