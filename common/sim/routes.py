@@ -7,7 +7,8 @@ is a chain of lane pieces (lane, from, to); its points follow the lane centres, 
 included, resampled about 1 m apart (CARLA's route planner uses the same 1 m hop). A lane change is the
 straight blend from one lane's centre to the next over the middle third of the piece of road.
 Random routes keep out of dead-end roads where any other way on exists: the turnaround at a dead end
-turns 180° within a few metres, which no car can drive.
+turns 180° within a few metres, which no car can drive. A* likewise takes a turnaround only when no
+route without one exists (a start or goal inside a dead-end road), however much shorter it would be.
 """
 
 from __future__ import annotations
@@ -63,7 +64,7 @@ class _Connection:
     """Length of the internal lanes [m]."""
     turnaround: bool = False
     """A U-turn onto the opposite lane (SUMO builds them only at dead ends): about 180° within a few
-    metres, tighter than any car can steer, so random routes take one only when nothing else leads on."""
+    metres, tighter than any car can steer, so routes take one only when nothing else leads on."""
 
 
 _LOOP = "\0loop"
@@ -176,9 +177,24 @@ class LaneGraph:
     # --- search ----------------------------------------------------------------------------------
 
     def shortest_path(
-        self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float = 30.0
+        self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float = 30.0,
+        avoid_turnarounds: bool = True,
     ) -> list[LanePiece]:
-        """A* from (lane, s) to (lane, s); the pieces to drive, lane changes as separate pieces."""
+        """A* from (lane, s) to (lane, s); the pieces to drive, lane changes as separate pieces.
+
+        ``avoid_turnarounds``: take a turnaround only if no route without one exists (False: a
+        turnaround costs its length like any connection).
+        """
+        if avoid_turnarounds:
+            try:
+                return self._search(start, goal, lane_change_cost, turnarounds=False)
+            except RouteError:
+                pass  # inside a dead-end road, or the goal is: the turnaround is the only way
+        return self._search(start, goal, lane_change_cost, turnarounds=True)
+
+    def _search(
+        self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float, turnarounds: bool
+    ) -> list[LanePiece]:
         start_lane, start_s = start
         goal_lane, goal_s = goal
         if start_lane == goal_lane and goal_s >= start_s:
@@ -202,7 +218,8 @@ class LaneGraph:
             if lane == goal_node:
                 break
             leave = cost + (first_length if lane == start_lane else self.lengths[lane])
-            steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])]
+            steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])
+                     if turnarounds or not c.turnaround]
             steps += [(n, cost + lane_change_cost, "change") for n in self.neighbours.get(lane, [])]
             for nxt, nxt_cost, how in steps:
                 if how == "change" and lane in parent and parent[lane][1] == "change":

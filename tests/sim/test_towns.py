@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 
 import cv2
@@ -12,6 +13,7 @@ from common.sim import towns
 from common.sim.bev import BevMap
 from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
+from common.sim.suites import SUITE_DIR, load_suite
 from common.sim.towns import JUNCTION_KINDS, TownSpec
 
 
@@ -171,6 +173,62 @@ def test_random_routes_take_no_dead_end_turnarounds(built):
             route, _ = extend_route(graph, route, pieces, rng, RoutesConfig(random_route_length=300.0))
             # a turnaround turns about 180° within 10 m; the sharpest corner of a shipped town is ~140°
             assert sharpest_turn(route.points, within=15.0) < 150.0, f"{name}, seed {seed}"
+
+
+def takes_turnaround(graph: LaneGraph, pieces: list[LanePiece]) -> bool:
+    return any(c.turnaround and c.to_lane == b.lane for a, b in zip(pieces, pieces[1:]) for c in graph.connections.get(a.lane, []))
+
+
+def reachable_without_turnarounds(graph: LaneGraph, lane: str) -> set[str]:
+    seen, todo = {lane}, [lane]
+    while todo:
+        current = todo.pop()
+        for nxt in [c.to_lane for c in graph.connections.get(current, []) if not c.turnaround] + graph.neighbours.get(current, []):
+            if nxt not in seen:
+                seen.add(nxt)
+                todo.append(nxt)
+    return seen
+
+
+def test_a_star_takes_a_turnaround_only_when_no_other_route_exists(built):
+    for name, town in built.items():
+        graph = LaneGraph(read_net(town.net_path))
+        dead_ends = [(lane, c.to_lane) for lane in graph.lanes for c in graph.connections[lane] if c.turnaround]
+        avoided = forced = 0
+        for into, out_of in dead_ends:
+            # From a road leading to the dead-end road to a road leaving where it comes out: the
+            # turnaround is the short way; around the block is the drivable one, where there is a block.
+            for before in (lane for lane in graph.lanes if any(c.to_lane == into for c in graph.connections[lane])):
+                reachable = reachable_without_turnarounds(graph, before)
+                for after in (c.to_lane for c in graph.connections[out_of]):
+                    start, goal = (before, graph.lengths[before] / 2), (after, graph.lengths[after] / 2)
+                    if not takes_turnaround(graph, graph.shortest_path(start, goal, avoid_turnarounds=False)):
+                        continue
+                    pieces = graph.shortest_path(start, goal)
+                    if after in reachable:
+                        avoided += 1
+                        assert not takes_turnaround(graph, pieces), f"{name}: {before} -> {after}"
+                        assert sharpest_turn(graph.route(pieces).points, within=15.0) < 150.0, f"{name}: {before} -> {after}"
+                    else:
+                        forced += 1  # a branch with no loop: the turnaround is the only way back
+                        assert takes_turnaround(graph, pieces)
+        assert avoided, f"{name}: no route where a turnaround is the shorter way"
+        # Inside a dead-end road the turnaround is the only way out, and A* still takes it.
+        into, out_of = dead_ends[0]
+        assert takes_turnaround(graph, graph.shortest_path((into, graph.lengths[into] / 2), (out_of, graph.lengths[out_of] / 2)))
+
+
+@pytest.mark.parametrize("suite_name", ["procedural_eval", "procedural_smoke"])
+def test_shipped_suite_routes_make_no_u_turn_and_have_the_lengths_their_comments_give(built, suite_name):
+    text = (SUITE_DIR / f"{suite_name}.toml").read_text()
+    commented = {route_id: float(length) for route_id, length in re.findall(r'id = "([^"]+)".*?# length (\d+) m', text, re.S)}
+    graphs = {}
+    for entry in load_suite(suite_name).entries:
+        if entry.town not in graphs:
+            graphs[entry.town] = LaneGraph(read_net(built[entry.town].net_path))
+        route, _ = plan_route(graphs[entry.town], entry.waypoints)
+        assert sharpest_turn(route.points, within=15.0) < 150.0, entry.route_id
+        assert route.length == pytest.approx(commented[entry.route_id], abs=1.0), entry.route_id
 
 
 def test_same_spec_and_seed_give_the_same_net(tmp_path):
