@@ -194,7 +194,7 @@ def test_a_star_takes_a_turnaround_only_when_no_other_route_exists(built):
     for name, town in built.items():
         graph = LaneGraph(read_net(town.net_path))
         dead_ends = [(lane, c.to_lane) for lane in graph.lanes for c in graph.connections[lane] if c.turnaround]
-        avoided = forced = 0
+        avoided = 0
         for into, out_of in dead_ends:
             # From a road leading to the dead-end road to a road leaving where it comes out: the
             # turnaround is the short way; around the block is the drivable one, where there is a block.
@@ -209,8 +209,7 @@ def test_a_star_takes_a_turnaround_only_when_no_other_route_exists(built):
                         avoided += 1
                         assert not takes_turnaround(graph, pieces), f"{name}: {before} -> {after}"
                         assert sharpest_turn(graph.route(pieces).points, within=15.0) < 150.0, f"{name}: {before} -> {after}"
-                    else:
-                        forced += 1  # a branch with no loop: the turnaround is the only way back
+                    else:  # a branch with no loop: the turnaround is the only way back
                         assert takes_turnaround(graph, pieces)
         assert avoided, f"{name}: no route where a turnaround is the shorter way"
         # Inside a dead-end road the turnaround is the only way out, and A* still takes it.
