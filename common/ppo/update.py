@@ -10,8 +10,8 @@ Presets: ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 sa
 lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 2048 samples per update, 4 epochs, lr 5e-5.
 Each collected sample is passed through the network 4 times instead of 20, so an update costs 8,192
 sample passes instead of 245,760 (about 13 minutes alone on 2 cores with the fast CPU settings, 26 in
-plain fp32; measured inside ``planrl up`` on 2 cores, where the actors share the CPU, about 40–50 samples
-per second, i.e. 2–3 minutes per small update). The product of learning rate and optimiser steps per
+plain fp32; measured inside ``planrl up`` on 2 cores, with the actor paused during updates, 160–190
+samples/s, i.e. under a minute per small update). The product of learning rate and optimiser steps per
 collected sample is the paper's (1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 ≈ 7.8e-7), so the policy moves
 about as far per sample of experience; the KL early stop still guards each update.
 """
