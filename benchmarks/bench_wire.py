@@ -4,7 +4,7 @@ between containers or machines).
     python benchmarks/bench_wire.py                 # 200 segments of 128 steps, 30 weight broadcasts
     python benchmarks/bench_wire.py --segments 50 --broadcasts 10
 
-1. Rollout transport: Rollout segments with a sparse 15x192x192 uint8 BEV per step (zstd-1 compressed
+1. Rollout transport: segments with a sparse 15x192x192 uint8 BEV per step (zstd-1 compressed
    by the codec), published BLOCK by this process to a second process, which reports env steps per
    second received. The actor's encode and the learner's decode (decompression) are timed apart.
    Target (issue 6): more than 10x what the actors produce (a PlanRL actor makes tens to hundreds of
@@ -26,7 +26,7 @@ import numpy as np
 
 from common.wire import keys
 from common.wire.codec import decode, encode
-from common.wire.schema import Rollout
+from common.ppo.segment import Segment
 from common.wire.session import WireConfig, declare_publisher, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,7 +38,8 @@ import gymnasium as gym, numpy as np, torch
 from common.policy import Policy, PolicyConfig
 from common.wire import keys
 from common.wire.codec import decode
-from common.wire.schema import Rollout, Weights
+from common.ppo.segment import Segment
+from common.wire.schema import Weights
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
 torch.set_num_threads(1)
@@ -75,7 +76,7 @@ with open_session(WireConfig(run="bench", listen=(sys.argv[1],))) as session:
 """
 
 
-def sparse_bev_segment(steps: int, sequence: int, rng: np.random.Generator) -> Rollout:
+def sparse_bev_segment(steps: int, sequence: int, rng: np.random.Generator) -> Segment:
     """A segment whose BEV frames look like the raster's: a road band, route line, a few boxes."""
     bev = np.zeros((steps, 15, 192, 192), np.uint8)
     bev[:, 0, :, 70:122] = 255
@@ -86,7 +87,7 @@ def sparse_bev_segment(steps: int, sequence: int, rng: np.random.Generator) -> R
             row, column = rng.integers(20, 170, 2)
             bev[t, channel, row : row + 20, column : column + 9] = 255
         bev[t, 11, 10:14, 90:102] = 170
-    return Rollout(
+    return Segment(
         observations={"bev": bev, "measurements": rng.normal(size=(steps, 6)).astype(np.float32)},
         unit_actions=rng.uniform(0.05, 0.95, (steps, 2)).astype(np.float32),
         log_probs=rng.normal(size=steps).astype(np.float32),
@@ -120,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     decode_ms = []
     for payload in payloads * 3:
         started = time.perf_counter()
-        decode(payload, Rollout)
+        decode(payload, Segment)
         decode_ms.append(1000 * (time.perf_counter() - started))
     raw = segments[0].observations["bev"].nbytes / args.steps
     print(f"segment of {args.steps} steps: {len(payloads[0]) / args.steps:.0f} B/step on the wire "

@@ -23,6 +23,7 @@ import msgpack
 import numpy as np
 import zstandard
 
+from common.ppo.segment import Segment
 from common.wire.schema import (
     SCHEMA_VERSION,
     WIRE_DTYPES,
@@ -30,9 +31,9 @@ from common.wire.schema import (
     EvaluationResult,
     Heartbeat,
     Message,
-    Rollout,
     Weights,
     WireError,
+    check_rollout,
 )
 
 log = logging.getLogger(__name__)
@@ -152,7 +153,8 @@ _ROLLOUT_ARRAYS = (
 _ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence", "event_counts")
 
 
-def _rollout_body(message: Rollout) -> dict[str, Any]:
+def _rollout_body(message: Segment) -> dict[str, Any]:
+    check_rollout(vars(message))
     body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in _ROLLOUT_ARRAYS}
     body["observations"] = _pack_arrays(message.observations, compress=True)
     body["event_counts"] = {name: int(count) for name, count in message.event_counts.items()}
@@ -163,12 +165,14 @@ def _rollout_body(message: Rollout) -> dict[str, Any]:
     return body
 
 
-def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Rollout:
+def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Segment:
     _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations"})
     fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in _ROLLOUT_ARRAYS}
     fields["observations"] = _unpack_arrays(body["observations"], "observations", limits)
     fields.update({name: body[name] for name in _ROLLOUT_SCALARS})
-    return Rollout(**fields)
+    check_rollout(fields)
+    fields["bootstrap_value"] = float(fields["bootstrap_value"])
+    return Segment(**fields)
 
 
 def _weights_body(message: Weights) -> dict[str, Any]:
@@ -205,7 +209,7 @@ def _plain_from(cls: type) -> Callable[[dict[str, Any], DecodeLimits], Any]:
 
 
 _KINDS: dict[str, tuple[type, Callable[[Any], dict[str, Any]], Callable[[dict[str, Any], DecodeLimits], Any]]] = {
-    "rollout": (Rollout, _rollout_body, _rollout_from),
+    "rollout": (Segment, _rollout_body, _rollout_from),
     "weights": (Weights, _weights_body, _weights_from),
     "checkpoint": (CheckpointAnnouncement, _plain_body, _plain_from(CheckpointAnnouncement)),
     "evaluation": (EvaluationResult, _plain_body, _plain_from(EvaluationResult)),

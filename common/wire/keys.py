@@ -3,7 +3,7 @@
 No key string is written anywhere else, so two services of one run cannot disagree about a key, and two
 runs sharing a router never see each other's data.
 
-    planrl/<run>/rollout/<actor>          Rollout segments, one key per actor (experience, BLOCK)
+    planrl/<run>/rollout/<actor>          rollout segments, one key per actor (experience, BLOCK)
     planrl/<run>/weights                  Weights broadcast after every update (DROP)
     planrl/<run>/weights/latest           queryable: the newest Weights, for actors that just started
     planrl/<run>/checkpoint/<step>        CheckpointAnnouncement

@@ -2,10 +2,11 @@
 
 Every message travels inside an envelope carrying ``SCHEMA_VERSION`` and its ``kind`` (codec.py); a
 receiver built for another version rejects it instead of guessing. Arrays are numpy arrays here and raw
-bytes with dtype and shape on the wire. Each class checks its own invariants in ``__post_init__`` so a
-message that decodes is also a message that makes sense (shapes agree, numbers are finite).
+bytes with dtype and shape on the wire. Each class checks its own invariants in ``__post_init__`` (the
+rollout, which is PPO's own ``Segment``, in ``check_rollout``) so a message that decodes is also a
+message that makes sense (shapes agree, numbers are finite).
 
-- ``Rollout``: one env's T consecutive steps from an actor (the wire form of ``common.ppo.segment.Segment``).
+- ``Segment`` (common.ppo.segment): one env's T consecutive steps from an actor ("rollout" on the wire).
 - ``Weights``: the policy's state_dict at one version, broadcast by the learner.
 - ``CheckpointAnnouncement``: the learner wrote a checkpoint file.
 - ``EvaluationResult``: the evaluator's scores for one checkpoint.
@@ -17,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -26,7 +28,7 @@ SCHEMA_VERSION = 1
 """Bumped whenever a message's fields or their meaning change; receivers reject other versions."""
 
 EVENT_COUNT = len(EVENTS)
-"""Rollout.events holds 0 (no event) or a 1-based index into common.ppo.segment.EVENTS."""
+"""Segment.events holds 0 (no event) or a 1-based index into common.ppo.segment.EVENTS."""
 
 WIRE_DTYPES = frozenset(
     {"bool", "uint8", "int8", "int16", "int32", "int64", "uint16", "uint32", "float16", "float32", "float64"}
@@ -70,119 +72,78 @@ def _check_text(name: str, value: object) -> None:
         raise WireError(f"{name}: expected a non-empty string, got {value!r}")
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
-class Rollout:
-    """One env's T consecutive steps as an actor publishes them: the fields, names and meaning of
-    ``common.ppo.segment.Segment`` (see there), with the shapes and dtypes checked here."""
+def check_rollout(fields: Mapping[str, Any]) -> None:
+    """Raise WireError unless the fields of a rollout (a ``common.ppo.segment.Segment``: one env's T
+    consecutive steps) make sense on the wire: arrays of allowed dtypes with agreeing shapes, finite
+    numbers, unit actions in [0, 1], known event codes and names. Checked on encode and, before the
+    Segment is built, on decode."""
+    steps = _check_array("rewards", fields["rewards"])
+    if steps.ndim != 1 or len(steps) == 0:
+        raise WireError(f"rewards: expected shape (T,) with T >= 1, got {steps.shape}")
+    length = len(steps)
+    for name, kinds in (
+        ("log_probs", "f"),
+        ("values", "f"),
+        ("rewards", "f"),
+        ("terminated", "b"),
+        ("truncated", "b"),
+        ("events", "iu"),
+        ("truncation_values", "f"),
+    ):
+        array = _check_array(name, fields[name])
+        _check_dtype(name, array, kinds)
+        if array.shape != (length,):
+            raise WireError(f"{name}: expected shape ({length},), got {array.shape}")
+    actions = _check_array("unit_actions", fields["unit_actions"])
+    _check_dtype("unit_actions", actions, "f")
+    if actions.ndim != 2 or actions.shape[0] != length or actions.shape[1] == 0:
+        raise WireError(f"unit_actions: expected shape ({length}, A), got {actions.shape}")
+    if ((actions < 0) | (actions > 1)).any():
+        raise WireError("unit_actions: values outside [0, 1]")
+    if ((fields["events"] < 0) | (fields["events"] > EVENT_COUNT)).any():
+        raise WireError(f"events: values outside [0, {EVENT_COUNT}]")
+    if not isinstance(fields["observations"], Mapping) or not fields["observations"]:
+        raise WireError("observations: expected a non-empty mapping of arrays")
+    for name, array in fields["observations"].items():
+        _check_text("observation name", name)
+        _check_array(f"observations[{name}]", array)
+        if array.ndim == 0 or array.shape[0] != length:
+            raise WireError(f"observations[{name}]: expected leading dimension {length}, got {array.shape}")
+    returns = _check_array("episode_returns", fields["episode_returns"])
+    lengths = _check_array("episode_lengths", fields["episode_lengths"])
+    _check_dtype("episode_returns", returns, "f")
+    _check_dtype("episode_lengths", lengths, "iu")
+    if returns.ndim != 1 or lengths.shape != returns.shape:
+        raise WireError(f"episode_returns {returns.shape} and episode_lengths {lengths.shape}: need equal (K,)")
+    if not isinstance(fields["event_counts"], Mapping):
+        raise WireError("event_counts: expected a mapping of event names to counts")
+    for name, count in fields["event_counts"].items():
+        if name not in EVENTS:
+            raise WireError(f"event_counts: unknown event {name!r}")
+        _check_int(f"event_counts[{name}]", count)
+    _check_finite("bootstrap_value", fields["bootstrap_value"])
+    _check_int("policy_version", fields["policy_version"])
+    _check_text("actor_id", fields["actor_id"])
+    _check_int("env_index", fields["env_index"])
+    _check_int("sequence", fields["sequence"])
 
-    observations: Mapping[str, np.ndarray]
-    """(T, ...) per key; travel zstd-compressed."""
-    unit_actions: np.ndarray
-    """(T, A) in [0, 1]."""
-    # Each (T,): float log_probs, values, rewards, truncation_values; bool terminated, truncated;
-    # integer events (0..EVENT_COUNT).
-    log_probs: np.ndarray
-    values: np.ndarray
-    rewards: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    events: np.ndarray
-    truncation_values: np.ndarray
-    bootstrap_value: float
-    policy_version: int
-    actor_id: str
-    env_index: int
-    sequence: int
-    episode_returns: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.float32))
-    """(K,) of the K episodes that ended inside the segment."""
-    episode_lengths: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
-    event_counts: Mapping[str, int] = dataclasses.field(default_factory=dict)
 
-    def __post_init__(self) -> None:
-        steps = _check_array("rewards", self.rewards)
-        if steps.ndim != 1 or len(steps) == 0:
-            raise WireError(f"rewards: expected shape (T,) with T >= 1, got {steps.shape}")
-        length = len(steps)
-        for name, kinds in (
-            ("log_probs", "f"),
-            ("values", "f"),
-            ("rewards", "f"),
-            ("terminated", "b"),
-            ("truncated", "b"),
-            ("events", "iu"),
-            ("truncation_values", "f"),
-        ):
-            array = _check_array(name, getattr(self, name))
-            _check_dtype(name, array, kinds)
-            if array.shape != (length,):
-                raise WireError(f"{name}: expected shape ({length},), got {array.shape}")
-        actions = _check_array("unit_actions", self.unit_actions)
-        _check_dtype("unit_actions", actions, "f")
-        if actions.ndim != 2 or actions.shape[0] != length or actions.shape[1] == 0:
-            raise WireError(f"unit_actions: expected shape ({length}, A), got {actions.shape}")
-        if ((actions < 0) | (actions > 1)).any():
-            raise WireError("unit_actions: values outside [0, 1]")
-        if ((self.events < 0) | (self.events > EVENT_COUNT)).any():
-            raise WireError(f"events: values outside [0, {EVENT_COUNT}]")
-        if not isinstance(self.observations, Mapping) or not self.observations:
-            raise WireError("observations: expected a non-empty mapping of arrays")
-        for name, array in self.observations.items():
-            _check_text("observation name", name)
-            _check_array(f"observations[{name}]", array)
-            if array.ndim == 0 or array.shape[0] != length:
-                raise WireError(f"observations[{name}]: expected leading dimension {length}, got {array.shape}")
-        returns = _check_array("episode_returns", self.episode_returns)
-        lengths = _check_array("episode_lengths", self.episode_lengths)
-        _check_dtype("episode_returns", returns, "f")
-        _check_dtype("episode_lengths", lengths, "iu")
-        if returns.ndim != 1 or lengths.shape != returns.shape:
-            raise WireError(f"episode_returns {returns.shape} and episode_lengths {lengths.shape}: need equal (K,)")
-        if not isinstance(self.event_counts, Mapping):
-            raise WireError("event_counts: expected a mapping of event names to counts")
-        for name, count in self.event_counts.items():
-            if name not in EVENTS:
-                raise WireError(f"event_counts: unknown event {name!r}")
-            _check_int(f"event_counts[{name}]", count)
-        _check_finite("bootstrap_value", self.bootstrap_value)
-        _check_int("policy_version", self.policy_version)
-        _check_text("actor_id", self.actor_id)
-        _check_int("env_index", self.env_index)
-        _check_int("sequence", self.sequence)
+def check_spec(segment: Segment, observation_spec: Mapping[str, tuple[tuple[int, ...], str]], action_dim: int) -> None:
+    """Raise WireError unless the observations are ``{name: (per-step shape, dtype)}`` and A = action_dim.
 
-    @property
-    def length(self) -> int:
-        """T, the number of env steps carried."""
-        return len(self.rewards)
-
-    @staticmethod
-    def from_segment(segment: Segment) -> Rollout:
-        """The wire form of a Segment (same fields), checked."""
-        return Rollout(**{field.name: getattr(segment, field.name) for field in dataclasses.fields(Rollout)})
-
-    def to_segment(self) -> Segment:
-        """The Segment the batch builder consumes."""
-        fields = {field.name: getattr(self, field.name) for field in dataclasses.fields(Rollout)}
-        fields["observations"] = dict(self.observations)
-        fields["event_counts"] = dict(self.event_counts)
-        fields["bootstrap_value"] = float(self.bootstrap_value)
-        return Segment(**fields)
-
-    def check_spec(self, observation_spec: Mapping[str, tuple[tuple[int, ...], str]], action_dim: int) -> None:
-        """Raise WireError unless the observations are ``{name: (per-step shape, dtype)}`` and A = action_dim.
-
-        The schema cannot know the env; the learner calls this with the spec of its observation space so a
-        segment from a differently configured actor is refused instead of crashing the update.
-        """
-        if set(self.observations) != set(observation_spec):
-            raise WireError(f"observations {sorted(self.observations)}, expected {sorted(observation_spec)}")
-        for name, (shape, dtype) in observation_spec.items():
-            array = self.observations[name]
-            if array.shape[1:] != tuple(shape) or array.dtype.name != dtype:
-                raise WireError(
-                    f"observations[{name}]: per-step {array.shape[1:]} {array.dtype}, expected {tuple(shape)} {dtype}"
-                )
-        if self.unit_actions.shape[1] != action_dim:
-            raise WireError(f"unit_actions: {self.unit_actions.shape[1]} dimensions, expected {action_dim}")
+    The schema cannot know the env; the learner calls this with the spec of its observation space so a
+    segment from a differently configured actor is refused instead of crashing the update.
+    """
+    if set(segment.observations) != set(observation_spec):
+        raise WireError(f"observations {sorted(segment.observations)}, expected {sorted(observation_spec)}")
+    for name, (shape, dtype) in observation_spec.items():
+        array = segment.observations[name]
+        if array.shape[1:] != tuple(shape) or array.dtype.name != dtype:
+            raise WireError(
+                f"observations[{name}]: per-step {array.shape[1:]} {array.dtype}, expected {tuple(shape)} {dtype}"
+            )
+    if segment.unit_actions.shape[1] != action_dim:
+        raise WireError(f"unit_actions: {segment.unit_actions.shape[1]} dimensions, expected {action_dim}")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -286,4 +247,4 @@ class Heartbeat:
                 _check_finite(f"status[{name}]", value)
 
 
-Message = Rollout | Weights | CheckpointAnnouncement | EvaluationResult | Heartbeat
+Message = Segment | Weights | CheckpointAnnouncement | EvaluationResult | Heartbeat

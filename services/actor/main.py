@@ -30,7 +30,7 @@ from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import make_vector_env
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
-from common.wire.schema import Rollout, Weights, WireError
+from common.wire.schema import Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
 from services.lifecycle import (
@@ -206,7 +206,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         continue
                 with timer.phase("publish"):
                     for segment in segments:
-                        publisher.put(encode(Rollout.from_segment(segment)))
+                        publisher.put(encode(segment))
                 published += 1
                 version_steps += sum(segment.length for segment in segments)
                 heartbeats.beat(status(waiting=0))

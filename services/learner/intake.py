@@ -22,7 +22,7 @@ from collections.abc import Mapping
 
 from common.ppo.segment import Segment
 from common.wire.codec import Rejections, decode
-from common.wire.schema import Rollout, WireError
+from common.wire.schema import WireError, check_spec
 
 
 class SegmentIntake:
@@ -107,9 +107,8 @@ class SegmentIntake:
     def _keep(self, source: str, payload: bytes, policy_version: int) -> Segment | None:
         """The payload's segment if it is valid and fresh; otherwise None, with the reason counted."""
         try:
-            rollout = decode(payload, Rollout)
-            rollout.check_spec(self.observation_spec, self.action_dim)
-            segment = rollout.to_segment()
+            segment = decode(payload, Segment)
+            check_spec(segment, self.observation_spec, self.action_dim)
         except (WireError, ValueError) as error:
             self.rejections.record(source, error)
             return None

@@ -8,6 +8,7 @@ evaluator answering queries with real results, and not re-evaluating after a kil
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -18,7 +19,8 @@ import pytest
 from common.ppo.checkpoint import latest_checkpoint
 from common.wire import keys
 from common.wire.codec import encode, pack_array
-from common.wire.schema import SCHEMA_VERSION, Rollout
+from common.ppo.segment import Segment
+from common.wire.schema import SCHEMA_VERSION
 from common.wire.session import declare_publisher
 from services.results import query_results
 from tests.services.conftest import CRASHING_ENV, TINY_PPO, TOY_ENV, Watcher, wait_until
@@ -33,7 +35,7 @@ def sets(*pairs: str) -> list[str]:
 def bad_payloads() -> list[bytes]:
     """Garbage, another schema version, a NaN reward, and observations of the wrong shape."""
     steps = 4
-    good = Rollout(
+    good = Segment(
         observations={"obs": np.zeros((steps, 4), np.float32)},
         unit_actions=np.full((steps, 2), 0.5, np.float32),
         log_probs=np.zeros(steps, np.float32), values=np.zeros(steps, np.float32),
@@ -44,7 +46,7 @@ def bad_payloads() -> list[bytes]:
     envelope = msgpack.unpackb(encode(good))
     other_version = {**envelope, "schema": SCHEMA_VERSION + 1}
     nan_reward = {**envelope, "body": {**envelope["body"], "rewards": pack_array(np.full(steps, np.nan, np.float32))}}
-    wrong_shape = Rollout(**{**good.__dict__, "observations": {"obs": np.zeros((steps, 5), np.float32)}})
+    wrong_shape = dataclasses.replace(good, observations={"obs": np.zeros((steps, 5), np.float32)})
     return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(wrong_shape)]
 
 

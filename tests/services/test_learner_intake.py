@@ -13,7 +13,6 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import make_vector_env
 from common.wire.codec import encode
-from common.wire.schema import Rollout
 from services.learner.intake import SegmentIntake
 from services.learner.main import observation_spec
 from tests.services.conftest import TOY_ENV
@@ -32,7 +31,7 @@ def toy():
 
 
 def payload(segment, **changes) -> bytes:
-    return encode(Rollout.from_segment(dataclasses.replace(segment, **changes)))
+    return encode(dataclasses.replace(segment, **changes))
 
 
 def test_batch_waits_for_enough_fresh_steps(toy):
@@ -71,7 +70,7 @@ def test_broken_and_misshaped_payloads_are_rejected_per_source(toy):
     intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
     intake.offer("actor-x", b"\x92\x01")
     wide = dataclasses.replace(segments[0], observations={"obs": np.zeros((16, 5), np.float32)})
-    intake.offer("actor-y", encode(Rollout.from_segment(wide)))
+    intake.offer("actor-y", encode(wide))
     intake.offer("actor-z", payload(segments[0], unit_actions=np.full((16, 3), 0.5, np.float32)))
     assert intake.take(policy_version=0, samples=1, timeout=0.01) is None
     assert intake.rejections.counts == {"actor-x": 1, "actor-y": 1, "actor-z": 1}

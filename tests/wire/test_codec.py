@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from common.ppo.segment import Segment
 from common.wire import codec
 from common.wire.codec import DecodeLimits, Rejections, decode, encode
 from common.wire.schema import (
@@ -17,16 +18,16 @@ from common.wire.schema import (
     CheckpointAnnouncement,
     EvaluationResult,
     Heartbeat,
-    Rollout,
     Weights,
     WireError,
+    check_spec,
 )
 
 T = 8
 
 
-def assert_rollouts_equal(a: Rollout, b: Rollout) -> None:
-    for field in dataclasses.fields(Rollout):
+def assert_rollouts_equal(a: Segment, b: Segment) -> None:
+    for field in dataclasses.fields(Segment):
         x, y = getattr(a, field.name), getattr(b, field.name)
         if isinstance(x, np.ndarray):
             assert x.dtype == y.dtype and np.array_equal(x, y), field.name
@@ -42,7 +43,7 @@ def assert_rollouts_equal(a: Rollout, b: Rollout) -> None:
 def test_rollout_round_trip_is_exact_and_compresses_the_bev(make_rollout):
     rollout = make_rollout()
     payload = encode(rollout)
-    back = decode(payload, Rollout)
+    back = decode(payload, Segment)
     assert_rollouts_equal(rollout, back)
     raw = rollout.observations["bev"].nbytes
     assert len(payload) < raw / 50, f"{len(payload)} bytes for a {raw} byte BEV: observations not compressed"
@@ -83,18 +84,18 @@ def test_plain_messages_round_trip(message):
     assert decode(encode(message), type(message)) == message
 
 
-def test_segment_conversion_keeps_every_field(make_rollout):
-    rollout = make_rollout()
-    segment = rollout.to_segment()
-    assert segment.length == rollout.length and segment.event_counts == {"red_light": 1}
-    assert_rollouts_equal(Rollout.from_segment(segment), rollout)
+def test_a_segment_the_wire_would_refuse_is_not_sent(make_rollout):
+    with pytest.raises(WireError, match="NaN"):
+        encode(make_rollout(rewards=np.full(T, np.nan, np.float32)))
+    with pytest.raises(WireError, match=r"\[0, 1\]"):
+        encode(make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32)))
 
 
 def test_wrong_schema_version_is_refused(make_rollout):
     envelope = msgpack.unpackb(encode(make_rollout()))
     envelope["schema"] = SCHEMA_VERSION + 1
     with pytest.raises(WireError, match="schema version"):
-        decode(msgpack.packb(envelope), Rollout)
+        decode(msgpack.packb(envelope), Segment)
 
 
 def test_wrong_kind_is_refused(make_rollout):
@@ -106,17 +107,17 @@ def test_every_truncation_is_refused(make_rollout):
     payload = encode(make_rollout(steps=2))
     for cut in range(0, len(payload), max(1, len(payload) // 300)):
         with pytest.raises(WireError):
-            decode(payload[:cut], Rollout)
+            decode(payload[:cut], Segment)
     with pytest.raises(WireError, match="msgpack"):
-        decode(payload + b"\x00", Rollout)
+        decode(payload + b"\x00", Segment)
 
 
 def test_oversized_message_and_array_are_refused_before_decoding(make_rollout):
     payload = encode(make_rollout())
     with pytest.raises(WireError, match="message limit"):
-        decode(payload, Rollout, DecodeLimits(max_message_bytes=len(payload) - 1))
+        decode(payload, Segment, DecodeLimits(max_message_bytes=len(payload) - 1))
     with pytest.raises(WireError, match="byte limit"):
-        decode(payload, Rollout, DecodeLimits(max_array_bytes=1024))
+        decode(payload, Segment, DecodeLimits(max_array_bytes=1024))
 
 
 def _tamper(payload: bytes, edit) -> bytes:
@@ -145,17 +146,17 @@ def _tamper(payload: bytes, edit) -> bytes:
 )
 def test_inconsistent_rollouts_are_refused_with_the_reason(edit, reason, make_rollout):
     with pytest.raises(WireError, match=reason):
-        decode(_tamper(encode(make_rollout()), edit), Rollout)
+        decode(_tamper(encode(make_rollout()), edit), Segment)
 
 
 def test_spec_check_refuses_other_observation_shapes_and_action_sizes(make_rollout):
     rollout = make_rollout()
     spec = {"bev": ((15, 192, 192), "uint8"), "measurements": ((6,), "float32")}
-    rollout.check_spec(spec, action_dim=2)
+    check_spec(rollout, spec, action_dim=2)
     with pytest.raises(WireError, match="measurements"):
-        rollout.check_spec({**spec, "measurements": ((7,), "float32")}, action_dim=2)
+        check_spec(rollout, {**spec, "measurements": ((7,), "float32")}, action_dim=2)
     with pytest.raises(WireError, match="dimensions"):
-        rollout.check_spec(spec, action_dim=3)
+        check_spec(rollout, spec, action_dim=3)
 
 
 def test_nan_weights_are_refused():
@@ -171,7 +172,7 @@ def test_nan_weights_are_refused():
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=512))
 def test_random_bytes_raise_only_wire_errors(payload):
-    for kind in (Rollout, Weights, CheckpointAnnouncement, EvaluationResult, Heartbeat):
+    for kind in (Segment, Weights, CheckpointAnnouncement, EvaluationResult, Heartbeat):
         with pytest.raises(WireError):
             decode(payload, kind)
 
@@ -184,7 +185,7 @@ def test_flipped_bytes_never_escape_as_other_errors(make_rollout, data):
         index = data.draw(st.integers(0, len(payload) - 1))
         payload[index] = data.draw(st.integers(0, 255))
     try:
-        decode(bytes(payload), Rollout)
+        decode(bytes(payload), Segment)
     except WireError:
         pass
 
