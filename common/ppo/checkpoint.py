@@ -15,8 +15,9 @@ import os
 import random
 import re
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import torch
@@ -80,6 +81,26 @@ def _restore_rng(state: dict[str, Any]) -> None:
     random.setstate((version, tuple(internal), gauss))
 
 
+def write_atomically(path: Path, write: Callable[[BinaryIO], Any]) -> None:
+    """``write(stream)`` into a temporary file beside ``path``, flushed to disk, then renamed over it: a
+    crash leaves the old file or the new one, never half of one."""
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}_", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            write(stream)
+            stream.flush()
+            os.fsync(stream.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    directory_handle = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(directory_handle)
+    finally:
+        os.close(directory_handle)
+
+
 def save_checkpoint(
     directory: str | Path, learner: Learner, extra: dict[str, Any] | None = None, keep: int = 5
 ) -> Path:
@@ -96,21 +117,7 @@ def save_checkpoint(
         "extra": extra or {},
     }
     final = checkpoint_path(directory, learner.update_count)
-    handle, temporary = tempfile.mkstemp(prefix=".checkpoint_", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(payload, stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, final)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    directory_handle = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(directory_handle)
-    finally:
-        os.close(directory_handle)
+    write_atomically(final, lambda stream: torch.save(payload, stream))
     for old in list_checkpoints(directory)[:-keep]:
         old.unlink(missing_ok=True)
     return final

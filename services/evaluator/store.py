@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import logging
 import os
-import tempfile
 from pathlib import Path
 
 from common.wire.schema import EvaluationResult, WireError
@@ -93,17 +92,7 @@ class ResultStore:
         self._results[result.step] = result
         became_best = self.best() is result and result is not previous
         if became_best and checkpoint is not None:
-            self._write_atomically(checkpoint, self.best_path)
-        return became_best
+            from common.ppo.checkpoint import write_atomically  # here: planrl results reads the store without torch
 
-    def _write_atomically(self, data: bytes, target: Path) -> None:
-        handle, temporary = tempfile.mkstemp(prefix=".best_", suffix=".tmp", dir=self.directory)
-        try:
-            with os.fdopen(handle, "wb") as stream:
-                stream.write(data)
-                stream.flush()
-                os.fsync(stream.fileno())
-            os.replace(temporary, target)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
+            write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
+        return became_best
