@@ -12,7 +12,6 @@ import os
 import signal
 import threading
 import time
-import tomllib
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -20,7 +19,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from common.config import ConfigError, apply_overrides, from_dict
+from common.config import ConfigError, apply_overrides, from_dict, read_file
 from common.wire import keys
 from common.wire.codec import encode
 from common.wire.schema import Heartbeat
@@ -174,15 +173,7 @@ def add_service_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_service_config(cls: type[C], args: argparse.Namespace) -> C:
     """``cls`` from the TOML file, then ``--set``, then the zenoh flags; ConfigError names what is wrong."""
-    data: dict[str, Any] = {}
-    if args.config is not None:
-        try:
-            data = tomllib.loads(args.config.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {args.config} does not exist") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"config file {args.config}: {error}") from None
-    data = apply_overrides(data, args.set)
+    data = apply_overrides(read_file(args.config) if args.config is not None else {}, args.set)
     wire = data.setdefault("wire", {})
     for flag in ("run", "mode", "listen", "connect"):
         value = getattr(args, flag)

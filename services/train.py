@@ -24,7 +24,6 @@ import math
 import random
 import sys
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from common.config import ConfigError, apply_overrides, from_dict, to_dict
+from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.batch import batch_from_segments, episode_statistics
 from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
@@ -84,12 +83,7 @@ def build_config(preset: str, path: Path | None, overrides: list[str], device: s
         preset = "paper" if resolve_device(device or "auto").type == "cuda" else "small"
     data: dict[str, Any] = {"ppo": to_dict(PRESETS[preset])}
     if path is not None:
-        try:
-            loaded = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as error:
-            raise ConfigError(f"config file {path}: {error}") from None
+        loaded = read_file(path)
         data["ppo"].update(loaded.pop("ppo", {}))
         data.update(loaded)
     if device is not None:
