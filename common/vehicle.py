@@ -1,4 +1,4 @@
-"""The ego vehicle as every stage sees it: its size and the control command it takes.
+"""The ego vehicle as every stage sees it: its size, its state after a step and the control command it takes.
 
 Shared by the planner and tracker (which must know the wheelbase and steering range to aim) and by the
 world (whose ego model is driven by the same numbers). Lincoln MKZ 2017-like, the ego of Roach and of the
@@ -53,3 +53,34 @@ class VehicleControl:
             return 0.0 if math.isnan(value) else min(max(value, low), high)
 
         return VehicleControl(clip(self.throttle, 0.0, 1.0), clip(self.steer, -1.0, 1.0), clip(self.brake, 0.0, 1.0))
+
+
+@dataclasses.dataclass(frozen=True)
+class EgoState:
+    """The ego vehicle after a step."""
+
+    x: float
+    """Box centre [m]."""
+    y: float
+    yaw: float
+    """[rad]."""
+    speed: float
+    """Longitudinal speed, never negative (no reverse gear) [m/s]."""
+    lateral_speed: float
+    """Body-frame lateral speed, left + [m/s]."""
+    accel: float
+    """Longitudinal acceleration [m/s²]."""
+    lateral_accel: float
+    """Body-frame lateral acceleration, left + [m/s²]."""
+    yaw_rate: float
+    """[rad/s]."""
+    steer_angle: float
+    """Road-wheel angle actually reached, left + [rad]."""
+    throttle: float
+    """Applied (after actuator lag) throttle ∈ [0, 1]."""
+    steer: float
+    """Applied steer ∈ [−1, 1]."""
+    brake: float
+    """Applied brake ∈ [0, 1]."""
+    gear: int
+    """1 while moving forward, 0 when stopped."""

@@ -21,7 +21,7 @@ import dataclasses
 import math
 
 from common.planning.trajectory import Trajectory
-from common.sim.state import EgoState
+from common.vehicle import EgoState
 from common.vehicle import VehicleControl, VehicleGeometry
 
 

@@ -16,7 +16,7 @@ from common.planning.feasibility import feasibility_check
 from common.planning.frenet import longitudinal_state, quintic_coefficients, quintic_state
 from common.planning.reference_path import ReferencePath
 from common.planning.trajectory import Trajectory
-from common.sim.state import EgoState
+from common.vehicle import EgoState
 
 _RANGE_SLACK = 1e-5
 """Commands this far outside their range are clipped (float32 actions round the bounds), not refused."""

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from common.sim.state import EgoState
+from common.vehicle import EgoState
 
 _MIN_SCALE = 0.05
 """Floor of 1 − κd: beyond the reference's centre of curvature the Frenet frame is singular."""

@@ -17,10 +17,7 @@ import dataclasses
 
 import numpy as np
 
-from common.sim.state import TerminalEvent
-
-EVENTS: tuple[TerminalEvent, ...] = ("collision", "red_light", "stop_sign", "route_deviation", "blocked")
-"""Events in code order: ``events[t] == k > 0`` means ``EVENTS[k - 1]``; 0 means no event."""
+from common.events import EVENTS, TerminalEvent
 
 
 def event_code(event: str | None) -> int:

@@ -12,8 +12,8 @@ from typing import Literal
 
 import numpy as np
 
-TerminalEvent = Literal["collision", "red_light", "stop_sign", "route_deviation", "blocked"]
-"""Events that end a training episode; the PPO exploration prior is keyed by these names."""
+from common.events import TerminalEvent
+from common.vehicle import EgoState
 
 SignalState = Literal["green", "yellow", "red", "stop", "off"]
 """A traffic light's colour, or a stop sign: "stop" while the ego still owes a stop, "off" after."""
@@ -44,37 +44,6 @@ class Boxes:
 
     def __len__(self) -> int:
         return len(self.ids)
-
-
-@dataclasses.dataclass(frozen=True)
-class EgoState:
-    """The ego vehicle after a step."""
-
-    x: float
-    """Box centre [m]."""
-    y: float
-    yaw: float
-    """[rad]."""
-    speed: float
-    """Longitudinal speed, never negative (no reverse gear) [m/s]."""
-    lateral_speed: float
-    """Body-frame lateral speed, left + [m/s]."""
-    accel: float
-    """Longitudinal acceleration [m/s²]."""
-    lateral_accel: float
-    """Body-frame lateral acceleration, left + [m/s²]."""
-    yaw_rate: float
-    """[rad/s]."""
-    steer_angle: float
-    """Road-wheel angle actually reached, left + [rad]."""
-    throttle: float
-    """Applied (after actuator lag) throttle ∈ [0, 1]."""
-    steer: float
-    """Applied steer ∈ [−1, 1]."""
-    brake: float
-    """Applied brake ∈ [0, 1]."""
-    gear: int
-    """1 while moving forward, 0 when stopped."""
 
 
 @dataclasses.dataclass(frozen=True)

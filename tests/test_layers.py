@@ -1,0 +1,36 @@
+"""The library's layers point one way: planning, control, policy, ppo and wire never load the simulator.
+
+Each package is imported in a fresh interpreter, so what it pulls in is what it needs, not what an
+earlier test happened to import.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+SIMULATOR = ("common.sim", "libsumo", "sumolib", "traci")
+LOWER_LAYERS = {
+    "common.planning": SIMULATOR + ("gymnasium", "torch"),
+    "common.control": SIMULATOR + ("gymnasium", "torch"),
+    "common.wire": SIMULATOR + ("gymnasium",),
+    "common.policy": SIMULATOR,  # gymnasium's spaces describe its inputs; the sim stays out
+    "common.ppo": SIMULATOR,
+    "common.events": SIMULATOR + ("gymnasium", "torch", "numpy"),
+}
+
+
+def modules_loaded_by(package: str) -> list[str]:
+    probe = f"import sys, json, {package}; print(json.dumps(sorted(sys.modules)))"
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    return json.loads(result.stdout)
+
+
+@pytest.mark.parametrize("package", sorted(LOWER_LAYERS))
+def test_lower_layer_does_not_import_upper_ones(package):
+    forbidden = LOWER_LAYERS[package]
+    loaded = [name for name in modules_loaded_by(package) if name.split(".")[0] in forbidden or name.startswith(forbidden)]
+    assert loaded == [], f"{package} loads {loaded[:8]}"
