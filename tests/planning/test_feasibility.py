@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import pytest
+from hypothesis import example, given
+from hypothesis import strategies as st
 
 from common.planning import feasibility_check
 
@@ -22,12 +24,12 @@ def test_beyond_reach_to_the_right_uses_the_negative_limit() -> None:
     assert feasibility_check(1.0, 0.2, -2.5) == pytest.approx((-0.3, -2.8, -3.0))
 
 
-def test_zero_displacement_counts_as_positive_sign_and_within_reach() -> None:
-    # Δd = 0: sign(0) = +1, Δd_max = −0.4 + 1.5 = 1.1, |1.1| ≥ 0 → stay.
-    assert feasibility_check(0.7, -0.4, 0.7) == (0.7, 0.0, 0.0)
-    # With Δd = 0 no |Δd_max| is < 0, so the sign convention cannot change the result; it is still +1:
-    # Δd_max = −1.5 + 1.5 = 0 here (with −1 it would be −3), and the offset is kept.
-    assert feasibility_check(0.0, -1.5, 0.0) == (0.0, 0.0, 0.0)
+@given(st.floats(-5.0, 5.0), st.floats(-10.0, 10.0))
+@example(0.0, -1.5)  # Δd_max = 0 exactly: a "≤" in place of the paper's "<" would clip here
+def test_a_command_at_the_current_offset_is_always_within_reach(d0: float, d0_dot: float) -> None:
+    # Δd = 0: |Δd_max| ≥ 0 whatever its sign, so the car is asked to settle where it is. (This is also
+    # why the paper's sign(0) = +1 convention cannot be observed: no Δd_max fails the test at Δd = 0.)
+    assert feasibility_check(d0, d0_dot, d0) == (d0, 0.0, 0.0)
 
 
 def test_moving_away_from_the_target_slowly_is_out_of_reach() -> None:
