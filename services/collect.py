@@ -157,7 +157,8 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
         try:
             suite = load_suite(args.suite, carla if carla.is_dir() else None)
         except (ValueError, OSError) as error:
-            raise InputError(f"--suite: {error}") from None
+            hint = "" if carla.is_dir() else f" (looked in {carla}: pass --carla-dir or set PLANRL_CARLA_DIR)"
+            raise InputError(f"--suite: {error}{hint}") from None
         env.update(mode="eval", suite=args.suite, carla_dir=str(carla) if carla.is_dir() else "")
         count, name, town = len(suite.entries), "route_{:04d}", ""
     else:
