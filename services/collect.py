@@ -52,7 +52,7 @@ class InputError(Exception):
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planrl collect", description=__doc__.split("\n\n")[0],
-                                     epilog="\n\n".join(__doc__.split("\n\n")[2:]),
+                                     epilog="\n\n".join(__doc__.split("\n\n")[1:]),
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--policy", help='"scripted", or a checkpoint file (.pt) of planrl train / learner')
     where = parser.add_mutually_exclusive_group()
@@ -269,7 +269,11 @@ def collect(settings: dict[str, Any], jobs: dict[str, dict[str, Any]], out: Path
 
     from common.data.jobs import Outcome, ignore_interrupts, run_jobs
 
-    todo = {name: job for name, job in jobs.items() if index["entries"].get(name, {}).get("status") != "done"}
+    def finished(name: str) -> bool:
+        entry = index["entries"].get(name, {})
+        return entry.get("status") == "done" and (out / entry["file"]).is_file()
+
+    todo = {name: job for name, job in jobs.items() if not finished(name)}
     skipped = len(jobs) - len(todo)
     if skipped:
         print(f"resuming {out}: {skipped} of {len(jobs)} already done", file=sys.stderr)

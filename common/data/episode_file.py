@@ -22,7 +22,12 @@ the progress and the event after the step).
 | beta_alpha/_beta | (N, 2) float32       | learned policies only: the Beta distribution's α, β            |
 | features         | (N, 256) float32     | learned policies only: the encoder output the heads read       |
 
-Attributes hold plain values or JSON text (names ending in ``_json``); ``read_attributes`` decodes both.
+Attributes: ``town``, ``route_id`` (suites), ``seed`` (the reset seed, and the torch seed of sampled actions;
+a suite's route fixes its own traffic), ``action_mode``, ``trajectory_times``, ``policy`` (checkpoint path
+or "scripted"), ``policy_run_config`` (the checkpoint's run settings), ``planrl_version``, ``sampled``,
+``record`` (steps, return, ending event, infractions; with a suite the leaderboard ``route_record``), and
+``steps``, ``format``. They hold plain values or JSON text (names ending in ``_json``); ``read_attributes``
+decodes both.
 Files are written under a temporary name, flushed to disk and renamed, so a file that exists is whole.
 """
 

@@ -108,6 +108,10 @@ def test_suite_subsets_resume_and_merge(capsys, tmp_path):
     before = _files(tmp_path / "a")
     status, text = run(capsys, *common, "--routes", "0-1", "--out", tmp_path / "a")
     assert status == 0 and "2 of 2 already done" in text and _files(tmp_path / "a") == before
+    (tmp_path / "a" / "route_0001.h5").unlink()  # listed as done, but gone: driven again
+    status, text = run(capsys, *common, "--routes", "0-1", "--out", tmp_path / "a")
+    assert status == 0 and "1 of 2 already done" in text
+    assert _files(tmp_path / "a")["route_0000.h5"] == before["route_0000.h5"] and len(_files(tmp_path / "a")) == 2
 
     status, text = run(capsys, *common, "--routes", "2-", "--out", tmp_path / "b")
     assert status == 0, text
