@@ -306,6 +306,8 @@ def collect(settings: dict[str, Any], jobs: dict[str, dict[str, Any]], out: Path
         with bar:
             run_jobs(todo, collect_one, workers, report, initializer=ignore_interrupts)
     except KeyboardInterrupt:
+        for stale in out.glob(".*.tmp"):  # what the stopped workers were writing
+            stale.unlink(missing_ok=True)
         print(f"\ninterrupted; {out / INDEX_NAME} lists what is done: run the same command again to resume",
               file=sys.stderr)
         return 130

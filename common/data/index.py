@@ -51,6 +51,9 @@ def write_index(folder: str | Path, index: dict[str, Any]) -> None:
     path = index_path(folder)
     handle, temporary = tempfile.mkstemp(prefix=".index_", suffix=".tmp", dir=path.parent)
     try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temporary, 0o666 & ~umask)  # readable like any file, not mkstemp's 0600
         with os.fdopen(handle, "w") as stream:
             json.dump(index, stream, indent=1, sort_keys=True, default=str)
             stream.flush()

@@ -130,7 +130,8 @@ def test_an_interrupted_collection_resumes(tmp_path):
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
-        if (out / "index.json").is_file() and read_index(out)["entries"]:
+        # one episode done and the next one being written: the interruption has a file to drop
+        if (out / "index.json").is_file() and read_index(out)["entries"] and list(out.glob(".*.tmp")):
             break
         time.sleep(0.2)
     process.send_signal(signal.SIGINT)
