@@ -3,7 +3,10 @@
     planrl actor --connect tcp/127.0.0.1:7447 --set actor_id=actor-1 --set num_envs=4
 
 At start the actor asks the learner's queryable for the latest weights, so it never waits for the next
-broadcast; afterwards it takes the newest broadcast weights between segments. Every ``segment_length``
+broadcast; afterwards it takes the newest broadcast weights between segments. While it pauses for newer
+weights it asks the queryable again (1 s, doubling to 8 s): the broadcast's one-slot buffer loses a
+version when anything else lands in it first, and one lost version must not stall the run. A learner
+that (re)joins ends the pause at once: its intake is empty and it needs a share from every actor. Every ``segment_length``
 steps each env's Segment is published on ``planrl/<run>/rollout/<actor_id>`` (BLOCK: experience is
 never dropped). An env whose simulator dies is restarted with fresh seeds and the segment in progress is
 dropped; the actor goes on. It holds the liveliness token ``planrl/<run>/alive/actor/<actor_id>``.
@@ -34,6 +37,7 @@ from common.wire.schema import Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
 from services.lifecycle import (
+    AlivePeers,
     DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
@@ -138,16 +142,30 @@ def load_weights(policy: Policy, weights: Weights, inbox: WeightsInbox) -> bool:
     return True
 
 
+QUERY_BACKOFF_S = (1.0, 8.0)
+"""First and longest wait between weights queries while the actor pauses for newer weights [s]."""
+
+
 def wait_for_new_weights(
-    inbox: WeightsInbox, timeout: float, stop: StopSignal, beat: Callable[[], None]
+    inbox: WeightsInbox, learners: AlivePeers, timeout: float, stop: StopSignal, beat: Callable[[], None]
 ) -> Weights | None:
-    """Newer weights, or None once ``timeout`` [s] passed or the actor is stopping."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline and not stop.wait(0.1):
+    """Newer weights (broadcast or queried), or None once ``timeout`` [s] passed, a learner (re)joined, or
+    the actor is stopping."""
+    started = time.monotonic()
+    joins = learners.joins
+    wait, next_query = QUERY_BACKOFF_S[0], started + QUERY_BACKOFF_S[0]
+    while time.monotonic() - started < timeout and not stop.wait(0.1):
         beat()
         weights = inbox.poll()
+        if weights is None and time.monotonic() >= next_query:
+            weights = inbox.query()
+            wait = min(2 * wait, QUERY_BACKOFF_S[1])
+            next_query = time.monotonic() + wait
         if weights is not None:
             return weights
+        if learners.joins != joins:
+            log.info("a learner (re)joined: collecting a share for it")
+            return None
     return None
 
 
@@ -160,6 +178,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         publisher = declare_publisher(session, keys.rollout(run, config.actor_id), "experience")
         heartbeats = Heartbeats(session, run, "actor", config.actor_id)
         inbox = WeightsInbox(session, run)
+        learners = AlivePeers(session, run, "learner")
         envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         policy.eval()
@@ -184,7 +203,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                 with timer.phase("weights"):
                     weights = inbox.poll()
                     if weights is None and 0 < config.steps_per_version <= version_steps:
-                        weights = wait_for_new_weights(inbox, config.version_wait_s, stop,
+                        weights = wait_for_new_weights(inbox, learners, config.version_wait_s, stop,
                                                        lambda: heartbeats.beat(status(waiting=1)))
                         version_steps = 0  # new weights, or waited long enough: collect another share
                     if weights is not None and load_weights(policy, weights, inbox):
@@ -212,6 +231,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                 heartbeats.beat(status(waiting=0))
         finally:
             envs.close(terminate=True)
+            learners.undeclare()
             token.undeclare()
     log.info("%s stopped (%s) after %d segments per env, %d env restarts",
              config.actor_id, stop.reason or "done", published, restarts)
