@@ -26,6 +26,26 @@ from common.wire.schema import Heartbeat
 from common.wire.session import declare_publisher
 
 
+EXIT_CONFIG = 2
+"""Exit status of a service that refused its settings: a restart would refuse them again."""
+EXIT_FATAL = 3
+"""Exit status of a service that stopped on a fault a restart would meet again (it said which)."""
+
+
+class Interrupted(BaseException):
+    """Raised by ``StopSignal.interrupting`` when a stop signal arrives inside a long step (a PPO update)."""
+
+
+def check_folder(kind: str, path: str | Path) -> None:
+    """ConfigError unless ``path`` is a folder or can become one (no file in the way, on it or above it)."""
+    for part in (Path(path), *Path(path).parents):
+        if part.exists():
+            if not part.is_dir():
+                what = "is a file" if part == Path(path) else f"is inside {part}, which is a file"
+                raise ConfigError(f"{kind} {path}: {what}, not a folder")
+            return
+
+
 class StopSignal:
     """Set by SIGTERM or SIGINT (the first one; a second SIGINT raises KeyboardInterrupt as usual), or
     when the parent that started us with ``--exit-with-parent`` is gone, so no service outlives ``planrl up``."""
@@ -34,6 +54,7 @@ class StopSignal:
         self.event = threading.Event()
         self.parent = os.getppid() if exit_with_parent else None
         self.reason = ""
+        self._interruptible = False
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_signal)
             signal.signal(signal.SIGINT, self._on_signal)
@@ -42,6 +63,22 @@ class StopSignal:
         if self.event.is_set() and number == signal.SIGINT:
             raise KeyboardInterrupt
         self.set(signal.Signals(number).name)
+        if self._interruptible:
+            self._interruptible = False
+            raise Interrupted(self.reason)
+
+    @contextlib.contextmanager
+    def interrupting(self) -> Iterator[None]:
+        """Inside the block a stop signal raises ``Interrupted`` (in the main thread, between two Python
+        steps, e.g. between minibatches) instead of waiting for the block to end: SIGTERM then stops a
+        minutes-long update within seconds, before ``planrl up``'s grace period ends in SIGKILL."""
+        if self.is_set():
+            raise Interrupted(self.reason)
+        self._interruptible = True
+        try:
+            yield
+        finally:
+            self._interruptible = False
 
     def set(self, reason: str) -> None:
         self.reason = self.reason or reason
@@ -202,6 +239,6 @@ def service_main(prog: str, doc: str, cls: type[C], run: Callable[[C, StopSignal
         config = load_service_config(cls, args)
     except ConfigError as error:
         print(f"{prog}: {error}", file=sys.stderr)
-        return 2
+        return EXIT_CONFIG
     logging.getLogger(prog.replace(" ", ".")).info("%s", settings_line(config))
     return run(config, StopSignal(args.exit_with_parent))

@@ -6,8 +6,9 @@ evaluator as separate processes wired over zenoh on loopback, with one progress 
     planrl up --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 30000   # a toy task: a minute
 
 The services are the same programs that run on several machines (``planrl router|learner|actor|
-evaluator``); their logs go to ``<run-dir>/logs``. An actor or the evaluator that dies is restarted;
-when the learner has spent the step budget, the evaluator finishes the last checkpoints and the table
+evaluator``); their logs go to ``<run-dir>/logs``. A service that crashes is restarted (the learner resumes from its
+newest checkpoint; services/supervisor.py says how often); one that refuses its settings stops the run
+with its message on the terminal. When the learner has spent the step budget, the evaluator finishes the last checkpoints and the table
 of results is printed. Ctrl-C (or SIGTERM) stops everything: each service gets SIGTERM, then, after a
 grace period, its whole process group (env processes, SUMO) is killed, so nothing is left behind.
 Run again with the same ``--run-dir`` to resume from the newest checkpoint.
@@ -18,9 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -28,14 +26,11 @@ from typing import Any
 
 from common.config import ConfigError, to_dict
 from common.wire import keys
-from common.wire.codec import decode
-from common.wire.schema import Heartbeat, WireError
 from common.wire.session import WireConfig, open_session
-from services.lifecycle import DEFAULT_ENV_ID, StopSignal
+from services.lifecycle import DEFAULT_ENV_ID, EXIT_CONFIG, StopSignal, check_folder
+from services.progress import Progress
 from services.results import format_table, query_results
-
-GRACE_SECONDS = 15.0
-MAX_RESTARTS = 5
+from services.supervisor import Exit, RestartPolicy, Services
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,6 +62,10 @@ class UpConfig:
     """Step each actor's and the evaluator's envs inside their process (faster start; for tests)."""
     evaluation_wait_s: float = 300.0
     """After the budget is spent, how long to wait for the evaluator to finish [s]."""
+    max_restarts: int = 5
+    """Restarts of one crashed service allowed within restart_window_s; one more crash stops the run."""
+    restart_window_s: float = 600.0
+    """Window of max_restarts [s]."""
 
     def __post_init__(self) -> None:
         for name in ("actors", "envs_per_actor", "total_steps", "evaluation_episodes"):
@@ -75,6 +74,9 @@ class UpConfig:
         if not 0 < self.port < 65536:
             raise ConfigError(f"port must be a TCP port, got {self.port}")
         keys.check_name("run name", self.run)
+        if self.max_restarts < 0 or self.restart_window_s <= 0:
+            raise ConfigError("max_restarts must not be negative and restart_window_s must be positive")
+        check_folder("--run-dir", self.run_dir)
 
     @property
     def endpoint(self) -> str:
@@ -129,104 +131,16 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
     return commands
 
 
-class Services:
-    """The child processes, each the leader of its own process group (so Ctrl-C reaches only ``up``, and
-    a service's env processes die with its group)."""
-
-    def __init__(self, commands: dict[str, list[str]], log_dir: Path) -> None:
-        self.commands = commands
-        self.log_dir = log_dir
-        self.processes: dict[str, subprocess.Popen] = {}
-        self.restarts: dict[str, int] = {name: 0 for name in commands}
-        log_dir.mkdir(parents=True, exist_ok=True)
-
-    def start(self, name: str) -> None:
-        with (self.log_dir / f"{name}.log").open("a") as log:
-            self.processes[name] = subprocess.Popen(
-                self.commands[name], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                start_new_session=True,
-            )
-
-    def exited(self) -> dict[str, int]:
-        return {name: p.returncode for name, p in self.processes.items() if p.poll() is not None}
-
-    def stop(self, names: list[str]) -> None:
-        """SIGTERM, a grace period, then SIGKILL to each whole process group; nothing survives."""
-        for name in names:
-            process = self.processes.get(name)
-            if process is not None and process.poll() is None:
-                process.terminate()
-        deadline = time.monotonic() + GRACE_SECONDS
-        for name in names:
-            process = self.processes.get(name)
-            if process is None:
-                continue
-            try:
-                process.wait(max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                pass
-            try:
-                os.killpg(process.pid, signal.SIGKILL)  # the service, if still there, and its env processes
-            except (ProcessLookupError, PermissionError):
-                pass
-            process.wait()
-
-
-class Progress:
-    """Latest heartbeat per service, rendered as one tqdm bar over the learner's env steps (on a terminal;
-    otherwise a line per new policy version, and every 30 s)."""
-
-    def __init__(self, total_steps: int) -> None:
-        from tqdm import tqdm
-
-        self.latest: dict[str, Heartbeat] = {}
-        self.interactive = sys.stderr.isatty()
-        self.bar = tqdm(total=total_steps, unit="step", dynamic_ncols=True, smoothing=0.1, disable=not self.interactive)
-        self._shown_version, self._shown_at = -1, time.monotonic()
-
-    def on_sample(self, sample: Any) -> None:
-        try:
-            beat = decode(sample.payload.to_bytes(), Heartbeat)
-        except WireError:
-            return
-        self.latest[f"{beat.service}/{beat.instance}"] = beat
-
-    def render(self) -> None:
-        learner = self.latest.get("learner/learner")
-        evaluator = self.latest.get("evaluator/evaluator")
-        if learner is None:
-            return
-        status = learner.status
-        # Steps the learner holds for its next update count too: with thousands of steps per update, the
-        # trained count alone would stand still for minutes.
-        self.bar.n = int(status.get("env_steps", 0)) + int(status.get("pending_steps", 0))
-        postfix = {"v": status.get("version"), "learner": status.get("phase"), "actors": status.get("actors"),
-                   "ret": f"{float(status.get('episode_return', 0.0)):.2f}", "stale": status.get("stale_segments")}
-        if evaluator is not None and int(evaluator.status.get("best_step", -1)) >= 0:
-            postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
-        if self.interactive:
-            self.bar.set_postfix(postfix, refresh=False)
-            self.bar.refresh()
-        elif status.get("version") != self._shown_version or time.monotonic() - self._shown_at > 30:
-            self._shown_version, self._shown_at = status.get("version"), time.monotonic()
-            fields = "  ".join(f"{key} {value}" for key, value in postfix.items())
-            print(f"env steps {self.bar.n}/{self.bar.total}  {fields}", file=sys.stderr, flush=True)
-
-    def evaluator_idle_since(self, moment: float) -> bool:
-        beat = self.latest.get("evaluator/evaluator")
-        return beat is not None and beat.time > moment and int(beat.status.get("idle", 0)) == 1
-
-    def close(self) -> None:
-        self.bar.close()
-
-
 def up(config: UpConfig, extra: dict[str, list[str]]) -> int:
     run_dir = Path(config.run_dir)
-    services = Services(service_commands(config, extra), run_dir / "logs")
+    policy = RestartPolicy(config.max_restarts, config.restart_window_s)
+    services = Services(service_commands(config, extra), run_dir / "logs", policy)
     stop = StopSignal()
     print(f"planrl up: run {config.run!r} in {run_dir}, router {config.endpoint}, logs in {run_dir / 'logs'}",
           file=sys.stderr)
     # Every child is started before this process opens its own zenoh session (never fork after zenoh.open).
+    # Restarts later fork from a process with a zenoh session, but subprocess execs at once: no zenoh
+    # code runs in the forked child.
     for name in services.commands:
         services.start(name)
     status = 0
@@ -234,44 +148,68 @@ def up(config: UpConfig, extra: dict[str, list[str]]) -> int:
     try:
         wire = WireConfig(run=config.run, mode="client", connect=(config.endpoint,), client_wait_s=30.0)
         with open_session(wire) as session:
+            alive = session.liveliness().declare_subscriber(keys.alive_everything(config.run), progress.on_alive,
+                                                            history=True)
             heartbeats = session.declare_subscriber(keys.heartbeats(config.run), progress.on_sample)
             learner_done_at = None
             while not stop.wait(0.5):
                 progress.render()
-                for name, code in services.exited().items():
-                    if name == "learner" and learner_done_at is None:
+                for gone in services.poll():
+                    status = _on_exit(gone, services, progress, stop, status)
+                    if gone.name == "learner" and gone.verdict == "done":
                         learner_done_at = time.time()
-                        status = code
-                        if code != 0:
-                            print(f"\nplanrl up: the learner exited with {code}; see its log", file=sys.stderr)
-                    elif name == "router":
-                        print(f"\nplanrl up: the router exited with {code}", file=sys.stderr)
-                        stop.set("router exited")
-                        status = status or 1
-                    elif name != "learner" and services.restarts[name] < MAX_RESTARTS:
-                        services.restarts[name] += 1
-                        print(f"\nplanrl up: {name} exited with {code}; restarting", file=sys.stderr)
-                        services.start(name)
+                if stop.is_set():
+                    break
                 if learner_done_at is not None and (
-                    status != 0
-                    or progress.evaluator_idle_since(learner_done_at + 1.0)
+                    progress.evaluator_idle_since(learner_done_at + 1.0)
                     or time.time() - learner_done_at > config.evaluation_wait_s
                 ):
                     break
             progress.render()
             progress.close()
-            if stop.is_set():
+            if stop.is_set() and status == 0:
                 print(f"\nplanrl up: stopping ({stop.reason})", file=sys.stderr)
-            elif status != 0:
-                print(f"planrl up: see {services.log_dir / 'learner.log'}", file=sys.stderr)
-            else:
+            elif status == 0:
                 print(format_table(query_results(session, config.run, timeout=5.0)))
             heartbeats.undeclare()
+            alive.undeclare()
     finally:
         progress.close()
         order = [n for n in services.commands if n.startswith("actor")] + ["evaluator", "learner", "router"]
         services.stop(order)
-    return 130 if stop.is_set() and stop.reason.startswith("SIG") else status
+    if status:
+        return status
+    return 130 if stop.is_set() and stop.reason.startswith("SIG") else 0
+
+
+def _on_exit(gone: Exit, services: Services, progress: Progress, stop: StopSignal, status: int) -> int:
+    """Say what happened to a child that exited, restart or stop the run; the run's exit status so far."""
+    log = services.log_path(gone.name)
+    if gone.name == "learner" and gone.verdict == "done":
+        return status
+    if gone.name == "router":
+        progress.say(f"planrl up: the router {gone.describe()}; stopping\n{services.log_tail(gone.name)}")
+        stop.set("router exited")
+        return status or 1
+    if gone.verdict == "done":  # an actor or the evaluator stopped from outside: it is still needed
+        progress.say(f"planrl up: {gone.name} {gone.describe()}; starting it again")
+        services.restart_now(gone.name)
+        return status
+    if gone.verdict == "refused":
+        what = "refused its settings" if gone.code == EXIT_CONFIG else "stopped on a fault a restart would not fix"
+        progress.say(f"planrl up: {gone.name} {what}; stopping the run. From {log}:\n{services.log_tail(gone.name)}")
+        stop.set(f"{gone.name} exited with {gone.code}")
+        return gone.code
+    if gone.verdict == "gave up":
+        window = services.policy.window_s
+        progress.say(f"planrl up: {gone.name} {gone.describe()}, its {gone.crashes}th death within {window:.0f} s; "
+                     f"giving up and stopping the run. From {log}:\n{services.log_tail(gone.name)}")
+        stop.set(f"{gone.name} gave up")
+        return 1
+    progress.say(f"planrl up: {gone.name} {gone.describe()} (death {gone.crashes} within "
+                 f"{services.policy.window_s:.0f} s, {services.policy.max_restarts} restarts allowed); "
+                 f"restarting in {gone.restart_in:.0f} s; see {log}")
+    return status
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -290,6 +228,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--suite", default=defaults.evaluation_suite,
                         help="evaluation route suite of a PlanRL env (default: %(default)s)")
     parser.add_argument("--port", type=int, default=defaults.port, help="loopback port of the router (default: %(default)s)")
+    parser.add_argument("--max-restarts", type=int, default=defaults.max_restarts,
+                        help="restarts of a crashed service within --restart-window (default: %(default)s)")
+    parser.add_argument("--restart-window", type=float, default=defaults.restart_window_s,
+                        help="window of --max-restarts [s] (default: %(default)s)")
     parser.add_argument("--in-process-envs", action="store_true", help="no env processes: step envs inside each service")
     for service in ("learner", "actor", "evaluator"):
         parser.add_argument(f"--{service}", action="append", default=[], metavar="KEY=VALUE",
@@ -299,7 +241,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = UpConfig(run=args.run, run_dir=args.run_dir, env_id=args.env_id, actors=args.actors,
                           envs_per_actor=args.envs_per_actor, total_steps=args.steps, preset=args.preset,
-                          evaluation_episodes=args.episodes, evaluation_suite=args.suite, port=args.port, in_process_envs=args.in_process_envs)
+                          evaluation_episodes=args.episodes, evaluation_suite=args.suite, port=args.port, in_process_envs=args.in_process_envs,
+                          max_restarts=args.max_restarts, restart_window_s=args.restart_window)
         preset_overrides(config.preset)
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)

@@ -30,6 +30,10 @@ FORMAT_VERSION = 1
 _NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
 
 
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written; the message names the file and the reason."""
+
+
 def checkpoint_path(directory: str | Path, update_count: int) -> Path:
     return Path(directory) / f"checkpoint_{update_count:09d}.pt"
 
@@ -104,7 +108,8 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], Any]) -> None:
 def save_checkpoint(
     directory: str | Path, learner: Learner, extra: dict[str, Any] | None = None, keep: int = 5
 ) -> Path:
-    """Write ``checkpoint_<update>.pt`` atomically and delete all but the newest ``keep``; returns its path."""
+    """Write ``checkpoint_<update>.pt`` atomically and delete all but the newest ``keep``; returns its path.
+    A failed write (full disk, read-only folder) raises CheckpointWriteError and leaves the older files."""
     if keep < 1:
         raise ValueError(f"keep must be at least 1, got {keep}")
     directory = Path(directory)
@@ -117,7 +122,14 @@ def save_checkpoint(
         "extra": extra or {},
     }
     final = checkpoint_path(directory, learner.update_count)
-    write_atomically(final, lambda stream: torch.save(payload, stream))
+    # Serialised in memory first: torch.save straight into the file turns a full disk into an unrelated
+    # "PytorchStreamWriter failed" error; writing bytes raises the OSError that says what happened.
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    try:
+        write_atomically(final, lambda stream: stream.write(buffer.getbuffer()))
+    except OSError as error:
+        raise CheckpointWriteError(f"checkpoint {final} not written: {error.strerror or error}") from error
     for old in list_checkpoints(directory)[:-keep]:
         old.unlink(missing_ok=True)
     return final

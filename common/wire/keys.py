@@ -91,6 +91,11 @@ def alive_all(run: str, service: str) -> str:
     return f"{_run(run)}/alive/{check_name('service', service)}/*"
 
 
+def alive_everything(run: str) -> str:
+    """Liveliness tokens of every service of the run."""
+    return f"{_run(run)}/alive/**"
+
+
 def instance_of(key: str) -> str:
     """The last chunk of a key: the actor or instance id of a rollout, heartbeat or liveliness key."""
     return str(key).rsplit("/", 1)[-1]

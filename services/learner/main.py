@@ -6,12 +6,20 @@ Loop: take segments until one batch of ``ppo.samples_per_update`` fresh env step
 older than ``max_policy_lag`` versions, are dropped and counted), build the batch (GAE, exploration
 tags), update, publish the new weights (DROP: a frozen actor never stalls the learner) and keep them
 for the ``weights/latest`` queryable, write a checkpoint atomically and announce it. A restarted learner
-resumes from its newest checkpoint. Alive actors are tracked by liveliness and reported.
+resumes from its newest checkpoint (weights, optimiser, counters and the recent episode returns). Alive
+actors are tracked by liveliness and reported.
+
+Faults: SIGTERM or Ctrl-C during an update stops it within a minibatch; that update is dropped (its
+state was never published) and the newest checkpoint holds the last finished one. A checkpoint that
+cannot be written (full disk, read-only folder) is logged with its path and reason, the older ones are
+kept and training goes on; after ``max_checkpoint_failures`` failed writes in a row the learner stops
+(exit status 3), saying where, rather than train on with nothing to resume from.
 """
 
 from __future__ import annotations
 
 import collections
+import copy
 import dataclasses
 import json
 import logging
@@ -43,9 +51,12 @@ from services.learner.intake import SegmentIntake
 from services.lifecycle import (
     AlivePeers,
     DEFAULT_ENV_ID,
+    EXIT_FATAL,
     Heartbeats,
+    Interrupted,
     PhaseTimer,
     StopSignal,
+    check_folder,
     service_main,
 )
 
@@ -79,16 +90,19 @@ class LearnerConfig:
     """CPU threads for the update; 0: torch's default."""
     resume: bool = True
     """Continue from the newest checkpoint in run_dir when there is one."""
+    max_checkpoint_failures: int = 3
+    """Checkpoint writes failing in a row before the learner stops."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
-        for name in ("total_steps", "checkpoint_every", "keep_checkpoints"):
+        for name in ("total_steps", "checkpoint_every", "keep_checkpoints", "max_checkpoint_failures"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.max_policy_lag < 0 or self.torch_threads < 0:
             raise ConfigError("max_policy_lag and torch_threads must not be negative")
+        check_folder("run_dir", self.run_dir)
 
     @property
     def checkpoint_dir(self) -> Path:
@@ -150,6 +164,10 @@ class CheckpointIndex:
             query.reply(query.key_expr, encode(announcement))
 
 
+class CheckpointsFailing(Exception):
+    """Checkpoint writes failed max_checkpoint_failures times in a row."""
+
+
 def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
@@ -161,18 +179,24 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     env.close()
     policy = Policy.build(config.policy, observation_space, action_space)
     learner = Learner(policy, config.ppo, config.device, seed=config.seed)
+    recent_returns: collections.deque[float] = collections.deque(maxlen=100)
     checkpoint = latest_checkpoint(config.checkpoint_dir) if config.resume else None
     if checkpoint is not None:
-        load_checkpoint(checkpoint, learner)
+        saved = load_checkpoint(checkpoint, learner)
+        recent_returns.extend(float(value) for value in saved.get("recent_returns", []))
         log.info("resumed from %s: version %d, %d env steps", checkpoint, learner.update_count, learner.env_steps)
-    config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        log.error("cannot make the checkpoint folder %s: %s", config.checkpoint_dir, error.strerror or error)
+        return EXIT_FATAL
     intake = SegmentIntake(observation_spec(observation_space), action_space.shape[0], config.max_policy_lag)
     index = CheckpointIndex(config.checkpoint_dir)
     latest = LatestWeights()
-    extra = {"learner_config": to_dict(config)}
     run = config.wire.run
     timer = PhaseTimer()
-    recent_returns: collections.deque[float] = collections.deque(maxlen=100)
+    saved_version = learner.update_count if checkpoint is not None else -1
+    write_failures = 0
 
     with open_session(config.wire) as session, TrainingLog(config.run_dir) as training_log:
         token = session.liveliness().declare_token(keys.alive(run, "learner", config.learner_id))
@@ -191,9 +215,22 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             weights_publisher.put(payload)
 
         def checkpoint_and_announce() -> None:
-            path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints)
-            announcement = CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path), time.time())
-            index.add(announcement)
+            """Write and announce a checkpoint; a failed write is logged, and fatal only when it repeats."""
+            nonlocal saved_version, write_failures
+            extra = {"learner_config": to_dict(config), "recent_returns": list(recent_returns)}
+            try:
+                path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints)
+                announcement = CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path), time.time())
+                index.add(announcement)
+            except OSError as error:
+                write_failures += 1
+                log.error("version %d: %s; the newest good checkpoint is %s (failure %d in a row of %d allowed)",
+                          learner.update_count, error, latest_checkpoint(config.checkpoint_dir) or "none",
+                          write_failures, config.max_checkpoint_failures)
+                if write_failures >= config.max_checkpoint_failures:
+                    raise CheckpointsFailing(str(error)) from error
+                return
+            saved_version, write_failures = learner.update_count, 0
             put(session, keys.checkpoint(run, learner.env_steps), encode(announcement), "announcement")
 
         phase, learning_steps = "collecting", 0
@@ -204,15 +241,17 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                 "total_steps": config.total_steps, "actors": len(actors),
                 "pending_steps": intake.pending_steps + learning_steps, "stale_segments": intake.stale_segments,
                 "surplus_segments": intake.surplus_segments, "rejected": intake.rejections.total,
+                "checkpoint_failures": write_failures,
                 "episode_return": float(np.mean(recent_returns)) if recent_returns else 0.0,
                 **timer.mean_ms(),
             }
 
         publish_weights()
-        if checkpoint is None:
-            checkpoint_and_announce()  # version 0: the evaluator's baseline, and a resume point
+        exit_status = 0
         log.info("learner up: version %d; waiting for segments on %s", learner.update_count, keys.rollouts(run))
         try:
+            if checkpoint is None:
+                checkpoint_and_announce()  # version 0: the evaluator's baseline, and a resume point
             while not stop.is_set() and learner.env_steps < config.total_steps:
                 with timer.phase("collect"):
                     segments = intake.take(learner.update_count, config.ppo.samples_per_update, timeout=0.5)
@@ -220,38 +259,58 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                     heartbeats.beat(status())
                     continue
                 phase, learning_steps = "learning", sum(segment.length for segment in segments)
-                with heartbeats.in_background(status):
-                    with timer.phase("batch"):
-                        batch = batch_from_segments(segments, config.ppo)
-                    with timer.phase("update"):
-                        metrics = learner.update(batch)
+                # Only a checkpoint on disk survives a stop inside the update: keep the finished state if
+                # no checkpoint holds it yet (checkpoint_every > 1, or a failed write).
+                version = learner.update_count
+                finished = copy.deepcopy(learner.state_dict()) if saved_version != version else None
+                try:
+                    with heartbeats.in_background(status), stop.interrupting():
+                        with timer.phase("batch"):
+                            batch = batch_from_segments(segments, config.ppo)
+                        with timer.phase("update"):
+                            metrics = learner.update(batch)
+                except Interrupted:
+                    log.info("%s during update %d: that update is dropped (%d env steps); the last finished "
+                             "version is %d", stop.reason, version + 1, learning_steps, version)
+                    if finished is not None:
+                        learner.load_state_dict(finished)
+                    break
                 phase, learning_steps = "collecting", 0
+                for segment in segments:
+                    recent_returns.extend(segment.episode_returns.tolist())
                 # Checkpoint before publishing: actors then never act with weights a resumed learner lacks.
                 if learner.update_count % config.checkpoint_every == 0:
                     with timer.phase("checkpoint"):
                         checkpoint_and_announce()
                 with timer.phase("publish"):
                     publish_weights()
-                for segment in segments:
-                    recent_returns.extend(segment.episode_returns.tolist())
                 current = status()
                 metrics.update(episode_statistics(segments), actors=len(actors), stale_segments=intake.stale_segments,
                                surplus_segments=intake.surplus_segments)
-                training_log.write(learner.env_steps, metrics)
+                try:
+                    training_log.write(learner.env_steps, metrics)
+                except OSError as error:
+                    log.error("metrics of version %d not written to %s: %s", learner.update_count,
+                              training_log.csv_path, error.strerror or error)
                 heartbeats.beat(current, force=True)
                 log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  update %.1f s",
                          learner.update_count, learner.env_steps, current["episode_return"], len(actors),
                          intake.stale_segments, intake.rejections.total, metrics["update_seconds"])
-            if learner.update_count % config.checkpoint_every != 0:
+            if saved_version != learner.update_count:
                 checkpoint_and_announce()
+        except CheckpointsFailing as error:
+            log.error("stopping: %d checkpoint writes in a row failed (%s). Free space or fix the permissions "
+                      "of %s, then start again: it resumes from %s", config.max_checkpoint_failures, error,
+                      config.checkpoint_dir, latest_checkpoint(config.checkpoint_dir) or "the start")
+            exit_status = EXIT_FATAL
         finally:
             for declared in (subscriber, weights_queryable, index_queryable, token):
                 declared.undeclare()
             actors.undeclare()
     log.info("learner stopped (%s) at version %d, %d env steps; steps kept by actor: %s",
-             stop.reason or "budget reached", learner.update_count, learner.env_steps,
-             json.dumps(dict(sorted(intake.steps_by_actor.items()))))
-    return 0
+             stop.reason or ("checkpoint writes failing" if exit_status else "budget reached"), learner.update_count,
+             learner.env_steps, json.dumps(dict(sorted(intake.steps_by_actor.items()))))
+    return exit_status
 
 
 def main(argv: list[str] | None = None) -> int:
