@@ -175,8 +175,9 @@ def up(config: UpConfig, extra: dict[str, list[str]]) -> int:
             alive.undeclare()
     finally:
         progress.close()
-        order = [n for n in services.commands if n.startswith("actor")] + ["evaluator", "learner", "router"]
-        services.stop(order)
+        # The router goes last: a service still opening its session when told to stop needs it to finish.
+        services.stop([n for n in services.commands if n != "router"])
+        services.stop(["router"])
     if status:
         return status
     return 130 if stop.is_set() and stop.reason.startswith("SIG") else 0
