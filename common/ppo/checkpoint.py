@@ -27,7 +27,7 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.update import Learner
 
 FORMAT_VERSION = 1
-_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
+CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
 
 
 class CheckpointWriteError(OSError):
@@ -43,7 +43,7 @@ def list_checkpoints(directory: str | Path) -> list[Path]:
     directory = Path(directory)
     if not directory.is_dir():
         return []
-    return sorted(p for p in directory.iterdir() if _NAME.match(p.name))
+    return sorted(p for p in directory.iterdir() if CHECKPOINT_NAME.match(p.name))
 
 
 def latest_checkpoint(directory: str | Path) -> Path | None:

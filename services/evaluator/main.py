@@ -7,7 +7,12 @@ at start and every ``rescan_seconds``, from the learner's ``checkpoints`` querya
 while it was down is missed. Each checkpoint not yet in the results file is scored (common/evaluation.py)
 and its result appended durably; a restart re-evaluates nothing. The best checkpoint within
 ``step_budget`` env steps is written to ``<results_dir>/best.pt``. Queries on ``planrl/<run>/results``:
-no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the best one.
+no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the best one, naming best.pt
+(the learner prunes its own file a few versions later).
+
+An announcement is a claim from the network, which may be shared: the evaluator opens only a
+``checkpoint_<n>.pt`` file directly inside its run's checkpoint folder, after resolving the path (so a
+symlink out of the folder is refused too); anything else is rejected and counted.
 """
 
 from __future__ import annotations
@@ -26,7 +31,7 @@ import zenoh
 from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError, from_dict
-from common.ppo.checkpoint import load_policy
+from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
@@ -39,6 +44,7 @@ from services.lifecycle import (
     Heartbeats,
     PhaseTimer,
     StopSignal,
+    check_folder,
     service_main,
 )
 
@@ -66,6 +72,9 @@ class EvaluatorConfig:
     """Step the envs in this process (debugging, fast tests)."""
     results_dir: str = "runs/default/evaluation"
     """results.jsonl and best.pt go here."""
+    checkpoint_dir: str = ""
+    """The learner's checkpoint folder, the only one checkpoints are read from; empty: the folder
+    ``checkpoints`` beside results_dir (<run_dir>/checkpoints, as the learner writes it)."""
     step_budget: int = 10_000_000
     """Only checkpoints within this many env steps compete for best (paper: 10M)."""
     rescan_seconds: float = 10.0
@@ -79,12 +88,27 @@ class EvaluatorConfig:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.rescan_seconds <= 0:
             raise ConfigError(f"rescan_seconds must be positive, got {self.rescan_seconds}")
+        check_folder("results_dir", self.results_dir)
+
+    @property
+    def checkpoint_folder(self) -> Path:
+        return Path(self.checkpoint_dir) if self.checkpoint_dir else Path(self.results_dir).parent / "checkpoints"
+
+
+def checkpoint_inside(announced: str, folder: Path) -> Path:
+    """The announced checkpoint file if it lies directly inside ``folder`` once resolved; WireError otherwise."""
+    path = Path(announced).resolve()
+    if path.parent != folder.resolve() or not CHECKPOINT_NAME.match(path.name):
+        raise WireError(f"checkpoint path {announced!r} is not a checkpoint file inside {folder}")
+    return path
 
 
 class Pending:
-    """Announced checkpoints not yet evaluated, oldest first (from broadcasts and from queries)."""
+    """Announced checkpoints not yet evaluated, oldest first (from broadcasts and from queries), each
+    inside ``folder``."""
 
-    def __init__(self) -> None:
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
         self._by_step: dict[int, CheckpointAnnouncement] = {}
         self._lock = threading.Lock()
         self.rejections = Rejections()
@@ -92,6 +116,7 @@ class Pending:
     def offer(self, source: str, payload: bytes) -> None:
         try:
             announcement = decode(payload, CheckpointAnnouncement)
+            checkpoint_inside(announcement.path, self.folder)
         except WireError as error:
             self.rejections.record(source, error)
             return
@@ -112,7 +137,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     run = config.wire.run
     store = ResultStore(config.results_dir, config.step_budget)
     store_lock = threading.Lock()
-    pending = Pending()
+    pending = Pending(config.checkpoint_folder)
     timer = PhaseTimer()
     # A PlanRL env in evaluation mode drives each route of its suite once; any other env runs episodes.
     route_count = 0
@@ -143,6 +168,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         with store_lock:
             if parameters.get("best") is not None:
                 best = store.best()
+                if best is not None and store.best_path.is_file():
+                    best = dataclasses.replace(best, checkpoint=str(store.best_path.absolute()))
                 selected = [best] if best is not None else []
             elif parameters.get("step") is not None:
                 try:
@@ -179,16 +206,22 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                 announcement = pending.pop_oldest(store)
                 if announcement is None:
                     best = store.best()
-                    heartbeats.beat({"idle": 1, "evaluated": len(store), "failures": failures, "best_step": best.step if best else -1,
+                    heartbeats.beat({"idle": 1, "evaluated": len(store), "failures": failures,
+                                     "rejected": pending.rejections.total, "best_step": best.step if best else -1,
                                      "best_score": score_of(best) if best else 0.0, **timer.mean_ms()})
                     stop.wait(0.2)
                     continue
-                if not Path(announcement.path).is_file():
+                try:  # checked again: a symlink may have appeared since the announcement
+                    path = checkpoint_inside(announcement.path, config.checkpoint_folder)
+                except WireError as error:
+                    pending.rejections.record(f"checkpoint of step {announcement.step}", error)
+                    continue
+                if not path.is_file():
                     log.warning("checkpoint %s of step %d is gone (pruned?); skipped", announcement.path, announcement.step)
                     continue
                 try:
                     with timer.phase("load"):
-                        checkpoint = Path(announcement.path).read_bytes()
+                        checkpoint = path.read_bytes()
                         policy = load_policy(checkpoint, *spaces)
                     with timer.phase("evaluate"):
                         if route_count:

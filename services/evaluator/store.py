@@ -85,14 +85,20 @@ class ResultStore:
         """Store ``result`` durably; True when it became the best, and then ``checkpoint`` (the bytes that
         were scored) is written to best.pt: the learner may have pruned the file since."""
         previous = self.best()
-        with self.path.open("a") as stream:
-            stream.write(json.dumps(result_to_json(result)) + "\n")
-            stream.flush()
-            os.fsync(stream.fileno())
         self._results[result.step] = result
         became_best = self.best() is result and result is not previous
-        if became_best and checkpoint is not None:
-            from common.ppo.checkpoint import write_atomically  # here: planrl results reads the store without torch
+        try:
+            # best.pt first: a crash between the two writes then re-evaluates this checkpoint on restart
+            # (its result is not on file) instead of leaving a best result without its best.pt.
+            if became_best and checkpoint is not None:
+                from common.ppo.checkpoint import write_atomically  # here: planrl results reads the store without torch
 
-            write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
+                write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
+            with self.path.open("a") as stream:
+                stream.write(json.dumps(result_to_json(result)) + "\n")
+                stream.flush()
+                os.fsync(stream.fileno())
+        except BaseException:
+            del self._results[result.step]
+            raise
         return became_best

@@ -52,7 +52,8 @@ def bad_payloads() -> list[bytes]:
 
 @pytest.mark.slow
 def test_actors_learner_evaluator_survive_crashes(services, endpoint, tmp_path):
-    run_dir, results_dir = tmp_path / "run", tmp_path / "evaluation"
+    run_dir = tmp_path / "run"
+    results_dir = run_dir / "evaluation"  # beside the checkpoints: the evaluator reads only <run>/checkpoints
     wire = ["--run", RUN, "--mode", "client", "--connect", endpoint]
     learner_argv = ["learner", *wire, *sets(f'env_id="{TOY_ENV}"', f'run_dir="{run_dir}"', *TINY_PPO,
                                            "torch_threads=1")]
