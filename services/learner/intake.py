@@ -12,17 +12,40 @@ never stall on a learner that is busy updating. At assembly, each segment is
 - dropped as surplus (counted), oldest first, beyond what the next update needs: payloads are decoded
   newest first and only until the update is covered, so a learner slower than its actors holds about one
   batch of decoded segments, not everything that arrived during its last update.
+
+Before any of that, at arrival, the network is not trusted (anyone on a shared zenoh network can publish
+under any actor id): a source that sends more bytes than its rate allows (a token bucket per source) has
+the excess dropped, and the payloads held undecoded are capped in bytes, oldest dropped first. Both are
+counted (``dropped``), so a flood costs bounded memory and shows on the learner's heartbeat.
 """
 
 from __future__ import annotations
 
 import collections
+import dataclasses
 import threading
+import time
 from collections.abc import Mapping
 
 from common.ppo.segment import Segment
 from common.wire.codec import Rejections, decode
 from common.wire.schema import WireError, check_spec
+
+
+MIB = 1024 * 1024
+
+
+@dataclasses.dataclass(frozen=True)
+class IntakeLimits:
+    max_pending_bytes: int = 1024 * MIB
+    """Undecoded payloads held at most [bytes] (a real actor sends ~2-5 KB per env step)."""
+    max_pending_payloads: int = 100_000
+    source_bytes_per_s: float = 64 * MIB
+    """Sustained rate allowed per source [bytes/s] (8 Town envs send ~2 MB/s)."""
+    source_burst_bytes: int = 256 * MIB
+    """Burst allowed per source above the rate [bytes]."""
+    max_sources: int = 10_000
+    """Sources whose rate is tracked; the longest quiet ones are forgotten first."""
 
 
 class SegmentIntake:
@@ -33,12 +56,19 @@ class SegmentIntake:
         observation_spec: Mapping[str, tuple[tuple[int, ...], str]],
         action_dim: int,
         max_policy_lag: int,
-        max_pending_payloads: int = 100_000,
+        limits: IntakeLimits = IntakeLimits(),
     ) -> None:
         self.observation_spec = dict(observation_spec)
         self.action_dim = action_dim
         self.max_policy_lag = max_policy_lag
-        self._payloads: collections.deque[tuple[str, bytes]] = collections.deque(maxlen=max_pending_payloads)
+        self.limits = limits
+        self._payloads: collections.deque[tuple[str, bytes]] = collections.deque()
+        self._pending_bytes = 0
+        self._buckets: collections.OrderedDict[str, tuple[float, float]] = collections.OrderedDict()
+        """source -> (bytes it may still send now, when that was computed)."""
+        self.dropped: collections.Counter[str] = collections.Counter()
+        """Payloads dropped at arrival: "rate" (a source over its rate), "full" (the byte or count cap)."""
+        self.dropped_bytes = 0
         self._arrived = threading.Condition()
         self._kept: list[Segment] = []
         self.rejections = Rejections()
@@ -52,10 +82,31 @@ class SegmentIntake:
         """Fresh env steps received per actor (the actor id of the rollout key)."""
 
     def offer(self, source: str, payload: bytes) -> None:
+        size, limits = len(payload), self.limits
         with self._arrived:
-            self._payloads.append((source, payload))
             self.received += 1
+            now = time.monotonic()
+            allowance, then = self._buckets.pop(source, (float(limits.source_burst_bytes), now))
+            allowance = min(float(limits.source_burst_bytes), allowance + (now - then) * limits.source_bytes_per_s)
+            if size > allowance or size > limits.max_pending_bytes:
+                self._buckets[source] = (allowance, now)
+                self._drop("rate" if size <= limits.max_pending_bytes else "full", size)
+                return
+            self._buckets[source] = (allowance - size, now)
+            while len(self._buckets) > limits.max_sources:
+                self._buckets.popitem(last=False)
+            while self._payloads and (self._pending_bytes + size > limits.max_pending_bytes
+                                      or len(self._payloads) >= limits.max_pending_payloads):
+                _, oldest = self._payloads.popleft()
+                self._pending_bytes -= len(oldest)
+                self._drop("full", len(oldest))
+            self._payloads.append((source, payload))
+            self._pending_bytes += size
             self._arrived.notify()
+
+    def _drop(self, reason: str, size: int) -> None:
+        self.dropped[reason] += 1
+        self.dropped_bytes += size
 
     def take(self, policy_version: int, samples: int, timeout: float) -> list[Segment] | None:
         """Segments holding at least ``samples`` fresh env steps, or None when ``timeout`` [s] passed first."""
@@ -64,6 +115,7 @@ class SegmentIntake:
                 self._arrived.wait(timeout)
             arrived = list(self._payloads)
             self._payloads.clear()
+            self._pending_bytes = 0
         # Already kept segments may have gone stale when the version moved on since they arrived.
         fresh = [s for s in self._kept if self._is_fresh(s.policy_version, policy_version)]
         for segment in self._kept:

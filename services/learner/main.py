@@ -47,7 +47,7 @@ from common.wire.codec import encode
 from common.wire.schema import CheckpointAnnouncement, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session, put
 from common.wire.tensors import weights_from_state_dict
-from services.learner.intake import SegmentIntake
+from services.learner.intake import MIB, IntakeLimits, SegmentIntake
 from services.lifecycle import (
     AlivePeers,
     DEFAULT_ENV_ID,
@@ -92,12 +92,17 @@ class LearnerConfig:
     """Continue from the newest checkpoint in run_dir when there is one."""
     max_checkpoint_failures: int = 3
     """Checkpoint writes failing in a row before the learner stops."""
+    intake_max_mib: int = 1024
+    """Rollout payloads held undecoded at most [MiB]; beyond it the oldest are dropped and counted."""
+    intake_source_mib_per_s: float = 64.0
+    """Rollout bytes one source may send per second (4x that as a burst) [MiB/s]; the excess is dropped."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
-        for name in ("total_steps", "checkpoint_every", "keep_checkpoints", "max_checkpoint_failures"):
+        for name in ("total_steps", "checkpoint_every", "keep_checkpoints", "max_checkpoint_failures",
+                     "intake_max_mib", "intake_source_mib_per_s"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.max_policy_lag < 0 or self.torch_threads < 0:
@@ -190,7 +195,10 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     except OSError as error:
         log.error("cannot make the checkpoint folder %s: %s", config.checkpoint_dir, error.strerror or error)
         return EXIT_FATAL
-    intake = SegmentIntake(observation_spec(observation_space), action_space.shape[0], config.max_policy_lag)
+    limits = IntakeLimits(max_pending_bytes=config.intake_max_mib * MIB,
+                          source_bytes_per_s=config.intake_source_mib_per_s * MIB,
+                          source_burst_bytes=int(4 * config.intake_source_mib_per_s * MIB))
+    intake = SegmentIntake(observation_spec(observation_space), action_space.shape[0], config.max_policy_lag, limits)
     index = CheckpointIndex(config.checkpoint_dir)
     latest = LatestWeights()
     run = config.wire.run
@@ -241,7 +249,8 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                 "total_steps": config.total_steps, "actors": len(actors),
                 "pending_steps": intake.pending_steps + learning_steps, "stale_segments": intake.stale_segments,
                 "surplus_segments": intake.surplus_segments, "rejected": intake.rejections.total,
-                "checkpoint_failures": write_failures,
+                "checkpoint_failures": write_failures, "dropped_payloads": sum(intake.dropped.values()),
+                "dropped_mib": intake.dropped_bytes / MIB,
                 "episode_return": float(np.mean(recent_returns)) if recent_returns else 0.0,
                 **timer.mean_ms(),
             }
@@ -293,9 +302,10 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
                     log.error("metrics of version %d not written to %s: %s", learner.update_count,
                               training_log.csv_path, error.strerror or error)
                 heartbeats.beat(current, force=True)
-                log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  update %.1f s",
-                         learner.update_count, learner.env_steps, current["episode_return"], len(actors),
-                         intake.stale_segments, intake.rejections.total, metrics["update_seconds"])
+                log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  dropped %d  "
+                         "update %.1f s", learner.update_count, learner.env_steps, current["episode_return"],
+                         len(actors), intake.stale_segments, intake.rejections.total, current["dropped_payloads"],
+                         metrics["update_seconds"])
             if saved_version != learner.update_count:
                 checkpoint_and_announce()
         except CheckpointsFailing as error:

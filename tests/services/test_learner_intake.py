@@ -13,7 +13,7 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import make_vector_env
 from common.wire.codec import encode
-from services.learner.intake import SegmentIntake
+from services.learner.intake import IntakeLimits, SegmentIntake
 from services.learner.main import observation_spec
 from tests.services.conftest import TOY_ENV
 
@@ -85,3 +85,20 @@ def test_a_slow_learner_keeps_only_the_newest_batch_of_a_flood(toy):
     assert [s.sequence for s in batch] == [2, 2]  # the newest two; older ones never decoded
     assert intake.surplus_segments == 4 and intake.pending_steps == 0
     assert intake.rejections.total == 0 and intake.stale_segments == 0
+
+
+def test_arrivals_are_capped_in_bytes_and_per_source_rate(toy):
+    segments, spec = toy
+    size = len(payload(segments[0]))
+    limits = IntakeLimits(max_pending_bytes=10 * size, source_bytes_per_s=1.0, source_burst_bytes=6 * size)
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1, limits=limits)
+    for _ in range(8):  # one source's burst allows 6
+        intake.offer("flooder", payload(segments[0]))
+    assert intake.dropped == {"rate": 2} and intake.dropped_bytes == 2 * size
+    for source in ("a", "b", "c", "d", "e"):  # 6 + 5 held would pass the byte cap: the oldest go
+        intake.offer(source, payload(segments[0]))
+    assert intake.dropped == {"rate": 2, "full": 1}
+    intake.offer("huge", b"x" * (11 * size))  # larger than the whole cap: never held
+    assert intake.dropped["full"] == 2
+    batch = intake.take(policy_version=0, samples=16, timeout=0.01)
+    assert batch is not None and intake.received == 14
