@@ -15,6 +15,7 @@ import collections
 import dataclasses
 import logging
 import math
+import re
 import threading
 from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
@@ -262,20 +263,38 @@ def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMIT
         raise WireError(f"{kind}: {type(error).__name__}: {error}") from None
 
 
-class Rejections:
-    """Counts rejected messages by source and logs each reason, rate-limited per source."""
+MAX_LOGGED_SOURCES = 10_000
+"""Sources whose reasons are remembered (ids are the sender's to choose); later ones are only counted."""
 
-    def __init__(self, log_every: int = 100) -> None:
+
+class Rejections:
+    """Counts every rejected message by source, and logs each distinct reason once per source (numbers in
+    the reason do not make it distinct), so a later, different fault of a source is never hidden by an
+    earlier one. At most ``max_reasons`` reasons are logged per source, then one line says so."""
+
+    def __init__(self, max_reasons: int = 20) -> None:
         self.counts: collections.Counter[str] = collections.Counter()
-        self.log_every = log_every
+        self.max_reasons = max_reasons
+        self._reasons: dict[str, set[str]] = collections.defaultdict(set)
         self._lock = threading.Lock()
 
     def record(self, source: str, error: Exception) -> None:
+        text = f"{type(error).__name__}: {error}"
+        reason = re.sub(r"\d+(\.\d+)?", "#", text)
         with self._lock:
             self.counts[source] += 1
             count = self.counts[source]
-        if count == 1 or count % self.log_every == 0:
-            log.warning("rejected message #%d from %s: %s", count, source, error)
+            tracked = source in self._reasons or len(self._reasons) < MAX_LOGGED_SOURCES
+            seen = self._reasons[source] if tracked else {reason}
+            new = reason not in seen and len(seen) <= self.max_reasons
+            if new:
+                seen.add(reason)
+            full = len(seen) > self.max_reasons
+        if new and not full:
+            log.warning("rejected message #%d from %s: %s", count, source, text)
+        elif new:
+            log.warning("rejected message #%d from %s: %s; further reasons from %s are counted, not logged",
+                        count, source, text, source)
 
     @property
     def total(self) -> int:

@@ -91,6 +91,8 @@ def test_actors_learner_evaluator_survive_crashes(services, endpoint, tmp_path):
         version = learner()["version"]
         wait_until(lambda: learner().get("rejected", 0) >= 4 and learner()["version"] > version, 60,
                    "4 rejections and a further update", services.logs)
+        # Four reasons from one source: each logged, not only the first.
+        assert services.log("learner").count("rejected message #") >= 4, services.log("learner")
 
         # kill -9 an actor: the learner goes on with the other; the restarted one rejoins.
         services.kill9("actor-1")
