@@ -38,6 +38,7 @@ from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
 from common.evaluation import evaluate, evaluate_suite
+from services.evaluator.envs import worker as env_worker
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
     DEFAULT_ENV_ID,
@@ -155,13 +156,15 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         factories = [EnvFactory(config.env_id, config.env)] * config.num_envs
         if config.in_process:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
-        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
+                                         worker=env_worker)
 
     def make_route_envs(indices: list[int]) -> gym.vector.VectorEnv:
         factories = [EnvFactory(config.env_id, {**config.env, "route_index": index}) for index in indices]
         if config.in_process:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
-        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
+        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
+                                         worker=env_worker)
 
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters

@@ -90,3 +90,35 @@ def test_a_killed_learner_is_restarted_and_resumes(tmp_path, endpoint):
             up.wait()
     assert up.returncode == 130, out
     assert "learner was killed by SIGKILL" in out and "restarting in 1 s" in out, out
+
+
+@pytest.mark.slow
+def test_a_killed_evaluator_leaves_no_env_workers_behind(tmp_path, endpoint):
+    run_dir = tmp_path / "run"
+    argv = [a for a in up_argv(run_dir, endpoint, "--episodes", "200") if a != "--in-process-envs"]
+    argv = [a if a != "num_envs=1" else "num_envs=2" for a in argv]
+    up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    evaluator_log = run_dir / "logs" / "evaluator.log"
+
+    def logs() -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((run_dir / "logs").glob("*.log")))
+
+    try:
+        evaluator = wait_until(lambda: service_pid(up, "evaluator"), 60, "the evaluator", logs)
+        workers = wait_until(lambda: len(found := descendants(evaluator)) >= 2 and found, 120,
+                             "the evaluator's env workers", logs)
+        time.sleep(8.0)  # workers up and stepping (a worker still starting dies on its own EOF)
+        workers = descendants(evaluator)
+        os.kill(evaluator, signal.SIGKILL)  # the service alone: its env workers are orphaned
+        wait_until(lambda: evaluator_log.read_text().count("evaluator up:") >= 2, 60, "the restarted evaluator", logs)
+        time.sleep(3.0)
+        left = [pid for pid in workers if Path(f"/proc/{pid}").exists()]
+        up.send_signal(signal.SIGINT)
+        out, _ = up.communicate(timeout=60)
+    finally:
+        if up.poll() is None:
+            up.kill()
+            up.wait()
+    assert not left, f"env workers of the killed evaluator still run: {left}"
+    assert "BrokenPipe" not in evaluator_log.read_text() and "Traceback" not in evaluator_log.read_text()
+    assert "evaluator was killed by SIGKILL" in out, out
