@@ -51,6 +51,7 @@ from services.learner.intake import MIB, IntakeLimits, SegmentIntake
 from services.lifecycle import (
     AlivePeers,
     DEFAULT_ENV_ID,
+    EXIT_CONFIG,
     EXIT_FATAL,
     Heartbeats,
     Interrupted,
@@ -187,7 +188,11 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     recent_returns: collections.deque[float] = collections.deque(maxlen=100)
     checkpoint = latest_checkpoint(config.checkpoint_dir) if config.resume else None
     if checkpoint is not None:
-        saved = load_checkpoint(checkpoint, learner)
+        try:
+            saved = load_checkpoint(checkpoint, learner)
+        except ValueError as error:  # other PPO settings or format: a restart would refuse it again
+            log.error("cannot resume from %s: %s (or start a new run_dir)", checkpoint, error)
+            return EXIT_CONFIG
         recent_returns.extend(float(value) for value in saved.get("recent_returns", []))
         log.info("resumed from %s: version %d, %d env steps", checkpoint, learner.update_count, learner.env_steps)
     try:

@@ -128,3 +128,20 @@ def test_a_full_then_read_only_checkpoint_folder(services, endpoint, tmp_path):
     assert learner.returncode == 3, log
     assert "Read-only file system" in log and "20 checkpoint writes in a row failed" in log
     assert "Traceback" not in log
+
+
+@pytest.mark.slow
+def test_resuming_with_other_ppo_settings_is_refused_not_crashed(services, endpoint, tmp_path):
+    from common.policy import Policy, PolicyConfig
+    from common.ppo.checkpoint import save_checkpoint
+    from common.ppo.update import Learner, PpoConfig
+    from common.ppo.vector_env import EnvFactory
+
+    probe = EnvFactory(TOY_ENV)()
+    policy = Policy.build(PolicyConfig(), probe.observation_space, probe.action_space)
+    probe.close()
+    save_checkpoint(tmp_path / "checkpoints", Learner(policy, PpoConfig(), "cpu"))
+    learner = services.start("learner", learner_argv(endpoint, tmp_path, "ppo.epochs=1"))
+    learner.wait(60)
+    log = services.log("learner")
+    assert learner.returncode == 2 and "cannot resume from" in log and "Traceback" not in log, log
