@@ -239,8 +239,14 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     continue
                 result = EvaluationResult(announcement.step, announcement.version, announcement.path, suite,
                                           metrics, tuple(records), time.time())
-                with timer.phase("store"), store_lock:
-                    became_best = store.add(result, checkpoint)
+                try:
+                    with timer.phase("store"), store_lock:
+                        became_best = store.add(result, checkpoint)
+                except OSError as error:  # a full or read-only disk: the next rescan offers it again
+                    failures += 1
+                    log.error("result of step %d not stored in %s: %s", result.step, store.directory,
+                              error.strerror or error)
+                    continue
                 put(session, keys.evaluation(run, result.step), encode(result), "announcement")
                 heartbeats.beat({"idle": 0, "evaluated": len(store), "last_step": result.step, "last_score": score_of(result)},
                                 force=True)
