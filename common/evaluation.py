@@ -1,20 +1,25 @@
 """Scoring one policy with its deterministic actions: what the evaluator service runs on each checkpoint.
 
-Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs stepping in parallel:
+Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs in parallel:
 
 - Episodes (any env, e.g. the toy envs): ``episodes`` episodes, episode k seeded with ``seed + k`` so
   every checkpoint drives the same starts. Records hold return, length and terminal event; the summary
   ``mean_return`` (the score), ``mean_length`` and the fraction of episodes each event ended.
-- Route suite (PlanRL/Town-v0 with ``mode="eval"`` and a ``suite``): every route of the suite once,
-  route r in an env built with ``route_index=r``. Each route's final info becomes a leaderboard
-  ``RouteRecord`` and the summary is ``common.sim.metrics.summarize``: the paper's table columns, with
-  ``driving_score`` the score.
+- Route suite (PlanRL/Town-v0 with ``mode="eval"`` and a ``suite``): every route of the suite once, in
+  worker processes that each own an env and the driver (``common.route_workers``), so the scripted
+  driver, which needs the env's privileged state, runs there too. Each route's leaderboard
+  ``RouteRecord`` becomes a record and the summary is ``common.sim.metrics.summarize`` (the paper's table
+  columns, with ``driving_score`` the score) plus failure categories. A route that cannot be planned is
+  a failed record that scores zero; it never stops the suite. ``planrl evaluate`` and the evaluator
+  service both come here.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -90,18 +95,6 @@ def final_info_fields(infos: dict, index: int, prefix: str = "") -> dict[str, fl
     return fields
 
 
-def route_record(record: dict) -> Any:
-    """The leaderboard RouteRecord the PlanRL env (eval mode) reported at the end of a route."""
-    from common.sim.metrics import RouteRecord
-
-    try:
-        values = {field.name: record[f"route_record.{field.name}"] for field in dataclasses.fields(RouteRecord)}
-    except KeyError as missing:
-        raise ValueError(f"the env reported no route record (missing {missing}); is it a PlanRL env in eval mode?") \
-            from None
-    return RouteRecord(**{**values, "success": bool(values["success"])})
-
-
 def summarize(records: list[dict]) -> dict[str, float]:
     summary = {
         "episodes": float(len(records)),
@@ -126,27 +119,75 @@ def evaluate(
 
 
 def evaluate_suite(
-    policy: Policy, make_route_envs: Callable[[list[int]], gym.vector.VectorEnv], routes: int, num_envs: int,
-    seed: int,
+    driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
+    routes: Sequence[int] | None = None, in_process: bool = False,
+    on_record: Callable[[dict], None] | None = None,
 ) -> tuple[dict[str, float], list[dict]]:
-    """(leaderboard summary, per-route records) over routes 0..routes-1, ``num_envs`` at a time;
-    ``make_route_envs(indices)`` builds one env per route index."""
-    from common.sim.metrics import summarize as summarize_routes
+    """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
+    name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
+    processes (or this process with ``in_process``), route r reset with seed ``seed + r``.
 
-    records: list[dict] = []
-    route_records = []
-    for start in range(0, routes, num_envs):
-        indices = list(range(start, min(start + num_envs, routes)))
-        envs = make_route_envs(indices)
-        try:
-            wave = run_episodes(policy, envs, len(indices), seed + start)
-        finally:
-            envs.close()
-        for route_index, record in zip(indices, wave):
-            leaderboard = dataclasses.asdict(route_record(record))
-            leaderboard = {k: int(v) if isinstance(v, bool) else v for k, v in leaderboard.items()}
-            episode = {k: v for k, v in record.items() if not k.startswith("route_record.")}
-            records.append({**episode, **leaderboard, "route_index": route_index})
-            route_records.append(route_record(record))
-    summary = dataclasses.asdict(summarize_routes(route_records))
-    return {name: float(value) for name, value in summary.items()}, records
+    ``driver``: a ``common.policy.Policy`` (acting deterministically), "scripted" or a DriverSpec.
+    ``on_record(record)`` is called as each route finishes (progress displays). Records are flat (wire
+    safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
+    """
+    from common.route_workers import DriverSpec, drive_routes, drive_routes_here
+
+    entries = suite_entries(env_kwargs)
+    routes = list(range(len(entries))) if routes is None else list(routes)
+    for index in routes:
+        if not 0 <= index < len(entries):
+            raise ValueError(f"route {index} is outside suite {env_kwargs.get('suite')!r} ({len(entries)} routes, "
+                             f"0..{len(entries) - 1})")
+    if num_envs < 1:
+        raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+    spec = DriverSpec.of(driver)
+    kwargs = {**env_kwargs, "mode": "eval"}
+    found = (drive_routes_here(spec, env_id, kwargs, routes, seed) if in_process
+             else drive_routes(spec, env_id, kwargs, routes, num_envs, seed))
+    by_index: dict[int, dict] = {}
+    for record in found:
+        entry = entries[record["route_index"]]
+        record["route_id"] = record["route_id"] or entry.route_id
+        record["town"] = town_label(record["town"] or str(entry.town))
+        record["infractions"] = json.dumps(record["infractions"])
+        by_index[record["route_index"]] = record
+        if on_record is not None:
+            on_record(record)
+    records = [by_index[index] for index in routes]
+    return summarize_suite(records), records
+
+
+def suite_entries(env_kwargs: Mapping[str, Any]) -> tuple:
+    """The entries of the suite an eval-mode env's kwargs name."""
+    from common.sim.suites import load_suite
+
+    carla_dir = env_kwargs.get("carla_dir")
+    return load_suite(str(env_kwargs.get("suite", "")), Path(carla_dir) if carla_dir else None).entries
+
+
+def town_label(town: str) -> str:
+    """A town's short name: CARLA towns are given as map paths (".../Town01.xodr" -> "Town01")."""
+    return Path(town).name.removesuffix(".xodr").removesuffix(".net.xml") if ("/" in town or "." in town) else town
+
+
+def summarize_suite(records: list[dict]) -> dict[str, float]:
+    """The paper's table columns (``common.sim.metrics.summarize``) and the failure categories: how many
+    routes each ending closed (``ended/<ending>``, "failed" for routes that could not be driven) and the
+    infractions counted over all routes (``infractions/<kind>``)."""
+    from common.sim.metrics import ENDINGS, PENALTY, RouteRecord, summarize as summarize_routes
+
+    scalar = [field.name for field in dataclasses.fields(RouteRecord) if field.name not in ("ended_by", "infractions")]
+    summary = {name: float(value) for name, value in
+               dataclasses.asdict(summarize_routes([RouteRecord(**{k: r[k] for k in scalar}) for r in records])).items()}
+    for ending in (*ENDINGS, "step_limit", "failed"):
+        summary[f"ended/{ending}"] = float(sum(r["ended_by"] == ending for r in records))
+    for kind in (*PENALTY, "blocked", "route_deviations", "timeouts"):
+        summary[f"infractions/{kind}"] = float(sum(r[kind] for r in records))
+    return summary
+
+
+def expand_record(record: dict) -> dict:
+    """A flat suite record with its infractions as a list of dicts again (for JSON files)."""
+    infractions = record.get("infractions", "[]")
+    return {**record, "infractions": json.loads(infractions) if isinstance(infractions, str) else infractions}

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 # name -> (module with main(argv) -> int, one line of help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "evaluate": ("services.evaluate", "score a driver (checkpoint or scripted) on a route suite: the paper's table"),
     "render": ("services.render", "record an episode of the driving env to an MP4 or GIF"),
     "train": ("services.train", "train on this machine: env processes + PPO learner (--local)"),
     "up": ("services.up", "a whole run on this machine: router, learner, actors, evaluator over zenoh"),

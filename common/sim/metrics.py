@@ -28,9 +28,28 @@ PENALTY = {
 """Multiplicative infraction penalty per event (Leaderboard v1)."""
 
 
+ENDINGS = ("completed", "blocked", "route_deviation", "timeout")
+"""What ends a leaderboard route (``RouteRecord.ended_by``); "" when none did (a step limit, or still running)."""
+
+
 def ends_route(events: StepEvents) -> bool:
     """Leaderboard evaluation ends a route on completion, blockage, deviation or timeout, not on collisions."""
     return events.route_completed or events.blocked or events.route_deviation or events.timeout
+
+
+@dataclasses.dataclass(frozen=True)
+class Infraction:
+    """One infraction where it happened, so a failed route can be looked up on the map."""
+
+    kind: str
+    """A ``PENALTY`` key, "blocked", "route_deviations" or "timeouts"."""
+    time: float
+    """Simulated seconds since the route's start [s]."""
+    x: float
+    """The ego's position in the town's net coordinates [m]."""
+    y: float
+    actor: str = ""
+    """The vehicle or pedestrian hit, for collisions with one."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +78,10 @@ class RouteRecord:
     """route_completion/100 × route length [km]."""
     duration: float
     """Simulated seconds [s]."""
+    ended_by: str = ""
+    """One of ``ENDINGS``, or "" when no leaderboard ending fired."""
+    infractions: tuple[Infraction, ...] = ()
+    """Every counted event in order, with its position."""
 
 
 class RouteRecorder:
@@ -70,9 +93,12 @@ class RouteRecorder:
         self.completion = 0.0
         self.completed = False
         self.duration = 0.0
+        self.ended_by = ""
+        self.infractions: list[Infraction] = []
 
     def add(self, snapshot: Snapshot) -> None:
         events = snapshot.events
+        self._log(snapshot)
         self.counts["collisions_pedestrian"] += len(events.collision_pedestrian)
         self.counts["collisions_vehicle"] += len(events.collision_vehicle)
         self.counts["collisions_static"] += int(events.collision_static)
@@ -84,6 +110,24 @@ class RouteRecorder:
         self.completion = max(self.completion, snapshot.progress.completion)
         self.completed = self.completed or events.route_completed
         self.duration = snapshot.time
+        if not self.ended_by:
+            for ending, fired in zip(ENDINGS, (events.route_completed, events.blocked, events.route_deviation,
+                                               events.timeout)):
+                if fired:
+                    self.ended_by = ending
+                    break
+
+    def _log(self, snapshot: Snapshot) -> None:
+        events, ego, time = snapshot.events, snapshot.ego, snapshot.time
+        found = [("collisions_pedestrian", actor) for actor in events.collision_pedestrian]
+        found += [("collisions_vehicle", actor) for actor in events.collision_vehicle]
+        for kind, fired in (("collisions_static", events.collision_static), ("red_lights", events.red_light),
+                            ("stop_signs", events.stop_sign), ("blocked", events.blocked),
+                            ("route_deviations", events.route_deviation), ("timeouts", events.timeout)):
+            if fired:
+                found.append((kind, ""))
+        self.infractions += [Infraction(kind, float(time), float(ego.x), float(ego.y), str(actor))
+                             for kind, actor in found]
 
     def record(self) -> RouteRecord:
         completion = 100.0 if self.completed else 100.0 * min(self.completion, 1.0)
@@ -102,6 +146,8 @@ class RouteRecorder:
             **self.counts,
             km_driven=completion / 100.0 * self.route_length / 1000.0,
             duration=self.duration,
+            ended_by=self.ended_by,
+            infractions=tuple(self.infractions),
         )
 
 

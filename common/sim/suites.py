@@ -57,10 +57,13 @@ def suite_names(carla_dir: Path | None = None) -> list[str]:
 
 
 def load_suite(name: str, carla_dir: Path | None = None, cache_dir: Path | None = None) -> Suite:
-    """A suite by name; CARLA suites need ``carla_dir`` (they import the maps, cached)."""
-    path = SUITE_DIR / f"{name}.toml"
+    """A suite by name, or a suite file's path (``*.toml``, as the shipped ones); CARLA suites need
+    ``carla_dir`` (they import the maps, cached)."""
+    path = Path(name) if name.endswith(".toml") else SUITE_DIR / f"{name}.toml"
+    if name.endswith(".toml") and not path.is_file():
+        raise ValueError(f"suite file {name} not found")
     if path.is_file():
-        return _read_toml(name, path)
+        return _read_toml(path.stem, path)
     if name.startswith(("nocrash_", "leaderboard_")):
         if carla_dir is None or not Path(carla_dir).is_dir():
             raise ValueError(f"suite {name} needs the CARLA data folder (maps and routes); none given or found")

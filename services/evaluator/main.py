@@ -132,12 +132,6 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
         return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
 
-    def make_route_envs(indices: list[int]) -> gym.vector.VectorEnv:
-        factories = [EnvFactory(config.env_id, {**config.env, "route_index": index}) for index in indices]
-        if config.in_process:
-            return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
-        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED)
-
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters
         with store_lock:
@@ -192,8 +186,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                         policy = load_policy(checkpoint, *spaces)
                     with timer.phase("evaluate"):
                         if route_count:
-                            metrics, records = evaluate_suite(policy, make_route_envs, route_count,
-                                                              config.num_envs, config.seed)
+                            metrics, records = evaluate_suite(policy, config.env_id, config.env, config.num_envs,
+                                                              config.seed, in_process=config.in_process)
                         else:
                             metrics, records = evaluate(policy, make_envs, suite, config.episodes, config.seed)
                 except Exception as error:  # noqa: BLE001 - a broken file or a crashed env must not stop us

@@ -1,0 +1,203 @@
+"""Driving suite routes in worker processes that each own one env and one driver.
+
+The driver runs inside the env's process: the scripted driver needs the env's privileged state (world
+snapshot and route), which never leaves that process, and a policy acting there costs no per-step
+transfer of observations. A worker takes a route index, drives that route to its end and sends back one
+record; whichever worker is free takes the next route, so slow routes do not hold up the rest.
+
+A route that cannot be planned, or whose simulation fails (RouteError, WorldError, TownError), becomes a
+failed record (completion 0, driving score 0, ``failure`` the reason) and the suite goes on; so does a
+worker that dies (a crashed simulator), which is replaced. Any other exception is a bug and is raised in
+the caller with the worker's traceback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import multiprocessing
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+import numpy as np
+
+SCRIPTED = "scripted"
+
+
+@dataclasses.dataclass(frozen=True)
+class DriverSpec:
+    """Who drives, in a form that crosses process boundaries: the scripted driver or a policy's weights."""
+
+    kind: str = SCRIPTED
+    """"scripted" or "policy"."""
+    policy: bytes = b""
+    """kind "policy": ``torch.save`` of {"config": PolicyConfig as a dict, "state": state_dict}."""
+
+    @staticmethod
+    def of(driver: Any) -> DriverSpec:
+        """A spec from "scripted", a DriverSpec or a ``common.policy.Policy``."""
+        if isinstance(driver, DriverSpec):
+            return driver
+        if driver == SCRIPTED:
+            return DriverSpec()
+        import torch
+
+        from common.config import to_dict
+
+        buffer = io.BytesIO()
+        torch.save({"config": to_dict(driver.config), "state": driver.state_dict()}, buffer)
+        return DriverSpec("policy", buffer.getvalue())
+
+
+def _make_actor(spec: DriverSpec, env: Any) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
+    """observation -> action for ``env`` (a gymnasium env around PlanRLEnv)."""
+    plan_env = env.unwrapped
+    if spec.kind == SCRIPTED:
+        from common.sim.scripted import ScriptedDriver
+
+        driver = ScriptedDriver(geometry=plan_env.world.config.ego.geometry)
+        mode = plan_env.config.action_mode
+        return lambda _: driver.act(plan_env.snapshot, plan_env.route, mode)
+    import torch
+
+    from common.config import from_dict
+    from common.policy import Policy, PolicyConfig
+
+    torch.set_num_threads(1)  # one core per worker; the workers run side by side
+    saved = torch.load(io.BytesIO(spec.policy), map_location="cpu", weights_only=True)
+    policy = Policy.build(from_dict(PolicyConfig, saved["config"]), env.observation_space, env.action_space)
+    policy.load_state_dict(saved["state"])
+    policy.eval()
+
+    def act(observation: dict[str, np.ndarray]) -> np.ndarray:
+        batch = {key: np.asarray(value)[None] for key, value in observation.items()}
+        return policy.act(batch, deterministic=True).action[0]
+
+    return act
+
+
+def failed_record(index: int, reason: str) -> dict[str, Any]:
+    """The record of a route that could not be driven: it scores zero (the caller fills in id and town)."""
+    from common.sim.metrics import PENALTY
+
+    return {
+        "route_index": index, "route_id": "", "town": "", "route_length": 0.0, "route_completion": 0.0,
+        "infraction_penalty": 1.0, "driving_score": 0.0, "success": 0,
+        **dict.fromkeys(PENALTY, 0), "blocked": 0, "route_deviations": 0, "timeouts": 0,
+        "km_driven": 0.0, "duration": 0.0, "ended_by": "failed", "infractions": [], "failure": reason,
+        "return": 0.0, "length": 0,
+    }
+
+
+def drive_route(env: Any, act: Callable, index: int, seed: int) -> dict[str, Any]:
+    """Drive route ``index`` of the env's suite to its end; its leaderboard record plus return and length."""
+    from common.sim.routes import RouteError
+    from common.sim.towns import TownError
+    from common.sim.world import WorldError
+
+    total, steps = 0.0, 0
+    try:
+        observation, _ = env.reset(seed=seed, options={"route_index": index})
+        while True:
+            observation, reward, terminated, truncated, info = env.step(act(observation))
+            total += float(reward)
+            steps += 1
+            if terminated or truncated:
+                break
+    except (RouteError, WorldError, TownError) as error:
+        return failed_record(index, f"{type(error).__name__}: {error}")
+    record = dict(info["route_record"])
+    record["success"] = int(record["success"])
+    if not record["ended_by"]:
+        record["ended_by"] = "step_limit" if truncated else ""
+    return {"route_index": index, **record, "failure": "", "return": total, "length": steps}
+
+
+def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any], spec: DriverSpec) -> None:
+    from common.ppo.vector_env import EnvFactory
+
+    env = None
+    try:
+        env = EnvFactory(env_id, dict(env_kwargs))()
+        act = _make_actor(spec, env)
+        while (job := connection.recv()) is not None:
+            index, seed = job
+            connection.send(("record", drive_route(env, act, index, seed)))
+    except EOFError:
+        pass  # the caller went away
+    except BaseException:  # noqa: BLE001 - reported to the caller, who raises it
+        connection.send(("error", traceback.format_exc()))
+    finally:
+        if env is not None:
+            env.close()
+
+
+class _Worker:
+    def __init__(self, context: Any, target_args: tuple) -> None:
+        self.connection, child = context.Pipe()
+        self.process = context.Process(target=_worker, args=(child, *target_args), daemon=True)
+        self.process.start()
+        child.close()
+        self.job: tuple[int, int] | None = None
+
+    def stop(self) -> None:
+        try:
+            self.connection.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=30)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.connection.close()
+
+
+def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
+                 num_workers: int, seed: int) -> Iterator[dict[str, Any]]:
+    """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` processes; route r
+    is reset with seed ``seed + r``."""
+    context = multiprocessing.get_context("spawn")
+    target_args = (env_id, dict(env_kwargs), spec)
+    queue = [(index, seed + index) for index in routes][::-1]
+    workers = [_Worker(context, target_args) for _ in range(min(num_workers, len(routes)))]
+    try:
+        for worker in workers:
+            worker.job = queue.pop()
+            worker.connection.send(worker.job)
+        while any(worker.job is not None for worker in workers):
+            busy = {worker.connection: worker for worker in workers if worker.job is not None}
+            for connection in wait(list(busy)):
+                worker = busy[connection]
+                try:
+                    kind, payload = connection.recv()
+                except (EOFError, OSError):
+                    worker.process.join(timeout=5)
+                    index = worker.job[0]
+                    yield failed_record(index, f"the env process died (exit code {worker.process.exitcode})")
+                    workers[workers.index(worker)] = worker = _Worker(context, target_args)
+                else:
+                    if kind == "error":
+                        raise RuntimeError(f"an evaluation worker failed:\n{payload}")
+                    yield payload
+                worker.job = queue.pop() if queue else None
+                if worker.job is not None:
+                    worker.connection.send(worker.job)
+    finally:
+        for worker in workers:
+            worker.stop()
+
+
+def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
+                      seed: int) -> Iterator[dict[str, Any]]:
+    """``drive_routes`` in this process, one route after another (debugging, fast tests)."""
+    from common.ppo.vector_env import EnvFactory
+
+    env = EnvFactory(env_id, dict(env_kwargs))()
+    try:
+        act = _make_actor(spec, env)
+        for index in routes:
+            yield drive_route(env, act, index, seed + index)
+    finally:
+        env.close()

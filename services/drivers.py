@@ -1,0 +1,80 @@
+"""What ``planrl evaluate`` and ``planrl render`` share: reading a checkpoint as a driver, finding CARLA data.
+
+A checkpoint stores the run's configuration beside the weights (``train_config`` from ``planrl train``,
+``learner_config`` from the learner service); its ``env`` settings say how the policy's actions are
+executed (action mode, feasibility check, rule brake) and what it sees (BEV, world), so they are carried
+over to the evaluation env. Settings that only choose the training task are not.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+DEFAULT_ENV_ID = "PlanRL/Town-v0"
+CARLA_DIR_VARIABLE = "PLANRL_CARLA_DIR"
+TRAINING_ONLY = ("mode", "towns", "vehicles", "pedestrians", "suite", "route_index", "carla_dir",
+                 "max_episode_steps")
+"""EnvConfig fields of a training run that an evaluation sets itself."""
+
+
+class DriverError(ValueError):
+    """A checkpoint or data folder the user named cannot be used; the message says why."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    path: Path
+    data: bytes
+    env_id: str
+    env: dict[str, Any]
+    """The run's env settings that matter for acting (TRAINING_ONLY left out); {} when it stored none."""
+
+
+def read_checkpoint(path: str | Path) -> Checkpoint:
+    """A checkpoint file's bytes and its run's env settings, or a DriverError saying what is wrong."""
+    import io
+
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise DriverError(f"checkpoint {path} not found (give a checkpoint file or 'scripted')")
+    try:
+        data = path.read_bytes()
+        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - torch raises many kinds for a file that is not a checkpoint
+        raise DriverError(f"cannot read checkpoint {path}: {type(error).__name__}: {error}".splitlines()[0]) \
+            from None
+    if not isinstance(payload, dict) or "learner" not in payload or "policy_config" not in payload:
+        raise DriverError(f"{path} is not a PlanRL checkpoint (no policy weights and settings in it)")
+    extra = payload.get("extra") or {}
+    run = extra.get("train_config") or extra.get("learner_config") or {}
+    env = {key: value for key, value in (run.get("env") or {}).items() if key not in TRAINING_ONLY}
+    return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env)
+
+
+def load_checkpoint_policy(checkpoint: Checkpoint, observation_space: Any, action_space: Any) -> Any:
+    """The checkpoint's policy for these spaces, or a DriverError (format, or spaces it was not trained on)."""
+    from common.ppo.checkpoint import load_policy
+
+    try:
+        return load_policy(checkpoint.data, observation_space, action_space)
+    except Exception as error:  # noqa: BLE001 - shape mismatches and bad configs all mean "not for this env"
+        raise DriverError(f"cannot use checkpoint {checkpoint.path} here: {type(error).__name__}: "
+                          f"{str(error).splitlines()[0] if str(error) else ''}") from None
+
+
+def carla_dir(given: str | Path | None) -> Path:
+    """--carla-dir, else $PLANRL_CARLA_DIR, else ../shared/carla beside the checkout (may not exist)."""
+    if given:
+        return Path(given)
+    if os.environ.get(CARLA_DIR_VARIABLE):
+        return Path(os.environ[CARLA_DIR_VARIABLE])
+    return Path(__file__).resolve().parents[2] / "shared" / "carla"
+
+
+def is_carla_suite(name: str) -> bool:
+    return name.startswith(("nocrash_", "leaderboard_"))

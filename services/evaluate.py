@@ -1,0 +1,231 @@
+"""planrl evaluate: score a driver on a route suite and print the paper's table (Table I columns).
+
+    planrl evaluate --policy scripted --suite nocrash_dense_Town02 --out results/autopilot_t02.json
+    planrl evaluate --policy runs/up/evaluation/best.pt --suite leaderboard_testing --envs 2
+    planrl evaluate --policy scripted --suite procedural_smoke --routes 0,2 --action-mode control
+    planrl evaluate --list-suites
+
+``--policy`` is a checkpoint file (acting with its Beta mode; the env's action mode, feasibility check
+and rule brake follow the run's saved settings) or ``scripted``, the privileged rule-based driver
+(``--action-mode``, ``--rule-brake``, ``--no-feasibility`` choose its env). Routes are spread over
+``--envs`` processes, each with its own env and driver. A route that cannot be planned scores zero and
+is listed; the exit status is 0 whenever the suite ran, 2 for bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from services.drivers import CARLA_DIR_VARIABLE, DEFAULT_ENV_ID, DriverError, carla_dir, is_carla_suite
+
+COLUMNS = (  # (summary key, header, format)
+    ("success_rate", "SR %", "{:.1f}"), ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
+    ("infraction_penalty", "IP", "{:.3f}"), ("collisions_others_per_km", "Coll. others/km", "{:.3f}"),
+    ("collisions_pedestrian_per_km", "Coll. ped./km", "{:.3f}"),
+    ("collisions_vehicle_per_km", "Coll. veh./km", "{:.3f}"), ("red_lights_per_km", "Red light/km", "{:.3f}"),
+    ("agent_blocked_per_km", "Blocked/km", "{:.3f}"),
+)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="planrl evaluate", description=__doc__.split("\n")[0])
+    parser.add_argument("--policy", default="scripted", help="a checkpoint file, or 'scripted' (default)")
+    parser.add_argument("--suite", help="route suite name (see --list-suites) or a suite .toml file")
+    parser.add_argument("--list-suites", action="store_true", help="list the suites and exit")
+    parser.add_argument("--routes", help="route indices to drive, e.g. 0,3,7 or 0-4 (default: all)")
+    parser.add_argument("--envs", type=int, default=1, help="env processes driving routes in parallel")
+    parser.add_argument("--seed", type=int, default=0, help="route r is reset with seed SEED + r")
+    parser.add_argument("--carla-dir", help=f"CARLA maps and routes (default ${CARLA_DIR_VARIABLE}, else "
+                                            "../shared/carla beside the checkout)")
+    parser.add_argument("--action-mode", choices=("plan", "control"),
+                        help="scripted driver: plan (planner + PID, default) or control (direct control)")
+    parser.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
+    parser.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
+    parser.add_argument("--out", type=Path, help="JSON file for the summary and one record per route")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def parse_routes(text: str | None, count: int) -> list[int]:
+    """'0,3,7' or '2-5' (inclusive) into indices of a suite of ``count`` routes; ValueError when malformed."""
+    if text is None:
+        return list(range(count))
+    indices: list[int] = []
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        if not first.isdigit() or (dash and not last.isdigit()):
+            raise ValueError(f"--routes takes indices like 0,3,7 or 2-5, got {text!r}")
+        span = range(int(first), int(last) + 1) if dash else [int(first)]
+        for index in span:
+            if index >= count:
+                raise ValueError(f"--routes: route {index} is outside the suite (routes 0..{count - 1})")
+            if index not in indices:
+                indices.append(index)
+    if not indices:
+        raise ValueError(f"--routes selects no route: {text!r}")
+    return indices
+
+
+def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, str, dict[str, Any], str]:
+    """(driver for evaluate_suite, env id, env kwargs, a line saying who drives how)."""
+    overrides: dict[str, Any] = {}
+    if args.rule_brake:
+        overrides["rule_brake"] = True
+    if args.no_feasibility:
+        overrides["feasibility_check"] = False
+    if args.policy == "scripted":
+        env = {**base_env, "action_mode": args.action_mode or "plan", **overrides}
+        return "scripted", DEFAULT_ENV_ID, env, f"scripted driver, {_env_line(env)}"
+    from services.drivers import load_checkpoint_policy, read_checkpoint
+
+    checkpoint = read_checkpoint(args.policy)
+    if checkpoint.env_id != DEFAULT_ENV_ID:
+        raise DriverError(f"{args.policy} was trained on env {checkpoint.env_id}; evaluate scores "
+                          f"{DEFAULT_ENV_ID} route suites")
+    saved_mode = checkpoint.env.get("action_mode", "plan")
+    if args.action_mode and args.action_mode != saved_mode:
+        raise DriverError(f"{args.policy} was trained in {saved_mode} mode; --action-mode {args.action_mode} "
+                          "does not fit its actions")
+    env = {**checkpoint.env, **base_env, **overrides}
+    from common.ppo.vector_env import EnvFactory
+
+    try:
+        probe = EnvFactory(DEFAULT_ENV_ID, env)()
+    except ValueError as error:
+        raise DriverError(f"{args.policy}: its saved env settings do not build an env: {error}") from None
+    try:
+        policy = load_checkpoint_policy(checkpoint, probe.observation_space, probe.action_space)
+    finally:
+        probe.close()
+    return policy, DEFAULT_ENV_ID, env, f"checkpoint {args.policy}, {_env_line(env)}"
+
+
+def _env_line(env: dict[str, Any]) -> str:
+    mode = env.get("action_mode", "plan")
+    extras = [] if mode == "control" or env.get("feasibility_check", True) else ["no feasibility check"]
+    extras += ["rule brake"] if env.get("rule_brake") else []
+    return f"{mode} mode" + "".join(f", {extra}" for extra in extras)
+
+
+def table(summary: dict[str, float]) -> str:
+    """The paper's Table I columns as a two-line text table, then the failure categories."""
+    headers = [header for _, header, _ in COLUMNS]
+    values = [fmt.format(summary[key]) for key, _, fmt in COLUMNS]
+    widths = [max(len(h), len(v)) for h, v in zip(headers, values)]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)),
+             "  ".join(v.rjust(w) for v, w in zip(values, widths))]
+    for prefix, title in (("ended/", "ended by"), ("infractions/", "infractions")):
+        counts = [f"{key.removeprefix(prefix)} {int(value)}" for key, value in summary.items()
+                  if key.startswith(prefix) and value]
+        lines.append(f"{title}: {', '.join(counts) or 'none'}")
+    lines.append(f"{int(summary['routes'])} routes, {summary['km_driven']:.2f} km driven")
+    return "\n".join(lines)
+
+
+def _route_line(record: dict[str, Any]) -> str:
+    if record["failure"]:
+        return f"  {record['route_id']}: not driven ({record['failure']})"
+    infractions = json.loads(record["infractions"])
+    worst = [f"{i['kind']} at ({i['x']:.0f}, {i['y']:.0f}) t {i['time']:.0f} s" for i in infractions[:3]]
+    more = f" and {len(infractions) - 3} more" if len(infractions) > 3 else ""
+    return (f"  {record['route_id']}: RC {record['route_completion']:.0f} %, DS {record['driving_score']:.0f}, "
+            f"ended by {record['ended_by'] or 'nothing'}" + (f"; {'; '.join(worst)}{more}" if worst else ""))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    data_dir = carla_dir(args.carla_dir)
+    from common.sim.suites import load_suite, suite_names
+
+    if args.list_suites:
+        print("\n".join(suite_names(data_dir)))
+        if not data_dir.is_dir():
+            print(f"(CARLA suites need the CARLA data folder; not found at {data_dir})", file=sys.stderr)
+        return 0
+    if not args.suite:
+        print("planrl evaluate: give --suite NAME (see --list-suites)", file=sys.stderr)
+        return 2
+    if args.envs < 1:
+        print(f"planrl evaluate: --envs must be at least 1, got {args.envs}", file=sys.stderr)
+        return 2
+    if is_carla_suite(args.suite) and not data_dir.is_dir():
+        print(f"planrl evaluate: suite {args.suite} needs the CARLA data folder (maps and routes), not found at "
+              f"{data_dir}; give --carla-dir DIR or set ${CARLA_DIR_VARIABLE}", file=sys.stderr)
+        return 2
+    base_env: dict[str, Any] = {"mode": "eval", "suite": args.suite}
+    if is_carla_suite(args.suite):
+        base_env["carla_dir"] = str(data_dir)
+    try:
+        suite = load_suite(args.suite, data_dir if is_carla_suite(args.suite) else None)
+        routes = parse_routes(args.routes, len(suite.entries))
+        driver, env_id, env, who = _driver(args, base_env)
+    except (ValueError, OSError) as error:  # DriverError, ConfigError and unknown suites are ValueErrors
+        print(f"planrl evaluate: {error}", file=sys.stderr)
+        return 2
+    print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes, {who}, {args.envs} env process(es)",
+          file=sys.stderr)
+    summary, records, seconds = _run(driver, env_id, env, routes, args)
+    print(f"\n{args.suite}  ({who})")
+    print(table(summary))
+    unsuccessful = [record for record in records if not record["success"]]
+    if unsuccessful:
+        print("routes not passed:")
+        print("\n".join(_route_line(record) for record in unsuccessful))
+    print(f"wall time {seconds:.0f} s")
+    if args.out is not None:
+        _write(args, who, env, summary, records, seconds)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args: argparse.Namespace
+         ) -> tuple[dict[str, float], list[dict], float]:
+    from tqdm import tqdm
+
+    from common.evaluation import evaluate_suite
+
+    started = time.monotonic()
+    scores: list[float] = []
+    with tqdm(total=len(routes), unit="route", desc=Path(args.suite).stem, disable=args.no_progress,
+              dynamic_ncols=True, file=sys.stderr) as bar:
+        def done(record: dict) -> None:
+            scores.append(record["driving_score"])
+            bar.set_postfix_str(f"DS {sum(scores) / len(scores):.1f}", refresh=False)
+            bar.update(1)
+
+        summary, records = evaluate_suite(driver, env_id, env, args.envs, args.seed, routes, on_record=done)
+    return summary, records, time.monotonic() - started
+
+
+def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dict[str, float],
+           records: list[dict], seconds: float) -> None:
+    from common.evaluation import expand_record
+
+    table_keys = {key for key, _, _ in COLUMNS} | {"routes", "km_driven"}
+    report = {
+        "suite": args.suite,
+        "policy": args.policy,
+        "driver": who,
+        "env": env,
+        "seed": args.seed,
+        "summary": {key: value for key, value in summary.items() if key in table_keys},
+        "failures": {
+            "ended_by": {k.removeprefix("ended/"): int(v) for k, v in summary.items() if k.startswith("ended/")},
+            "infractions": {k.removeprefix("infractions/"): int(v) for k, v in summary.items()
+                            if k.startswith("infractions/")},
+        },
+        "wall_seconds": seconds,
+        "routes": [expand_record(record) for record in records],
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
