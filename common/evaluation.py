@@ -132,6 +132,7 @@ def evaluate_suite(
     safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
     """
     from common.route_workers import DriverSpec, drive_routes, drive_routes_here
+    from common.sim.metrics import town_label
 
     entries = suite_entries(env_kwargs)
     routes = list(range(len(entries))) if routes is None else list(routes)
@@ -164,11 +165,6 @@ def suite_entries(env_kwargs: Mapping[str, Any]) -> tuple:
 
     carla_dir = env_kwargs.get("carla_dir")
     return load_suite(str(env_kwargs.get("suite", "")), Path(carla_dir) if carla_dir else None).entries
-
-
-def town_label(town: str) -> str:
-    """A town's short name: CARLA towns are given as map paths (".../Town01.xodr" -> "Town01")."""
-    return Path(town).name.removesuffix(".xodr").removesuffix(".net.xml") if ("/" in town or "." in town) else town
 
 
 def summarize_suite(records: list[dict]) -> dict[str, float]:

@@ -51,6 +51,17 @@ class DriverSpec:
         return DriverSpec("policy", buffer.getvalue())
 
 
+def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
+    """The env a worker drives; without gymnasium's passive checker, which loses its place when a reset
+    raises (an unplannable route) and then fails the next route's first step."""
+    import gymnasium as gym
+
+    from common.ppo.vector_env import register_env
+
+    register_env(env_id)
+    return gym.make(env_id, disable_env_checker=True, **dict(env_kwargs))
+
+
 def _make_actor(spec: DriverSpec, env: Any) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
     """observation -> action for ``env`` (a gymnasium env around PlanRLEnv)."""
     plan_env = env.unwrapped
@@ -116,11 +127,9 @@ def drive_route(env: Any, act: Callable, index: int, seed: int) -> dict[str, Any
 
 
 def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any], spec: DriverSpec) -> None:
-    from common.ppo.vector_env import EnvFactory
-
     env = None
     try:
-        env = EnvFactory(env_id, dict(env_kwargs))()
+        env = make_env(env_id, env_kwargs)
         act = _make_actor(spec, env)
         while (job := connection.recv()) is not None:
             index, seed = job
@@ -192,9 +201,7 @@ def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], r
 def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
                       seed: int) -> Iterator[dict[str, Any]]:
     """``drive_routes`` in this process, one route after another (debugging, fast tests)."""
-    from common.ppo.vector_env import EnvFactory
-
-    env = EnvFactory(env_id, dict(env_kwargs))()
+    env = make_env(env_id, env_kwargs)
     try:
         act = _make_actor(spec, env)
         for index in routes:

@@ -2,9 +2,14 @@
 
     planrl render --town grid_small --policy scripted --steps 300 --out episode.mp4
     planrl render --mode control --policy random --vehicles 40 --out random.gif
-    planrl render --policy checkpoint --checkpoint runs/x/checkpoints/latest.pt --out expert.mp4
+    planrl render --policy runs/x/checkpoints/latest.pt --out expert.mp4
+    planrl render --suite nocrash_dense_Town02 --route 3 --policy scripted --steps 2000 --out t02_3.mp4
 
-The picture shows the BEV in colour, the planned trajectory in green and a caption line per step.
+The picture shows the BEV in colour, the planned trajectory in green and a caption (town, time, speed).
+``--policy`` is scripted, random or a checkpoint file (``--policy checkpoint --checkpoint FILE`` works
+too); a checkpoint drives in the action mode it was trained in. With ``--suite`` the episode is that
+suite's route ``--route`` in evaluation mode (its town and traffic; ``--town`` and the traffic counts
+are not used).
 """
 
 from __future__ import annotations
@@ -13,8 +18,11 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+
+from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
@@ -23,12 +31,18 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planrl render", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("episode.mp4"), help="output file, .mp4 or .gif")
     parser.add_argument("--town", default="grid_small", help="town name (common.sim.towns) or map path")
-    parser.add_argument("--mode", choices=("plan", "control"), default="plan",
-                        help="action mode: plan (trajectory planner + PID) or control (Roach's direct control)")
+    parser.add_argument("--suite", help="drive a route of this suite in evaluation mode instead of --town")
+    parser.add_argument("--route", type=int, default=0, help="with --suite: the route's index (default 0)")
+    parser.add_argument("--carla-dir", help=f"CARLA data for CARLA suites (default ${CARLA_DIR_VARIABLE}, else "
+                                            "../shared/carla beside the checkout)")
+    parser.add_argument("--mode", choices=("plan", "control"),
+                        help="action mode: plan (trajectory planner + PID; default) or control (Roach's direct "
+                             "control); a checkpoint's is the one it was trained in")
     parser.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
     parser.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
-    parser.add_argument("--policy", choices=("scripted", "random", "checkpoint"), default="scripted",
-                        help="who drives: the route-following script, uniform random actions, or a checkpoint")
+    parser.add_argument("--policy", default="scripted",
+                        help="who drives: scripted (the route-following script), random, a checkpoint file, or "
+                             "'checkpoint' with --checkpoint")
     parser.add_argument("--checkpoint", type=Path, help="checkpoint file for --policy checkpoint")
     parser.add_argument("--steps", type=int, default=300, help="most steps to record (10 per second)")
     parser.add_argument("--vehicles", type=int, default=30, help="NPC vehicles")
@@ -38,17 +52,40 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _checkpoint_policy(path: Path, env) -> Policy:
+def _checkpoint_policy(network: Any) -> Policy:
     """The checkpoint's policy, acting deterministically (the Beta mode) on one observation at a time."""
-    from common.ppo.checkpoint import load_policy
-
-    network = load_policy(path, env.observation_space, env.action_space)
 
     def act(observation: dict[str, np.ndarray]) -> np.ndarray:
         batch = {key: value[None] for key, value in observation.items()}
         return np.asarray(network.act(batch, deterministic=True).action, np.float32)[0]
 
     return act
+
+
+def _env_settings(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
+    """(EnvConfig fields, the checkpoint or None) from the options; DriverError for bad ones."""
+    if args.suite:
+        place: dict[str, Any] = {"mode": "eval", "suite": args.suite, "route_index": args.route}
+        if is_carla_suite(args.suite):
+            data = carla_dir(args.carla_dir)
+            if not data.is_dir():
+                raise DriverError(f"suite {args.suite} needs the CARLA data folder, not found at {data}; give "
+                                  f"--carla-dir DIR or set ${CARLA_DIR_VARIABLE}")
+            place["carla_dir"] = str(data)
+    else:
+        place = {"towns": (args.town,), "vehicles": (args.vehicles, args.vehicles + 1),
+                 "pedestrians": (args.pedestrians, args.pedestrians + 1)}
+    flags: dict[str, Any] = {"feasibility_check": False} if args.no_feasibility else {}
+    flags.update({"rule_brake": True} if args.rule_brake else {})
+    if args.policy in ("scripted", "random"):
+        return {**place, **flags, "action_mode": args.mode or "plan"}, None
+    from services.drivers import read_checkpoint
+
+    checkpoint = read_checkpoint(args.checkpoint if args.policy == "checkpoint" else args.policy)
+    saved = checkpoint.env.get("action_mode", "plan")
+    if args.mode and args.mode != saved:
+        raise DriverError(f"{checkpoint.path} was trained in {saved} mode; --mode {args.mode} does not fit it")
+    return {**checkpoint.env, **place, **flags, "action_mode": saved}, checkpoint
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -59,32 +96,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.policy == "checkpoint" and args.checkpoint is None:
         print("planrl render: --policy checkpoint needs --checkpoint PATH", file=sys.stderr)
         return 2
+    if args.scale < 1:
+        print(f"planrl render: --scale must be a positive integer, got {args.scale}", file=sys.stderr)
+        return 2
 
+    from common.config import from_dict
     from common.sim.env import EnvConfig, PlanRLEnv
     from common.sim.render import VideoWriter
+    from common.sim.routes import RouteError
     from common.sim.scripted import ScriptedDriver
-
-    config = EnvConfig(action_mode=args.mode, feasibility_check=not args.no_feasibility,
-                       rule_brake=args.rule_brake, towns=(args.town,),
-                       vehicles=(args.vehicles, args.vehicles + 1),
-                       pedestrians=(args.pedestrians, args.pedestrians + 1))
+    from common.sim.towns import TownError
     from common.sim.world import WorldError
 
+    try:
+        settings, checkpoint = _env_settings(args)
+        config = from_dict(EnvConfig, settings)
+    except (DriverError, ValueError) as error:
+        print(f"planrl render: {error}", file=sys.stderr)
+        return 2
     env = PlanRLEnv(config, render_mode="rgb_array")
+    env.render_scale = args.scale
     try:
         try:
             observation, _ = env.reset(seed=args.seed)
             env.action_space.seed(args.seed)
-            if args.policy == "checkpoint":
-                policy = _checkpoint_policy(args.checkpoint, env)
-        except (WorldError, ValueError, OSError) as error:
+            if checkpoint is not None:
+                from services.drivers import load_checkpoint_policy
+
+                policy = _checkpoint_policy(load_checkpoint_policy(checkpoint, env.observation_space,
+                                                                   env.action_space))
+        except (WorldError, RouteError, TownError, ValueError, OSError) as error:
             print(f"planrl render: {error}", file=sys.stderr)
             return 2
         if args.policy == "random":
             policy = lambda _: env.action_space.sample()  # noqa: E731
         elif args.policy == "scripted":
             driver = ScriptedDriver(geometry=env.world.config.ego.geometry)
-            policy = lambda _: driver.act(env.snapshot, env.route, args.mode)  # noqa: E731
+            policy = lambda _: driver.act(env.snapshot, env.route, config.action_mode)  # noqa: E731
         total, event, steps = 0.0, None, 0
         with VideoWriter(args.out, fps=env.metadata["render_fps"]) as video:
             video.write(env.render())

@@ -101,7 +101,7 @@ from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_traje
 from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.reward import REWARD_KEYS, RewardConfig, compute_reward
 from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
-from common.sim.metrics import RouteRecorder
+from common.sim.metrics import RouteRecorder, town_label
 from common.sim.routes import RouteError
 from common.sim.rules import RulesConfig
 from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
@@ -196,6 +196,8 @@ class PlanRLEnv(gymnasium.Env):
                              f"{render_mode!r}")
         self.config = config
         self.render_mode = render_mode
+        self.render_scale = 2
+        """Picture pixels per BEV pixel in ``render()``."""
         size = config.bev.size_px
         self.observation_space = spaces.Dict({
             "bev": spaces.Box(0, 255, (15, size, size), np.uint8),
@@ -325,8 +327,9 @@ class PlanRLEnv(gymnasium.Env):
         if self._trajectory is not None:
             points = np.stack([self._trajectory.x, self._trajectory.y], axis=1)
             pixels = world_to_pixels(points, ego.x, ego.y, ego.yaw, self.config.bev)
-        return render_rgb(self._bev, self.config.bev, self.world.config.ego.geometry, pixels,
-                          captions=(f"{self._town}  t {self._history[-1].time:5.1f} s  v {ego.speed:4.1f} m/s",))
+        captions = (town_label(self._town), f"t {self._history[-1].time:5.1f} s  v {ego.speed:4.1f} m/s")
+        return render_rgb(self._bev, self.config.bev, self.world.config.ego.geometry, pixels, self.render_scale,
+                          captions)
 
     def close(self) -> None:
         self.world.close()

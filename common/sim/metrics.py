@@ -15,6 +15,7 @@ the drivable area.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 from common.sim.state import Snapshot, StepEvents
 
@@ -30,6 +31,14 @@ PENALTY = {
 
 ENDINGS = ("completed", "blocked", "route_deviation", "timeout")
 """What ends a leaderboard route (``RouteRecord.ended_by``); "" when none did (a step limit, or still running)."""
+
+
+def town_label(town: str) -> str:
+    """A town's short name for records and captions: CARLA towns are map paths (".../Town01.xodr" -> "Town01")."""
+    name = Path(str(town)).name
+    for suffix in (".xodr", ".net.xml"):
+        name = name.removesuffix(suffix)
+    return name
 
 
 def ends_route(events: StepEvents) -> bool:
@@ -88,7 +97,7 @@ class RouteRecorder:
     """Counts one route's events step by step; ``record()`` scores it."""
 
     def __init__(self, route_id: str, town: str, route_length: float) -> None:
-        self.route_id, self.town, self.route_length = route_id, town, route_length
+        self.route_id, self.town, self.route_length = route_id, town_label(town), route_length
         self.counts = dict.fromkeys((*PENALTY, "blocked", "route_deviations", "timeouts"), 0)
         self.completion = 0.0
         self.completed = False

@@ -114,6 +114,35 @@ def test_planrl_render_drives_a_checkpoint(tmp_path):
     assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
     with Image.open(out) as gif:
         assert gif.n_frames == 4
+    direct = tmp_path / "direct.gif"  # the checkpoint file as --policy, as planrl evaluate takes it
+    argv = ["--policy", str(checkpoint), "--steps", "3", "--out", str(direct), "--vehicles", "0", "--pedestrians", "0"]
+    assert command.main(argv) == 0
+    with Image.open(direct) as gif:
+        assert gif.n_frames == 4
+
+
+def test_planrl_render_honours_scale_and_drives_a_suite_route(tmp_path, capsys):
+    from services import render as command
+
+    out = tmp_path / "route.gif"
+    argv = ["--suite", "procedural_smoke", "--route", "1", "--steps", "2", "--scale", "1", "--out", str(out)]
+    assert command.main(argv) == 0
+    with Image.open(out) as gif:
+        assert gif.n_frames == 3 and gif.size == (192, 192)
+    assert "2 steps" in capsys.readouterr().out
+    assert command.main(["--suite", "procedural_smoke", "--route", "9", "--out", str(out)]) == 2
+    assert "outside suite" in capsys.readouterr().err
+
+
+def test_planrl_render_reports_a_garbage_checkpoint_without_a_traceback(tmp_path, capsys):
+    from services import render as command
+
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"\x80\x02 not a checkpoint")
+    for argv in (["--policy", str(garbage)], ["--policy", "checkpoint", "--checkpoint", str(garbage)]):
+        assert command.main([*argv, "--out", str(tmp_path / "x.gif")]) == 2
+        err = capsys.readouterr().err
+        assert "cannot read checkpoint" in err and "Traceback" not in err
 
 
 def test_planrl_render_reports_a_bad_town_without_a_traceback(tmp_path, capsys):

@@ -43,6 +43,20 @@ def _snapshot(time, completion, **events):
     return Snapshot(time, ego, Boxes.empty(), Boxes.empty(), (), StepEvents(**events), RouteProgress(0, completion, 0, 0))
 
 
+def test_records_name_towns_not_map_paths_and_log_infractions_where_they_happened():
+    from common.sim.metrics import town_label
+
+    assert town_label("/data/carla/maps/xodr/Town03_pre0910.xodr") == "Town03_pre0910"
+    assert town_label("grid_small") == "grid_small" and town_label("nets/a.net.xml") == "a"
+    recorder = RouteRecorder("r", "/data/Town01.xodr", 100.0)
+    recorder.add(_snapshot(1.5, 0.1, collision_vehicle=("v7",), red_light=True))
+    recorder.add(_snapshot(2.0, 0.2, blocked=True))
+    record = recorder.record()
+    assert record.town == "Town01" and record.ended_by == "blocked"
+    assert [(i.kind, i.time, i.actor) for i in record.infractions] == [
+        ("collisions_vehicle", 1.5, "v7"), ("red_lights", 1.5, ""), ("blocked", 2.0, "")]
+
+
 def test_route_record_and_suite_summary_known_answers():
     clean = RouteRecorder("a", "t", 1000.0)
     clean.add(_snapshot(50.0, 1.0, route_completed=True))

@@ -1,0 +1,133 @@
+"""planrl evaluate end to end on real SUMO: the table, the JSON file, bad input, unplannable routes."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from services import evaluate as command
+
+SHORT = [[177.75, 230.65], [177.75, 250.65]]
+"""20 m straight north on grid_small."""
+SMOKE_0 = [[177.75, 230.65], [109.23, 287.75]]
+"""120 m with a turn (procedural_smoke's first route)."""
+NOWHERE = [[5000.0, 5000.0], [5010.0, 5000.0]]
+"""Kilometres away from every lane: no route can be planned."""
+
+
+def write_suite(path: Path, routes: list[tuple[str, list, int]]) -> Path:
+    """A suite file of (id, waypoints, traffic count) routes on grid_small."""
+    text = ""
+    for k, (route_id, waypoints, traffic) in enumerate(routes):
+        text += (f'[[route]]\nid = "{route_id}"\ntown = "grid_small"\nwaypoints = {waypoints}\n'
+                 f"vehicles = {traffic}\npedestrians = {traffic}\nseed = {k}\n\n")
+    path.write_text(text)
+    return path
+
+
+def run(capsys, *argv: str) -> tuple[int, str, str]:
+    status = command.main([*argv, "--no-progress"])
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+@pytest.mark.slow
+def test_an_unplannable_route_scores_zero_and_the_suite_goes_on(tmp_path, capsys):
+    suite = write_suite(tmp_path / "mixed.toml", [("nowhere", NOWHERE, 0), ("short", SHORT, 0)])
+    out = tmp_path / "results" / "scripted.json"
+    status, printed, _ = run(capsys, "--policy", "scripted", "--suite", str(suite), "--action-mode", "control",
+                             "--out", str(out))
+    assert status == 0
+    assert "SR %" in printed and "DS %" in printed and "Blocked/km" in printed
+    assert "nowhere: not driven (RouteError" in printed
+    report = json.loads(out.read_text())
+    failed, driven = report["routes"]
+    assert failed["route_id"] == "nowhere" and failed["ended_by"] == "failed"
+    assert failed["driving_score"] == 0.0 and failed["route_completion"] == 0.0
+    assert "from the nearest car lane" in failed["failure"]
+    assert driven["route_id"] == "short" and driven["ended_by"] == "completed" and driven["success"] == 1
+    assert driven["town"] == "grid_small" and driven["infractions"] == []
+    assert report["summary"]["routes"] == 2 and report["summary"]["success_rate"] == 50.0
+    assert report["failures"]["ended_by"] == {"completed": 1, "failed": 1, "blocked": 0, "route_deviation": 0,
+                                              "timeout": 0, "step_limit": 0}
+    assert report["env"]["action_mode"] == "control"
+
+
+@pytest.mark.slow
+def test_two_env_processes_give_the_records_of_one(tmp_path, capsys):
+    # Traffic, so that anything a worker carries from one route to the next would show.
+    suite = write_suite(tmp_path / "busy.toml", [("a", SMOKE_0, 15), ("b", SHORT, 15), ("c", SMOKE_0, 25)])
+    reports = []
+    for envs in ("1", "2"):
+        out = tmp_path / f"envs{envs}.json"
+        status, _, _ = run(capsys, "--suite", str(suite), "--envs", envs, "--out", str(out))
+        assert status == 0
+        reports.append(json.loads(out.read_text()))
+    one, two = reports
+    assert [r["route_id"] for r in two["routes"]] == ["a", "b", "c"]
+    assert one["routes"] == two["routes"] and one["summary"] == two["summary"]
+
+
+@pytest.mark.slow
+def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
+    import gymnasium as gym
+
+    import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
+    from common.policy import Policy, PolicyConfig
+    from common.ppo.checkpoint import save_checkpoint
+    from common.ppo.update import PRESETS, Learner
+
+    env = gym.make("PlanRL/Town-v0", action_mode="plan")
+    spaces = env.observation_space, env.action_space
+    env.close()
+    learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
+    # The run's env settings travel with the checkpoint; the training towns do not, a short blocked time
+    # (an evaluation setting) does, which keeps the standing initial policy's route short.
+    run_env = {"action_mode": "plan", "towns": ["grid_small"], "evaluation_rules": {"blocked_time": 3.0}}
+    extra = {"train_config": {"env_id": "PlanRL/Town-v0", "env": run_env}}
+    checkpoint = save_checkpoint(tmp_path / "checkpoints", learner, extra)
+    suite = write_suite(tmp_path / "short.toml", [("short", SHORT, 0)])
+    status, _, err = run(capsys, "--policy", str(checkpoint), "--suite", str(suite), "--action-mode", "control")
+    assert status == 2 and "trained in plan mode" in err
+    out = tmp_path / "policy.json"
+    status, printed, _ = run(capsys, "--policy", str(checkpoint), "--suite", str(suite), "--out", str(out))
+    assert status == 0 and "checkpoint" in printed
+    report = json.loads(out.read_text())
+    assert report["env"] == {"action_mode": "plan", "evaluation_rules": {"blocked_time": 3.0}, "mode": "eval",
+                             "suite": str(suite)}
+    (record,) = report["routes"]
+    assert record["route_id"] == "short" and record["length"] > 0 and record["ended_by"] == "blocked"
+
+
+def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"this is not a checkpoint")
+    cases = [
+        (["--suite", "no_such_suite"], "unknown suite 'no_such_suite'"),
+        (["--suite", str(tmp_path / "missing.toml")], "not found"),
+        (["--suite", "nocrash_dense_Town01", "--carla-dir", str(tmp_path / "no_carla")], "needs the CARLA data"),
+        (["--suite", "procedural_smoke", "--routes", "0,x"], "--routes takes indices"),
+        (["--suite", "procedural_smoke", "--routes", "7"], "outside the suite"),
+        (["--suite", "procedural_smoke", "--envs", "0"], "--envs must be at least 1"),
+        (["--suite", "procedural_smoke", "--policy", str(tmp_path / "none.pt")], "not found"),
+        (["--suite", "procedural_smoke", "--policy", str(garbage)], "cannot read checkpoint"),
+        ([], "give --suite"),
+    ]
+    for argv, message in cases:
+        status, _, err = run(capsys, *argv)
+        assert status == 2, argv
+        assert message in err and "Traceback" not in err, (argv, err)
+
+
+def test_list_suites_names_the_shipped_ones(capsys):
+    status, printed, _ = run(capsys, "--list-suites")
+    assert status == 0 and "procedural_smoke" in printed.split()
+
+
+def test_route_selections(capsys):
+    assert command.parse_routes(None, 3) == [0, 1, 2]
+    assert command.parse_routes("2, 0-1,2", 5) == [2, 0, 1]
+    with pytest.raises(ValueError):
+        command.parse_routes("1-", 5)
