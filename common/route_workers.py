@@ -152,6 +152,8 @@ class _Worker:
         self.job: tuple[int, int] | None = None
 
     def stop(self) -> None:
+        if self.job is not None:  # interrupted mid-route (the caller failed or was stopped): no need to wait
+            self.process.terminate()
         try:
             self.connection.send(None)
         except (BrokenPipeError, OSError):

@@ -132,16 +132,17 @@ def _route_line(record: dict[str, Any]) -> str:
     if record["failure"]:
         return f"  {record['route_id']}: not driven ({record['failure']})"
     infractions = json.loads(record["infractions"])
-    worst = [f"{i['kind']} at ({i['x']:.0f}, {i['y']:.0f}) t {i['time']:.0f} s" for i in infractions[:3]]
+    shown = [f"{i['kind']} at ({i['x']:.0f}, {i['y']:.0f}) t {i['time']:.0f} s" for i in infractions[:3]]
     more = f" and {len(infractions) - 3} more" if len(infractions) > 3 else ""
     return (f"  {record['route_id']}: RC {record['route_completion']:.0f} %, DS {record['driving_score']:.0f}, "
-            f"ended by {record['ended_by'] or 'nothing'}" + (f"; {'; '.join(worst)}{more}" if worst else ""))
+            f"ended by {record['ended_by'] or 'nothing'}" + (f"; {'; '.join(shown)}{more}" if shown else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     data_dir = carla_dir(args.carla_dir)
     from common.sim.suites import load_suite, suite_names
+    from common.sim.towns import TownError
 
     if args.list_suites:
         print("\n".join(suite_names(data_dir)))
@@ -165,7 +166,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         suite = load_suite(args.suite, data_dir if is_carla_suite(args.suite) else None)
         routes = parse_routes(args.routes, len(suite.entries))
         driver, env_id, env, who = _driver(args, base_env)
-    except (ValueError, OSError) as error:  # DriverError, ConfigError and unknown suites are ValueErrors
+        if args.out is not None:
+            args.out.parent.mkdir(parents=True, exist_ok=True)  # a bad --out fails now, not after the suite
+    except (ValueError, OSError, TownError) as error:  # DriverError, ConfigError, unknown suites: ValueErrors
         print(f"planrl evaluate: {error}", file=sys.stderr)
         return 2
     print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes, {who}, {args.envs} env process(es)",

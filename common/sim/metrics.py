@@ -135,7 +135,8 @@ class RouteRecorder:
                             ("route_deviations", events.route_deviation), ("timeouts", events.timeout)):
             if fired:
                 found.append((kind, ""))
-        self.infractions += [Infraction(kind, float(time), float(ego.x), float(ego.y), str(actor))
+        self.infractions += [Infraction(kind, round(float(time), 2), round(float(ego.x), 2), round(float(ego.y), 2),
+                                        str(actor))
                              for kind, actor in found]
 
     def record(self) -> RouteRecord:

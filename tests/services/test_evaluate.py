@@ -101,6 +101,17 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
     assert record["route_id"] == "short" and record["length"] > 0 and record["ended_by"] == "blocked"
 
 
+@pytest.mark.slow
+def test_a_nocrash_route_is_scored_on_its_carla_town(carla_dir, tmp_path, capsys):
+    out = tmp_path / "nocrash.json"
+    status, printed, _ = run(capsys, "--suite", "nocrash_empty_Town02", "--routes", "0", "--carla-dir",
+                             str(carla_dir), "--action-mode", "control", "--out", str(out))
+    assert status == 0 and "nocrash_empty_Town02" in printed
+    (record,) = json.loads(out.read_text())["routes"]
+    assert record["town"] == "Town02" and record["route_id"].startswith("Town02_")
+    assert record["route_length"] > 100 and record["ended_by"]
+
+
 def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"this is not a checkpoint")
