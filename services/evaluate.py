@@ -40,7 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--list-suites", action="store_true", help="list the suites and exit")
     parser.add_argument("--routes", help="route indices to drive, e.g. 0,3,7 or 0-4 (default: all)")
     parser.add_argument("--envs", type=int, default=1, help="env processes driving routes in parallel")
-    parser.add_argument("--seed", type=int, default=0, help="route r is reset with seed SEED + r")
+    parser.add_argument("--seed", type=int, default=0, help="route r is reset with seed SEED + r (PlanRL suites fix each route's "
+                                                            "traffic seed themselves, so it changes nothing there)")
     parser.add_argument("--carla-dir", help=f"CARLA maps and routes (default ${CARLA_DIR_VARIABLE}, else "
                                             "../shared/carla beside the checkout)")
     parser.add_argument("--action-mode", choices=("plan", "control"),
@@ -173,7 +174,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes, {who}, {args.envs} env process(es)",
           file=sys.stderr)
-    summary, records, seconds = _run(driver, env_id, env, routes, args)
+    try:
+        summary, records, seconds = _run(driver, env_id, env, routes, args)
+    except RuntimeError as error:  # a bug in a worker (routes that cannot be driven are records, not errors)
+        print(f"planrl evaluate: {error}", file=sys.stderr)
+        return 1
     print(f"\n{args.suite}  ({who})")
     print(table(summary))
     unsuccessful = [record for record in records if not record["success"]]

@@ -76,7 +76,7 @@ processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
 | route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
 | town, route_id  | the town's name; the suite entry's id in evaluation ("" in training)             |
 | route_record    | evaluation only, on the step that ends the route: the leaderboard record          |
-|                 | (common.sim.metrics.RouteRecord as a dict)                                        |
+|                 | (common.sim.metrics.RouteRecord as a dict: scores, ending, infractions with where) |
 
 ## Version history
 - v0: first version.
