@@ -31,6 +31,8 @@ from typing import Literal
 
 import numpy as np
 
+from common.sim import opendrive
+
 JunctionKind = Literal["traffic_light", "allway_stop", "priority_stop", "priority", "right_before_left"]
 JUNCTION_KINDS: tuple[JunctionKind, ...] = (
     "traffic_light",
@@ -170,26 +172,54 @@ def build_town(name: str, spec: TownSpec, cache_dir: Path | None = None) -> Town
     return Town(name, net, "procedural")
 
 
+OPENDRIVE_TYPES = """<types>
+    <type id="driving" priority="1" speed="13.89" width="3.65"
+          disallow="pedestrian tram rail_urban rail rail_electric rail_fast ship container cable_car subway aircraft wheelchair scooter drone"/>
+    <type id="parking" discard="true"/>
+</types>
+"""
+"""netconvert's lane types for OpenDRIVE: driving lanes as its own default, parking lanes dropped.
+
+By default netconvert imports parking lanes as car lanes at 5 km/h; traffic then spawns and routes on
+them (31 % of Town03's spawn weight). Giving a type file replaces all of netconvert's predefined types,
+so only these two are known and no other lane type is imported (CARLA's maps use no stop, mwyEntry,
+mwyExit or special1 lanes). The default speed is for lanes whose road carries no speed record."""
+
+_OPENDRIVE_IMPORT = 2
+"""Version of the import settings above and of ``opendrive.prepare``: part of the cache key."""
+
+
 def import_opendrive(xodr: Path, cache_dir: Path | None = None) -> Town:
-    """Convert an OpenDRIVE map with netconvert (cached by the file's content)."""
+    """Convert an OpenDRIVE map with netconvert (cached by the file's content and the import settings).
+
+    The map first gets ``opendrive.prepare``'s fix-ups (road speed limits onto lanes, one-sided links).
+    """
     xodr = Path(xodr)
     if not xodr.is_file():
         raise TownError(f"OpenDRIVE map {xodr} does not exist")
     digest = hashlib.sha256(xodr.read_bytes()).hexdigest()[:16]
     name = xodr.name.removesuffix(".xodr")
-    folder = _cache_folder(cache_dir, name, {"kind": "opendrive", "sha256": digest})
+    folder = _cache_folder(cache_dir, name, {"kind": "opendrive", "sha256": digest, "import": _OPENDRIVE_IMPORT})
     net = folder / "town.net.xml"
     if not net.is_file():
 
         def convert(work: Path) -> None:
+            try:
+                opendrive.prepare(xodr, work / "prepared.xodr")
+            except opendrive.OpenDriveError as error:
+                raise TownError(str(error)) from error
+            (work / "types.xml").write_text(OPENDRIVE_TYPES)
             _run(
                 [
-                    sumo_binary("netconvert"), "--opendrive-files", str(xodr), "--no-turnarounds",
+                    sumo_binary("netconvert"), "--opendrive-files", str(work / "prepared.xodr"),
+                    "--type-files", str(work / "types.xml"), "--no-turnarounds",
                     # netconvert imports only driving lanes; guessed sidewalks give pedestrians a place.
-                    "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings", "-o", str(work / "town.net.xml"),
+                    "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings",
+                    "-o", str(work / "town.net.xml"),
                 ],
                 f"importing {xodr}",
             )
+            (work / "prepared.xodr").unlink()
 
         _build_atomically(folder, convert)
     return Town(name, net, "opendrive")
