@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
-CARLA_DIR = Path(__file__).resolve().parents[2] / "shared" / "carla"
+CARLA_DIR = Path(os.environ.get("PLANRL_CARLA_DIR", Path(__file__).resolve().parents[2] / "shared" / "carla"))
+"""``PLANRL_CARLA_DIR`` overrides it (a checkout that is not beside ``shared``, e.g. a git worktree)."""
 
 
 @pytest.fixture

@@ -38,8 +38,13 @@ def is_car_lane(lane) -> bool:
 
 
 def offset_polyline(points: np.ndarray, offset: float) -> np.ndarray:
-    """The polyline moved ``offset`` metres to its left (right when negative), mitred at the joints."""
-    points = np.asarray(points, dtype=float)
+    """The polyline moved ``offset`` metres to its left (right when negative), mitred at the joints.
+
+    Joints where the line doubles back (SUMO shapes have centimetre zig-zags, e.g. Town04 lane 25_1)
+    are dropped first: their mitre would point along the lane and fold the offset line over itself,
+    and the polygon filled from such lines has a hole where it crosses.
+    """
+    points = _without_reversals(np.asarray(points, dtype=float))
     if len(points) < 2:
         return points.copy()
     direction = np.diff(points, axis=0)
@@ -51,6 +56,17 @@ def offset_polyline(points: np.ndarray, offset: float) -> np.ndarray:
     cos_half = np.ones(len(points))
     cos_half[1:-1] = np.clip(np.einsum("ij,ij->i", normal[:-1], vertex_normal[1:-1]), 0.5, 1.0)
     return points + vertex_normal * (offset / cos_half)[:, None]
+
+
+def _without_reversals(points: np.ndarray) -> np.ndarray:
+    """The polyline without the interior vertices at which it turns by more than 90°."""
+    kept = list(points[:2]) if len(points) else []
+    for point in points[2:]:
+        while len(kept) >= 2 and np.dot(kept[-1] - kept[-2], point - kept[-1]) < 0:
+            kept.pop()
+        if np.linalg.norm(point - kept[-1]) > 0:
+            kept.append(point)
+    return np.array(kept).reshape(-1, 2)
 
 
 def lane_polygon(shape: np.ndarray, width: float) -> np.ndarray:

@@ -67,8 +67,8 @@ class _Connection:
     metres, tighter than any car can steer, so routes take one only when nothing else leads on."""
 
 
-_LOOP = "\0loop"
-"""Search node for a goal on the start lane but behind the start."""
+_BEFORE = "\0before:"
+"""Prefix of the search nodes of the start road's lanes before the route has left that road."""
 
 
 class LaneGraph:
@@ -78,7 +78,12 @@ class LaneGraph:
         self.shapes: dict[str, np.ndarray] = {}
         self.lengths: dict[str, float] = {}
         self.edge_of: dict[str, str] = {}
+        self.widths: dict[str, float] = {}
+        self.speeds: dict[str, float] = {}
+        """Speed limit of each car lane, internal ones included [m/s]."""
         self.connections: dict[str, list[_Connection]] = {}
+        self.crossing: dict[str, tuple[str, _Connection]] = {}
+        """Internal junction lane -> (lane it leaves from, the connection it belongs to)."""
         self.neighbours: dict[str, list[str]] = {}
         for edge in net.getEdges():
             for lane in edge.getLanes():
@@ -86,6 +91,8 @@ class LaneGraph:
                     self.shapes[lane.getID()] = np.asarray(lane.getShape(), dtype=float)
                     self.lengths[lane.getID()] = _polyline_length(self.shapes[lane.getID()])
                     self.edge_of[lane.getID()] = edge.getID()
+                    self.widths[lane.getID()] = lane.getWidth()
+                    self.speeds[lane.getID()] = lane.getSpeed()
         self.lanes = tuple(lane for lane in self.shapes if not lane.startswith(":"))
         for edge in net.getEdges():
             if edge.getFunction() != "":
@@ -104,19 +111,27 @@ class LaneGraph:
                     internal = self._internal_chain(net, connection.getViaLaneID(), target.getID())
                     length = sum(self.lengths.get(i, 0.0) for i in internal)
                     found.append(_Connection(target.getID(), internal, length, connection.getDirection() == "t"))
+                    for crossed in internal:
+                        self.crossing.setdefault(crossed, (lane.getID(), found[-1]))
                 self.connections[lane.getID()] = found
         # Lanes from which driving can go on for ever: a random walk must not enter a lane that only
         # ends (the right lane of a dead-end road, whose turnaround leaves from the left lane). ``onward``:
         # the same without turnarounds, so random routes keep out of dead-end roads altogether.
         self.endless = self._endless(lambda connection: True)
         self.onward = self._endless(lambda connection: not connection.turnaround)
-        starts = [self.shapes[lane][:-1] for lane in self.lanes]
-        ends = [self.shapes[lane][1:] for lane in self.lanes]
+        # Junction lanes can be located too, but only those a connection crosses can be routed through.
+        self._locatable = self.lanes + tuple(lane for lane in self.crossing if lane in self.shapes)
+        starts = [self.shapes[lane][:-1] for lane in self._locatable]
+        ends = [self.shapes[lane][1:] for lane in self._locatable]
         self._segment_start = np.concatenate(starts)
         self._segment_end = np.concatenate(ends)
         self._segment_lane = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)])
+        self._segment_half_width = np.concatenate(
+            [np.full(len(s), self.widths[lane] / 2) for lane, s in zip(self._locatable, starts)])
+        self._segment_internal = np.concatenate(
+            [np.full(len(s), lane.startswith(":")) for lane, s in zip(self._locatable, starts)])
         along = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.shapes[lane], axis=0), axis=1))[:-1]])
-                 for lane in self.lanes]
+                 for lane in self._locatable]
         self._segment_offset = np.concatenate(along)
 
     def _endless(self, usable) -> set[str]:
@@ -147,11 +162,17 @@ class LaneGraph:
 
     # --- where a point is ------------------------------------------------------------------------
 
-    def locate(self, xy, heading: float | None = None, max_distance: float = 10.0) -> tuple[str, float]:
+    def locate(
+        self, xy, heading: float | None = None, max_distance: float = 10.0, junctions: bool = False
+    ) -> tuple[str, float]:
         """Nearest car lane to (x, y) and the distance along it [m].
 
-        With ``heading`` [rad], lanes running against it by more than 90° are passed over, so a point on
-        a two-way road picks the lane of its travel direction.
+        As CARLA's ``Map.get_waypoint``: the nearest lane centre wins, whatever its direction (the yaw
+        in route files is not reliable: Town03 route 13 gives a northbound lane a southbound yaw).
+        ``heading`` [rad] only chooses among the lanes whose surface holds the point: a point on the
+        line between two lanes, or where junction lanes overlap, takes a lane running its way.
+        ``junctions``: junction lanes count too (a waypoint inside a junction then fixes the turn);
+        a normal lane wins a tie with them, as at a junction's border.
         """
         point = np.asarray(xy, dtype=float)
         segment = self._segment_end - self._segment_start
@@ -159,18 +180,20 @@ class LaneGraph:
         t = np.clip(np.einsum("ij,ij->i", point - self._segment_start, segment) / squared, 0.0, 1.0)
         foot = self._segment_start + t[:, None] * segment
         distance = np.linalg.norm(foot - point, axis=1)
+        usable = np.ones(len(distance), bool) if junctions else ~self._segment_internal
+        rank = np.where(usable, distance + 1e-6 * self._segment_internal, np.inf)
+        best = int(np.argmin(rank))
         if heading is not None:
             direction = np.array([math.cos(heading), math.sin(heading)])
-            against = segment @ direction < 0
-            distance = np.where(against, distance + 1e6, distance)
-        best = int(np.argmin(distance))
+            along_way = (segment @ direction > 0) & (distance <= self._segment_half_width) & usable
+            if along_way.any():
+                best = int(np.argmin(np.where(along_way, rank, np.inf)))
         if distance[best] > max_distance:
             raise RouteError(
-                f"point ({point[0]:.1f}, {point[1]:.1f}) is {min(distance[best], float(np.min(np.linalg.norm(foot - point, axis=1)))):.1f} m "
-                f"from the nearest car lane{' in its direction' if heading is not None else ''} "
+                f"point ({point[0]:.1f}, {point[1]:.1f}) is {distance[best]:.1f} m from the nearest car lane "
                 f"(at most {max_distance} m allowed)"
             )
-        lane = self.lanes[self._segment_lane[best]]
+        lane = self._locatable[self._segment_lane[best]]
         along = self._segment_offset[best] + t[best] * math.sqrt(squared[best])
         return lane, float(along)
 
@@ -200,50 +223,63 @@ class LaneGraph:
         if start_lane == goal_lane and goal_s >= start_s:
             return [LanePiece(start_lane, start_s, goal_s)]
         goal_point = point_at(self.shapes[goal_lane], goal_s)
+        start_edge = self.edge_of[start_lane]
+        # A goal on the start's road but behind the start (measured on the start lane: lanes of one road
+        # differ in length) is reached by leaving the road and coming back: until a connection is
+        # taken, the road's lanes are search nodes of their own ("before"), so lane changes alone
+        # never reach the goal.
+        behind = self.edge_of[goal_lane] == start_edge and self.position_on(goal_lane, goal_s, start_lane) < start_s
+
+        def key(lane: str, left: bool) -> str:
+            return _BEFORE + lane if behind and not left and self.edge_of[lane] == start_edge else lane
 
         def heuristic(lane: str) -> float:
-            return float(np.linalg.norm(self.shapes[goal_lane if lane == _LOOP else lane][-1] - goal_point))
+            return float(np.linalg.norm(self.shapes[lane][-1] - goal_point))
 
-        # Cost of a node is metres driven to the lane's start. A goal behind the start on the same
-        # lane is reached by a loop, so it gets a node of its own.
-        goal_node = _LOOP if start_lane == goal_lane else goal_lane
-        best: dict[str, float] = {start_lane: 0.0}
+        # Cost of a node is metres driven to the lane's start.
+        first = key(start_lane, False)
+        best: dict[str, float] = {first: 0.0}
         parent: dict[str, tuple[str, str]] = {}
-        queue = [(heuristic(start_lane), 0.0, start_lane)]
+        queue = [(heuristic(start_lane), 0.0, first, start_lane, False)]
         first_length = self.lengths[start_lane] - start_s
         while queue:
-            _, cost, lane = heapq.heappop(queue)
-            if cost > best.get(lane, math.inf):
+            _, cost, node, lane, left = heapq.heappop(queue)
+            if cost > best.get(node, math.inf):
                 continue
-            if lane == goal_node:
+            if node == goal_lane:
                 break
-            leave = cost + (first_length if lane == start_lane else self.lengths[lane])
-            steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])
+            leave = cost + (first_length if node == first else self.lengths[lane])
+            steps = [(c.to_lane, leave + c.length, "connect", True) for c in self.connections.get(lane, [])
                      if turnarounds or not c.turnaround]
-            steps += [(n, cost + lane_change_cost, "change") for n in self.neighbours.get(lane, [])]
-            for nxt, nxt_cost, how in steps:
-                if how == "change" and lane in parent and parent[lane][1] == "change":
-                    continue  # one change at a time keeps the geometry simple; chains go via parents
-                key = _LOOP if nxt == start_lane == goal_lane else nxt
-                if nxt_cost < best.get(key, math.inf):
-                    best[key] = nxt_cost
-                    parent[key] = (lane, how)
-                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, key))
+            steps += [(n, cost + lane_change_cost, "change", left) for n in self.neighbours.get(lane, [])]
+            for nxt, nxt_cost, how, nxt_left in steps:
+                nxt_node = key(nxt, nxt_left)
+                if nxt_cost < best.get(nxt_node, math.inf):
+                    best[nxt_node] = nxt_cost
+                    parent[nxt_node] = (node, how)
+                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, nxt_node, nxt, nxt_left))
         else:
             raise RouteError(f"no drivable route from lane {start_lane} to lane {goal_lane}")
         chain = [(goal_lane, "")]
-        node = goal_node
-        while True:
-            previous, how = parent[node]
-            chain.append((previous, how))
-            if previous == start_lane:
-                break
-            node = previous
+        node = goal_lane
+        while node != first:
+            node, how = parent[node]
+            chain.append((node.removeprefix(_BEFORE), how))
         chain.reverse()  # [(lane, how it is left), ...]
         return self._pieces(chain, start_s, goal_s)
 
+    def position_on(self, lane: str, s: float, other: str) -> float:
+        """Distance along ``other`` of the point nearest to ``lane`` at ``s`` (lanes side by side) [m]."""
+        if lane == other:
+            return s
+        return _project(self.shapes[other], point_at(self.shapes[lane], s))
+
     def _pieces(self, chain: list[tuple[str, str]], start_s: float, goal_s: float) -> list[LanePiece]:
-        """Turn a lane chain into pieces, splitting each road among its lane changes."""
+        """Turn a lane chain into pieces, splitting each road among its lane changes.
+
+        A road driven with n lane changes is cut into 2n + 1 equal parts, measured on its first lane:
+        the lanes hold the even parts, the changes blend across the odd ones.
+        """
         pieces: list[LanePiece] = []
         k = 0
         entry = start_s
@@ -254,12 +290,15 @@ class LaneGraph:
                 run.append(chain[k][0])
             last = k == len(chain) - 1
             exit_s = goal_s if last else self.lengths[run[-1]]
-            span = max(exit_s - entry, 0.0)
-            part = span / (2 * len(run) - 1)
-            for j, lane in enumerate(run):
-                begin = entry if j == 0 else entry + 2 * j * part
-                end = exit_s if j == len(run) - 1 else entry + (2 * j + 1) * part
-                pieces.append(LanePiece(lane, begin, end))
+            if len(run) == 1:
+                pieces.append(LanePiece(run[0], entry, max(exit_s, entry)))
+            else:
+                span = max(self.position_on(run[-1], exit_s, run[0]) - entry, 0.0)
+                cuts = entry + span * np.arange(2 * len(run)) / (2 * len(run) - 1)
+                for j, lane in enumerate(run):
+                    begin = entry if j == 0 else self.position_on(run[0], cuts[2 * j], lane)
+                    end = exit_s if j == len(run) - 1 else self.position_on(run[0], cuts[2 * j + 1], lane)
+                    pieces.append(LanePiece(lane, begin, max(end, begin)))
             k += 1
             entry = 0.0
         return pieces
@@ -295,9 +334,8 @@ class LaneGraph:
         for k, piece in enumerate(pieces):
             polylines.append(_cut(self.shapes[piece.lane], piece.start, piece.end))
             lanes.append(piece.lane)
-            if k + 1 < len(pieces) and pieces[k + 1].lane not in self.neighbours.get(piece.lane, []):
-                connection = self._connection(piece.lane, pieces[k + 1].lane)
-                for internal in connection.internal:
+            if k + 1 < len(pieces):
+                for internal in self._between(piece.lane, pieces[k + 1].lane):
                     polylines.append(self.shapes[internal])
                     lanes.append(internal)
         raw = []
@@ -312,7 +350,28 @@ class LaneGraph:
                 raw.append(polyline)
             ends.append(length)
         points = _resample(np.concatenate(raw), spacing)
-        return Route(points, tuple(lanes), tuple(ends))
+        return Route(points, tuple(lanes), tuple(ends), tuple(self.speeds[lane] for lane in lanes))
+
+    def _between(self, lane: str, to_lane: str) -> tuple[str, ...]:
+        """The junction lanes driven from the end of ``lane`` to the start of ``to_lane`` (either may be
+        a junction lane itself); none for a lane change."""
+        if to_lane in self.neighbours.get(lane, []):
+            return ()
+        if lane.startswith(":"):
+            origin, connection = self.crossing[lane]
+            chain = connection.internal
+            rest = chain[chain.index(lane) + 1:]
+            if to_lane == connection.to_lane:
+                return rest
+            if to_lane in rest:
+                return rest[: rest.index(to_lane)]
+            raise RouteError(f"junction lane {lane} does not lead to lane {to_lane}")
+        if to_lane.startswith(":"):
+            origin, connection = self.crossing[to_lane]
+            if origin != lane:
+                raise RouteError(f"lane {lane} does not lead into junction lane {to_lane}")
+            return connection.internal[: connection.internal.index(to_lane)]
+        return self._connection(lane, to_lane).internal
 
     def _connection(self, lane: str, to_lane: str) -> _Connection:
         for connection in self.connections.get(lane, []):
@@ -332,18 +391,54 @@ def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(
     if waypoints.shape[1] == 3:
         waypoints, headings = waypoints[:, :2], waypoints[:, 2]
     stops = [
-        graph.locate(point, None if headings is None else headings[k], config.max_snap_distance)
+        graph.locate(point, None if headings is None else headings[k], config.max_snap_distance, junctions=True)
         for k, point in enumerate(waypoints)
     ]
     pieces: list[LanePiece] = []
-    for a, b in zip(stops[:-1], stops[1:]):
-        for piece in graph.shortest_path(a, b, config.lane_change_cost):
-            if pieces and pieces[-1].lane == piece.lane and abs(pieces[-1].end - piece.start) < 1e-6:
-                pieces[-1] = LanePiece(piece.lane, pieces[-1].start, piece.end)
+    cursor: tuple[str, float] | None = None
+    """Where the search for the next stop starts: a normal lane and the distance along it."""
+    junction: _Connection | None = None
+    """The connection the previous stop lies on, when it lies inside a junction."""
+    for k, (lane, s) in enumerate(stops):
+        last = k == len(stops) - 1
+        if not lane.startswith(":"):
+            if cursor is not None:
+                _extend(pieces, graph.shortest_path(cursor, (lane, s), config.lane_change_cost))
+            elif last:
+                pieces.append(LanePiece(lane, s, s))
+            cursor, junction = (lane, s), None
+            continue
+        # A stop inside a junction fixes the way through it: the connection its junction lane belongs to.
+        origin, connection = graph.crossing[lane]
+        end = s if last else graph.lengths[lane]
+        previous = pieces[-1] if pieces else None
+        if junction is connection and previous is not None and (
+            previous.lane != lane and connection.internal.index(lane) > connection.internal.index(previous.lane)
+            or previous.lane == lane and s >= previous.start
+        ):
+            if previous.lane == lane:  # a second stop on the same junction lane
+                pieces[-1] = LanePiece(lane, previous.start, end)
             else:
-                pieces.append(piece)
-    pieces = [p for p in pieces if p.end - p.start > 1e-6 or len(pieces) == 1]
+                pieces.append(LanePiece(lane, 0.0, end))
+            continue
+        if cursor is not None:
+            _extend(pieces, graph.shortest_path(cursor, (origin, graph.lengths[origin]), config.lane_change_cost))
+        pieces.append(LanePiece(lane, s if cursor is None else 0.0, end))
+        cursor, junction = (connection.to_lane, 0.0), connection
     return graph.route(pieces, config.spacing), pieces
+
+
+def _extend(pieces: list[LanePiece], more: list[LanePiece]) -> None:
+    """Append ``more``, joining a piece that continues the last one on the same lane.
+
+    Zero-length pieces stay: the lane they name tells which connection leads on (a route through
+    waypoints at a lane's very end or start), so dropping one breaks the chain or shifts an end.
+    """
+    for piece in more:
+        if pieces and pieces[-1].lane == piece.lane and abs(pieces[-1].end - piece.start) < 1e-6:
+            pieces[-1] = LanePiece(piece.lane, pieces[-1].start, piece.end)
+        else:
+            pieces.append(piece)
 
 
 def random_route(
@@ -374,6 +469,7 @@ def extend_route(
         np.concatenate([route.points, tail.points[1:]]),
         route.lanes + tail.lanes[1:],
         route.lane_ends + tuple(route.length + e for e in tail.lane_ends[1:]),
+        route.speed_limits + tail.speed_limits[1:],
     )
     return extended, pieces + more
 
@@ -388,6 +484,15 @@ def _polyline_length(points: np.ndarray) -> float:
 def point_at(points: np.ndarray, s: float) -> np.ndarray:
     along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
+
+
+def _project(points: np.ndarray, point: np.ndarray) -> float:
+    """Arc length of the point of the polyline nearest to ``point``."""
+    start, segment = points[:-1], np.diff(points, axis=0)
+    squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
+    k = int(np.argmin(np.linalg.norm(start + t[:, None] * segment - point, axis=1)))
+    return float(np.sum(np.sqrt(squared[:k])) + t[k] * math.sqrt(squared[k]))
 
 
 def _cut(points: np.ndarray, start: float, end: float) -> np.ndarray:

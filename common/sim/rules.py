@@ -162,6 +162,7 @@ class RouteTracker:
             completion=float(along / length) if length > 0 else 1.0,
             lateral_distance=float(distance[k]),
             heading_error=float(heading_error),
+            speed_limit=self.route.speed_limit_at(float(along)),
         )
 
 

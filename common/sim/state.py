@@ -7,7 +7,9 @@ yaw counter-clockwise from +x in radians. Boxes are centre-based.
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
+import math
 from typing import Literal
 
 import numpy as np
@@ -138,6 +140,8 @@ class RouteProgress:
     """Unsigned distance from the ego centre to the route line [m]."""
     heading_error: float
     """Ego yaw minus the route heading at the nearest point, wrapped to (−π, π] [rad]."""
+    speed_limit: float = math.inf
+    """Speed limit of the route lane at ``distance_along``, from the map [m/s]; inf where unknown."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -181,6 +185,15 @@ class Route:
     """SUMO lane ids the route drives through, in order (internal junction lanes included)."""
     lane_ends: tuple[float, ...] = ()
     """Arc length along ``points`` at which the route leaves each of ``lanes`` [m]; empty if unknown."""
+    speed_limits: tuple[float, ...] = ()
+    """Speed limit of each of ``lanes`` from the map [m/s]; empty if unknown."""
+
+    def speed_limit_at(self, distance_along: float) -> float:
+        """Speed limit of the route lane at ``distance_along`` metres [m/s]; inf where unknown."""
+        if not self.speed_limits or len(self.speed_limits) != len(self.lane_ends):
+            return math.inf
+        k = min(bisect.bisect_left(self.lane_ends, distance_along), len(self.speed_limits) - 1)
+        return self.speed_limits[k]
 
     @property
     def arc_length(self) -> np.ndarray:
