@@ -5,10 +5,11 @@ fitted once with a cubic spline parameterised by arc length s; every control ste
 the ego onto it and maps planned (s, d) samples back to the world, so the per-step work is a bisection
 in the knot table plus a few cubic evaluations in plain floats (no scipy, no numpy on the hot path).
 
-Robustness of the fit: the waypoints are first evened out to about one per metre: duplicated, very
-close or zig-zagging points are dropped, so no near-zero-length spline segment makes the curvature
-explode, and long gaps are filled along their straight segment, so a sharp corner between sparse
-waypoints is rounded only locally instead of ballooning out. Beyond either end the line continues straight along its end tangent.
+Robustness of the fit: duplicated or very close points are dropped first, so no near-zero-length
+spline segment makes the curvature explode. The waypoints are taken as a polyline sampling the
+curve: its corners are kept, a smooth C1 curve is drawn through them (``curve_fit``), and the spline is fitted to points about one
+per metre along that curve; a straight stays straight up to where a curve begins. Beyond either
+end the line continues straight along its end tangent.
 
 Deviation from the paper's projection: the paper rotates the world velocity and acceleration by the
 reference heading ψ. That is exact on a straight line, but on a curve it reads the centripetal
@@ -29,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from common.sim.curve_fit import through_vertices, vertices
 from common.sim.state import EgoState
 
 _MIN_SCALE = 0.05
@@ -95,7 +97,8 @@ class ReferencePath:
         """Fit the reference line through ``points`` (N, 2) [m], about ``spacing`` metres apart.
 
         Points closer than spacing / 2 to the previous kept one are dropped (the last point is always
-        kept), and gaps longer than 2 · spacing are filled with points on the straight segment.
+        kept); points along a straight run between two others carry no shape and are dropped too;
+        the line then follows a smooth curve through what is left.
 
         Raises ValueError when the points are not an (N, 2) array of finite numbers or contain fewer
         than 2 distinct points.
@@ -304,7 +307,8 @@ class ReferencePath:
 
 
 def _even_out(points: np.ndarray, spacing: float) -> np.ndarray:
-    """The waypoints with those closer than spacing/2 dropped and gaps over 2·spacing filled linearly."""
+    """The waypoints with those closer than spacing/2 dropped, then points about ``spacing`` apart
+    along a smooth curve through the corners of what is left (``curve_fit``)."""
     kept = [points[0]]
     for point in points[1:]:
         if math.dist(point, kept[-1]) >= 0.5 * spacing:
@@ -312,14 +316,10 @@ def _even_out(points: np.ndarray, spacing: float) -> np.ndarray:
     if kept[-1] is not points[-1]:
         # The last point is the route's end: it replaces the kept point too close to it.
         kept[max(len(kept) - 1, 1):] = [points[-1]]
-    pieces = [kept[0][None, :]]
-    for a, b in zip(kept, kept[1:]):
-        gap = math.dist(a, b)
-        if gap < 1e-6:
-            raise ValueError(
-                "a reference path needs at least 2 distinct points; these points all lie within "
-                f"{spacing / 2} m of {tuple(a.tolist())}"
-            )
-        parts = math.ceil(gap / spacing) if gap > 2.0 * spacing else 1
-        pieces.append(a + (np.arange(1, parts + 1)[:, None] / parts) * (b - a))
-    return np.concatenate(pieces)
+    kept = np.array(kept)
+    if len(kept) < 2 or np.min(np.hypot(*np.diff(kept, axis=0).T)) < 1e-6:
+        raise ValueError(
+            "a reference path needs at least 2 distinct points; these points all lie within "
+            f"{spacing / 2} m of {tuple(kept[0].tolist())}"
+        )
+    return through_vertices(vertices(kept), spacing)

@@ -4,7 +4,8 @@ The graph's nodes are car lanes of normal edges; an arc is either a junction con
 the next edge, through the internal lanes that cross the junction) or a change to the neighbouring lane
 of the same edge, which costs a fixed penalty so routes change lanes only when a turn needs it. A route
 is a chain of lane pieces (lane, from, to); its points follow the lane centres, internal junction lanes
-included, resampled about 1 m apart (CARLA's route planner uses the same 1 m hop). A lane change is the
+included, along a smooth curve through their corners (``curve_fit``), resampled about 1 m apart
+(CARLA's route planner uses the same 1 m hop). A lane change is the
 straight blend from one lane's centre to the next over the middle third of the piece of road.
 Random routes keep out of dead-end roads where any other way on exists: the turnaround at a dead end
 turns 180° within a few metres, which no car can drive. A* likewise takes a turnaround only when no
@@ -19,6 +20,7 @@ import math
 
 import numpy as np
 
+from common.sim.curve_fit import smooth
 from common.sim.road_map import is_car_lane
 from common.sim.state import Route
 
@@ -66,6 +68,13 @@ class _Connection:
     """A U-turn onto the opposite lane (SUMO builds them only at dead ends): about 180° within a few
     metres, tighter than any car can steer, so routes take one only when nothing else leads on."""
 
+
+ROUND_KINKS_OVER = 2.0
+"""Polyline corners closer than this are merged before the route's curve is drawn through them [m]:
+SUMO joins junction lanes to roads with short kinks (Town01: 23° within 0.4 m) no car can follow."""
+
+LANE_CHANGE_ROOM = 20.0
+"""Road a lane change wants [m] (about 2 s at city speed); changing on a shorter lane costs more."""
 
 _BEFORE = "\0before:"
 """Prefix of the search nodes of the start road's lanes before the route has left that road."""
@@ -174,6 +183,14 @@ class LaneGraph:
         ``junctions``: junction lanes count too (a waypoint inside a junction then fixes the turn);
         a normal lane wins a tie with them, as at a junction's border.
         """
+        return self.candidates(xy, heading, max_distance, junctions)[0]
+
+    def candidates(
+        self, xy, heading: float | None = None, max_distance: float = 10.0, junctions: bool = False
+    ) -> list[tuple[str, float]]:
+        """``locate``'s answer first; if that is a junction lane, then the other junction lanes whose
+        surface holds the point (running its way, given a heading): where junction lanes overlap
+        (lanes merging through a junction), any of them may be the one meant."""
         point = np.asarray(xy, dtype=float)
         segment = self._segment_end - self._segment_start
         squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
@@ -182,20 +199,24 @@ class LaneGraph:
         distance = np.linalg.norm(foot - point, axis=1)
         usable = np.ones(len(distance), bool) if junctions else ~self._segment_internal
         rank = np.where(usable, distance + 1e-6 * self._segment_internal, np.inf)
-        best = int(np.argmin(rank))
+        holding = (distance <= self._segment_half_width) & usable
         if heading is not None:
             direction = np.array([math.cos(heading), math.sin(heading)])
-            along_way = (segment @ direction > 0) & (distance <= self._segment_half_width) & usable
-            if along_way.any():
-                best = int(np.argmin(np.where(along_way, rank, np.inf)))
+            if (holding & (segment @ direction > 0)).any():
+                holding &= segment @ direction > 0
+        best = int(np.argmin(np.where(holding, rank, np.inf))) if holding.any() else int(np.argmin(rank))
         if distance[best] > max_distance:
             raise RouteError(
                 f"point ({point[0]:.1f}, {point[1]:.1f}) is {distance[best]:.1f} m from the nearest car lane "
                 f"(at most {max_distance} m allowed)"
             )
-        lane = self._locatable[self._segment_lane[best]]
-        along = self._segment_offset[best] + t[best] * math.sqrt(squared[best])
-        return lane, float(along)
+        found: dict[str, tuple[float, float]] = {}
+        others = np.flatnonzero(holding & self._segment_internal) if self._segment_internal[best] else []
+        for k in [best] + sorted(others, key=lambda k: rank[k]):
+            lane = self._locatable[self._segment_lane[k]]
+            if lane not in found:
+                found[lane] = (rank[k], self._segment_offset[k] + t[k] * math.sqrt(squared[k]))
+        return [(lane, float(along)) for lane, (_, along) in found.items()]
 
     # --- search ----------------------------------------------------------------------------------
 
@@ -251,7 +272,10 @@ class LaneGraph:
             leave = cost + (first_length if node == first else self.lengths[lane])
             steps = [(c.to_lane, leave + c.length, "connect", True) for c in self.connections.get(lane, [])
                      if turnarounds or not c.turnaround]
-            steps += [(n, cost + lane_change_cost, "change", left) for n in self.neighbours.get(lane, [])]
+            # A change wants room (LANE_CHANGE_ROOM): on a shorter lane it costs more, so a route
+            # changes on the long road before a stub rather than across the stub in a jump.
+            change = lane_change_cost * max(1.0, LANE_CHANGE_ROOM / max(self.lengths[lane], 1e-3))
+            steps += [(n, cost + change, "change", left) for n in self.neighbours.get(lane, [])]
             for nxt, nxt_cost, how, nxt_left in steps:
                 nxt_node = key(nxt, nxt_left)
                 if nxt_cost < best.get(nxt_node, math.inf):
@@ -329,6 +353,15 @@ class LaneGraph:
 
     def route(self, pieces: list[LanePiece], spacing: float = 1.0) -> Route:
         """Points along the pieces, internal junction lanes filled in, resampled every ``spacing`` m."""
+        polyline, lanes, ends = self.polyline(pieces)
+        # The lane polylines sample curves with chords; the route follows a smooth curve through their
+        # corners instead (curve_fit), so its curvature is the lane's, not a polygon's.
+        points = _resample(smooth(polyline, spacing / 4, min_gap=ROUND_KINKS_OVER), spacing)
+        return Route(points, lanes, ends, tuple(self.speeds[lane] for lane in lanes))
+
+    def polyline(self, pieces: list[LanePiece]) -> tuple[np.ndarray, tuple[str, ...], tuple[float, ...]]:
+        """The lane-centre polyline of the pieces as the lanes' shapes give it, junction lanes filled in;
+        the lanes it runs through and the arc length at which it leaves each."""
         polylines: list[np.ndarray] = []
         lanes: list[str] = []
         for k, piece in enumerate(pieces):
@@ -349,8 +382,7 @@ class LaneGraph:
                 length += float(np.linalg.norm(polyline[0] - start)) + _polyline_length(polyline)
                 raw.append(polyline)
             ends.append(length)
-        points = _resample(np.concatenate(raw), spacing)
-        return Route(points, tuple(lanes), tuple(ends), tuple(self.speeds[lane] for lane in lanes))
+        return np.concatenate(raw), tuple(lanes), tuple(ends)
 
     def _between(self, lane: str, to_lane: str) -> tuple[str, ...]:
         """The junction lanes driven from the end of ``lane`` to the start of ``to_lane`` (either may be
@@ -390,42 +422,71 @@ def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(
         raise RouteError(f"a route needs at least two (x, y[, heading]) waypoints, got shape {waypoints.shape}")
     if waypoints.shape[1] == 3:
         waypoints, headings = waypoints[:, :2], waypoints[:, 2]
-    stops = [
-        graph.locate(point, None if headings is None else headings[k], config.max_snap_distance, junctions=True)
-        for k, point in enumerate(waypoints)
-    ]
     pieces: list[LanePiece] = []
-    cursor: tuple[str, float] | None = None
-    """Where the search for the next stop starts: a normal lane and the distance along it."""
-    junction: _Connection | None = None
-    """The connection the previous stop lies on, when it lies inside a junction."""
-    for k, (lane, s) in enumerate(stops):
-        last = k == len(stops) - 1
-        if not lane.startswith(":"):
-            if cursor is not None:
-                _extend(pieces, graph.shortest_path(cursor, (lane, s), config.lane_change_cost))
-            elif last:
-                pieces.append(LanePiece(lane, s, s))
-            cursor, junction = (lane, s), None
-            continue
-        # A stop inside a junction fixes the way through it: the connection its junction lane belongs to.
-        origin, connection = graph.crossing[lane]
-        end = s if last else graph.lengths[lane]
-        previous = pieces[-1] if pieces else None
-        if junction is connection and previous is not None and (
-            previous.lane != lane and connection.internal.index(lane) > connection.internal.index(previous.lane)
-            or previous.lane == lane and s >= previous.start
-        ):
-            if previous.lane == lane:  # a second stop on the same junction lane
-                pieces[-1] = LanePiece(lane, previous.start, end)
-            else:
-                pieces.append(LanePiece(lane, 0.0, end))
-            continue
-        if cursor is not None:
-            _extend(pieces, graph.shortest_path(cursor, (origin, graph.lengths[origin]), config.lane_change_cost))
-        pieces.append(LanePiece(lane, s if cursor is None else 0.0, end))
-        cursor, junction = (connection.to_lane, 0.0), connection
+    state = _Leg(None, None)
+    for k, point in enumerate(waypoints):
+        last = k == len(waypoints) - 1
+        options = graph.candidates(point, None if headings is None else headings[k], config.max_snap_distance, True)
+        if state.cursor is None or len(options) == 1:
+            legs = [_leg(graph, state, pieces, *options[0], last, config)]
+        else:  # overlapping lanes (junction lanes merging): the one the route reaches by the shortest way
+            legs = []
+            for option in options:
+                try:
+                    legs.append(_leg(graph, state, pieces, *option, last, config))
+                except RouteError:
+                    continue
+            if not legs:
+                raise RouteError(f"no drivable route to waypoint {k} at ({point[0]:.1f}, {point[1]:.1f})")
+        pieces, state = min(legs, key=lambda leg: _driven(graph, leg[0][len(pieces) - 1 if pieces else 0:]))
     return graph.route(pieces, config.spacing), pieces
+
+
+@dataclasses.dataclass(frozen=True)
+class _Leg:
+    cursor: tuple[str, float] | None
+    """Where the search for the next stop starts: a normal lane and the distance along it."""
+    junction: _Connection | None
+    """The connection the last stop lies on, when it lies inside a junction."""
+
+
+def _leg(
+    graph: LaneGraph, state: _Leg, pieces: list[LanePiece], lane: str, s: float, last: bool, config: RoutesConfig
+) -> tuple[list[LanePiece], _Leg]:
+    """The pieces with the way to the next stop (lane, s) appended, and the state after it."""
+    pieces = list(pieces)
+    if not lane.startswith(":"):
+        if state.cursor is not None:
+            _extend(pieces, graph.shortest_path(state.cursor, (lane, s), config.lane_change_cost))
+        elif last:
+            pieces.append(LanePiece(lane, s, s))
+        return pieces, _Leg((lane, s), None)
+    # A stop inside a junction fixes the way through it: the connection its junction lane belongs to.
+    origin, connection = graph.crossing[lane]
+    end = s if last else graph.lengths[lane]
+    previous = pieces[-1] if pieces else None
+    if state.junction is connection and previous is not None and (
+        previous.lane != lane and connection.internal.index(lane) > connection.internal.index(previous.lane)
+        or previous.lane == lane and s >= previous.start
+    ):
+        if previous.lane == lane:  # a second stop on the same junction lane
+            pieces[-1] = LanePiece(lane, previous.start, end)
+        else:
+            pieces.append(LanePiece(lane, 0.0, end))
+        return pieces, state
+    if state.cursor is not None:
+        _extend(pieces, graph.shortest_path(state.cursor, (origin, graph.lengths[origin]), config.lane_change_cost))
+    pieces.append(LanePiece(lane, s if state.cursor is None else 0.0, end))
+    return pieces, _Leg((connection.to_lane, 0.0), connection)
+
+
+def _driven(graph: LaneGraph, pieces: list[LanePiece]) -> float:
+    """Metres driven along the pieces, junction lanes between them included (roughly: changes count as
+    the pieces' lengths)."""
+    total = sum(piece.end - piece.start for piece in pieces)
+    for a, b in zip(pieces, pieces[1:]):
+        total += sum(graph.lengths[lane] for lane in graph._between(a.lane, b.lane))
+    return total
 
 
 def _extend(pieces: list[LanePiece], more: list[LanePiece]) -> None:

@@ -145,3 +145,36 @@ def test_s_hint_search_finds_the_same_point_and_falls_back_when_far() -> None:
     pose = S_CURVE.pose(30.0)
     assert S_CURVE.project(pose.x + 0.3, pose.y, s_hint=28.0) == pytest.approx(S_CURVE.project(pose.x + 0.3, pose.y))
     assert S_CURVE.project(pose.x, pose.y, s_hint=2.0) == pytest.approx(30.0, abs=1e-6)
+
+
+def chord_polygon(radius: float, chord: float, sweep: float = math.pi / 2) -> np.ndarray:
+    """An arc as netconvert writes it: vertices every ``chord`` metres, then route points every metre."""
+    from common.sim.routes import _resample
+
+    angles = np.linspace(0.0, sweep, int(round(sweep * radius / chord)) + 1)
+    return _resample(np.column_stack([radius * np.cos(angles), radius * np.sin(angles)]), 1.0)
+
+
+@pytest.mark.parametrize("chord", [2.0, 5.0, 10.0])
+def test_route_points_on_the_chords_of_an_arc_give_the_arcs_curvature(chord) -> None:
+    # Fitted as given, 1 m points along 2 m chords of a 20 m arc swung between -0.08 and 0.18 1/m,
+    # and a car driving the arc exactly read lateral accelerations of up to 4.7 m/s² at 6 m/s.
+    path = ReferencePath.from_points(chord_polygon(RADIUS, chord))
+    speed = 6.0
+    for s in np.linspace(chord, path.length - chord, 60):
+        pose = path.pose(s)
+        assert pose.curvature == pytest.approx(1 / RADIUS, abs=0.006 if chord < 10 else 0.01)
+        angle = math.atan2(pose.y, pose.x)  # where the true arc is, and a car on it at 6 m/s
+        x, y = RADIUS * math.cos(angle), RADIUS * math.sin(angle)
+        vx, vy = -speed * math.sin(angle), speed * math.cos(angle)
+        ax, ay = -speed**2 / RADIUS * math.cos(angle), -speed**2 / RADIUS * math.sin(angle)
+        assert abs(path.to_frenet(x, y, vx, vy, ax, ay).d_ddot) < 0.25
+
+
+def test_a_straight_road_stays_straight_up_to_the_curve_it_meets() -> None:
+    arc = chord_polygon(RADIUS, 2.0)
+    points = np.vstack([np.column_stack([np.full(60, RADIUS), np.linspace(-60.0, -1.0, 60)]), arc])
+    path = ReferencePath.from_points(points)
+    for s in np.linspace(1.0, 55.0, 30):
+        pose = path.pose(s)
+        assert abs(pose.x - RADIUS) < 1e-3 and abs(pose.curvature) < 1e-3

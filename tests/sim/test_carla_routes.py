@@ -42,7 +42,9 @@ def test_every_route_of_the_carla_suites_plans_from_its_first_to_its_last_waypoi
         for end, waypoint in ((route.points[0], entry.waypoints[0]), (route.points[-1], entry.waypoints[-1])):
             lane, s = graph.locate(waypoint[:2], waypoint[2], junctions=True)
             snap = np.linalg.norm(point_at(graph.shapes[lane], s) - waypoint[:2])
-            assert np.linalg.norm(end - waypoint[:2]) < snap + 0.5, entry.route_id  # Town05_23 started 16.5 m off
+            # Within the lane under the waypoint (overlapping junction lanes: the one reached the
+            # shortest way); Town05_23 once started 16.5 m off.
+            assert np.linalg.norm(end - waypoint[:2]) < snap + LANE_WIDTH / 2 + 0.25, entry.route_id
         assert all(piece.end >= piece.start for piece in pieces), entry.route_id
         for waypoint in entry.waypoints[:, :2]:
             # Within a lane of the waypoint's own lane: some lie up to 9.4 m off every lane of these

@@ -1,0 +1,133 @@
+"""A smooth curve through a polyline that samples one: corners kept, chords replaced by cubic arcs.
+
+Lane shapes are polylines: netconvert samples OpenDRIVE arcs every 2 m, junction lanes with a few
+points. Driven or fitted as they are, a curve becomes a polygon whose curvature is zero along the
+chords and spikes at the corners: a spline through 1 m points on a 20 m-radius arc sampled every 2 m
+swings between -0.08 and 0.18 1/m instead of 0.05, and through sparser points much more. Routes
+(``routes.LaneGraph.route``) and the planner's reference line (``planning.reference_path``) both
+go through ``smooth``/``through_vertices`` instead.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def smooth(points: np.ndarray, spacing: float, min_gap: float | None = None) -> np.ndarray:
+    """Points about ``spacing`` apart on a smooth curve through the polyline's corners.
+
+    Points closer than ``min_gap`` (default spacing / 2) to the previous kept one are dropped first
+    (the last one is kept), and so are corners where the line doubles back (centimetre zig-zags of
+    SUMO shapes). A corner is rounded over the chords beside it, so ``min_gap`` is also the shortest
+    stretch a kink is smoothed over: SUMO joins a junction lane to its road with kinks of 20° and
+    more a few decimetres long.
+    """
+    min_gap = 0.5 * spacing if min_gap is None else min_gap
+    kept = [np.asarray(points[0], dtype=float)]
+    for point in np.asarray(points, dtype=float)[1:]:
+        if math.dist(point, kept[-1]) >= min_gap:
+            while len(kept) >= 2 and np.dot(kept[-1] - kept[-2], point - kept[-1]) < 0:
+                kept.pop()
+            kept.append(point)
+    if len(kept) < 2:
+        return np.asarray(points, dtype=float)[[0, -1]]
+    kept[-1] = np.asarray(points[-1], dtype=float)  # the end is the end, however close
+    return through_vertices(vertices(np.array(kept)), spacing)
+
+
+def vertices(points: np.ndarray) -> np.ndarray:
+    """The corners of the polyline the points sample: points along straight runs are dropped.
+
+    Route points are polylines resampled every metre, so a corner usually falls between two points:
+    where two straight runs (three or more collinear points each) are joined by one step cutting the
+    corner, the corner is where their lines cross. Points outside straight runs are kept as they are.
+    """
+    n = len(points)
+    if n < 3:
+        return points
+    step = np.diff(points, axis=0)
+    step = step / np.linalg.norm(step, axis=1, keepdims=True)
+    cross = np.abs(step[:-1, 0] * step[1:, 1] - step[:-1, 1] * step[1:, 0])
+    inner = np.concatenate([[False], (cross < 1e-7) & (np.einsum("ij,ij->i", step[:-1], step[1:]) > 0), [False]])
+    # Runs: [first, last] point indices of maximal chains whose interior points are collinear.
+    runs, k = [], 0
+    while k < n - 1:
+        last = k + 1
+        while last < n - 1 and inner[last]:
+            last += 1
+        runs.append((k, last))
+        k = last
+    straight = [last - first >= 2 for first, last in runs]
+    out = [points[0]]
+    k = 0
+    while k < len(runs) - 1:
+        # Two straight runs joined by a single step that cuts the corner: the corner is their crossing.
+        if straight[k] and not straight[k + 1] and k + 2 < len(runs) and straight[k + 2] \
+                and runs[k + 1][1] - runs[k + 1][0] == 1:
+            (a0, _), (b0, _) = runs[k], runs[k + 2]
+            corner = _crossing(points[a0], step[a0], points[b0], step[b0])
+            if corner is not None:
+                out.append(corner)
+                k += 2
+                continue
+        out.append(points[runs[k][1]])
+        k += 1
+    out.append(points[-1])
+    kept = [out[0]]
+    for point in out[1:]:
+        if math.dist(point, kept[-1]) > 1e-9:
+            kept.append(point)
+    return np.array(kept)
+
+
+def _crossing(a: np.ndarray, u: np.ndarray, b: np.ndarray, v: np.ndarray) -> np.ndarray | None:
+    """Where the lines a + t·u and b + r·v cross, if they do between a and b's reach."""
+    det = u[0] * -v[1] - u[1] * -v[0]
+    if abs(det) < 1e-6:
+        return None
+    t = ((b[0] - a[0]) * -v[1] - (b[1] - a[1]) * -v[0]) / det
+    corner = a + t * u
+    reach = math.dist(a, b)
+    return corner if 0.0 <= t and math.dist(corner, b) <= 4.0 * reach + 1e-9 and t <= 4.0 * reach + 1e-9 else None
+
+
+def through_vertices(vertices: np.ndarray, spacing: float) -> np.ndarray:
+    """Points about ``spacing`` apart on a C1 curve through the vertices, each chord a cubic Hermite.
+
+    The tangent at a vertex bisects its two chords (exact for a polyline inscribed in a circle). A
+    chord more than twice as long as its neighbour is a straight road meeting a curve: it is first cut
+    where the neighbour's length from the corner begins, so it stays straight up to there and only
+    the corner is rounded, over the reach of the chords that sample it.
+    """
+    points = [vertices[0]]
+    for k in range(len(vertices) - 1):
+        a, b = vertices[k], vertices[k + 1]
+        length = math.dist(a, b)
+        before = math.dist(vertices[k - 1], a) if k > 0 else math.inf
+        after = math.dist(b, vertices[k + 2]) if k + 2 < len(vertices) else math.inf
+        cuts = [c for c in (before, length - after) if 0.5 * spacing <= c <= length - 0.5 * spacing
+                and (c == before and length > 2.0 * before or c == length - after and length > 2.0 * after)]
+        if len(cuts) == 2 and cuts[1] - cuts[0] < 0.5 * spacing:
+            cuts = [0.5 * (cuts[0] + cuts[1])]
+        points.extend(a + c * (b - a) / length for c in cuts)
+        points.append(b)
+    vertices = np.array(points)
+    chords = np.diff(vertices, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    units = chords / lengths[:, None]
+    tangents = np.empty_like(vertices)
+    bisector = units[:-1] + units[1:]
+    norm = np.linalg.norm(bisector, axis=1, keepdims=True)
+    tangents[1:-1] = np.where(norm > 1e-6, bisector / np.maximum(norm, 1e-12), units[:-1])
+    # At the ends, the tangent mirrored about the end chord (exact on a circle).
+    tangents[0] = 2.0 * units[0] * (units[0] @ tangents[1]) - tangents[1] if len(units) > 1 else units[0]
+    tangents[-1] = 2.0 * units[-1] * (units[-1] @ tangents[-2]) - tangents[-2] if len(units) > 1 else units[-1]
+    pieces = [vertices[:1]]
+    for k, length in enumerate(lengths):
+        t = (np.arange(1, max(math.ceil(length / spacing), 1) + 1) / max(math.ceil(length / spacing), 1))[:, None]
+        h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+        pieces.append(h00 * vertices[k] + h10 * length * tangents[k] + h01 * vertices[k + 1]
+                      + h11 * length * tangents[k + 1])
+    return np.concatenate(pieces)
