@@ -131,3 +131,39 @@ def through_vertices(vertices: np.ndarray, spacing: float) -> np.ndarray:
         pieces.append(h00 * vertices[k] + h10 * length * tangents[k] + h01 * vertices[k + 1]
                       + h11 * length * tangents[k + 1])
     return np.concatenate(pieces)
+
+
+# --- polyline helpers ---------------------------------------------------------------------------
+
+def polyline_length(points: np.ndarray) -> float:
+    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+
+
+def point_at(points: np.ndarray, s: float) -> np.ndarray:
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
+
+
+def project(points: np.ndarray, point: np.ndarray) -> float:
+    """Arc length of the point of the polyline nearest to ``point``."""
+    start, segment = points[:-1], np.diff(points, axis=0)
+    squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
+    k = int(np.argmin(np.linalg.norm(start + t[:, None] * segment - point, axis=1)))
+    return float(np.sum(np.sqrt(squared[:k])) + t[k] * math.sqrt(squared[k]))
+
+
+def cut(points: np.ndarray, start: float, end: float) -> np.ndarray:
+    """The part of a polyline between arc lengths ``start`` and ``end``."""
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    inner = points[(along > start) & (along < end)]
+    return np.concatenate([point_at(points, start)[None], inner, point_at(points, end)[None]])
+
+
+def resample(points: np.ndarray, spacing: float) -> np.ndarray:
+    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    keep = np.concatenate([[True], np.diff(along) > 1e-9])
+    points, along = points[keep], along[keep]
+    count = max(int(math.ceil(along[-1] / spacing)), 1)
+    s = np.linspace(0.0, along[-1], count + 1)
+    return np.stack([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])], axis=1)

@@ -149,10 +149,10 @@ def test_s_hint_search_finds_the_same_point_and_falls_back_when_far() -> None:
 
 def chord_polygon(radius: float, chord: float, sweep: float = math.pi / 2) -> np.ndarray:
     """An arc as netconvert writes it: vertices every ``chord`` metres, then route points every metre."""
-    from common.sim.routes import _resample
+    from common.sim.curve_fit import resample
 
     angles = np.linspace(0.0, sweep, int(round(sweep * radius / chord)) + 1)
-    return _resample(np.column_stack([radius * np.cos(angles), radius * np.sin(angles)]), 1.0)
+    return resample(np.column_stack([radius * np.cos(angles), radius * np.sin(angles)]), 1.0)
 
 
 @pytest.mark.parametrize("chord", [2.0, 5.0, 10.0])
