@@ -232,27 +232,45 @@ class LaneGraph:
     def polyline(self, pieces: list[LanePiece]) -> tuple[np.ndarray, tuple[str, ...], tuple[float, ...]]:
         """The lane-centre polyline of the pieces as the lanes' shapes give it, junction lanes filled in;
         the lanes it runs through and the arc length at which it leaves each."""
-        polylines: list[np.ndarray] = []
+        polylines: list[tuple[np.ndarray, bool]] = []
+        """Each part and whether a lane ends with it (a lane change's blend counts to the next lane)."""
         lanes: list[str] = []
         for k, piece in enumerate(pieces):
-            polylines.append(cut(self.shapes[piece.lane], piece.start, piece.end))
+            polylines.append((cut(self.shapes[piece.lane], piece.start, piece.end), True))
             lanes.append(piece.lane)
-            if k + 1 < len(pieces):
+            if k + 1 < len(pieces) and pieces[k + 1].lane in self.neighbours.get(piece.lane, []):
+                polylines.append((self._blend(piece, pieces[k + 1]), False))
+            elif k + 1 < len(pieces):
                 for internal in self.between(piece.lane, pieces[k + 1].lane):
-                    polylines.append(self.shapes[internal])
+                    polylines.append((self.shapes[internal], True))
                     lanes.append(internal)
         raw = []
         ends = []
         length = 0.0
-        for polyline in polylines:
-            if raw and np.linalg.norm(raw[-1][-1] - polyline[0]) < 1e-6:
+        for polyline, ends_lane in polylines:
+            if raw and len(polyline) and np.linalg.norm(raw[-1][-1] - polyline[0]) < 1e-6:
                 polyline = polyline[1:]
             if len(polyline):
                 start = raw[-1][-1] if raw else polyline[0]
                 length += float(np.linalg.norm(polyline[0] - start)) + polyline_length(polyline)
                 raw.append(polyline)
-            ends.append(length)
+            if ends_lane:
+                ends.append(length)
         return np.concatenate(raw), tuple(lanes), tuple(ends)
+
+    def _blend(self, piece: LanePiece, to: LanePiece) -> np.ndarray:
+        """A lane change from the end of ``piece`` to the start of ``to`` on the lane beside it: the
+        point slides across (smoothstep) while both lanes' centres are followed, so the change
+        stays on the road where it bends (a straight chord left the road on long curved changes)."""
+        a, b = self.shapes[piece.lane], self.shapes[to.lane]
+        end = self.position_on(to.lane, to.start, piece.lane)
+        count = max(int(math.ceil(abs(end - piece.end))), 1)
+        u = np.arange(1, count) / count
+        along = piece.end + u * (end - piece.end)
+        weight = (3.0 - 2.0 * u) * u * u
+        here = np.array([point_at(a, x) for x in along]).reshape(-1, 2)
+        there = np.array([point_at(b, self.position_on(piece.lane, x, to.lane)) for x in along]).reshape(-1, 2)
+        return (1.0 - weight)[:, None] * here + weight[:, None] * there
 
     def between(self, lane: str, to_lane: str) -> tuple[str, ...]:
         """The junction lanes driven from the end of ``lane`` to the start of ``to_lane`` (either may be

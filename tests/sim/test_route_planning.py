@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from common.sim import towns
+from common.sim.curve_fit import resample
 from common.sim.road_map import DrivableArea, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, plan_route, point_at
 from common.sim.rules import RouteTracker
@@ -140,3 +141,29 @@ def test_the_route_progress_carries_the_speed_limit_of_the_lane_driven(graphs):
     assert route.speed_limits == (graph.speeds[lane],) and graph.speeds[lane] == pytest.approx(13.89)
     x, y = route.points[10]
     assert RouteTracker(route, window=20.0).update(float(x), float(y), 0.0).speed_limit == pytest.approx(13.89)
+
+
+def test_a_lane_change_on_a_bent_road_stays_on_the_road(town_cache):
+    # The change used to be a straight chord from one lane to the other over the middle third of the
+    # road, which cut across the bend and off the road (Town04 route 13: 120 m off the lanes).
+    graph = LaneGraph(read_net(towns.load_town("curvy_grid", town_cache).net_path))
+
+    def bend(lane: str) -> float:
+        shape = graph.shapes[lane]
+        chord = shape[-1] - shape[0]
+        offsets = np.abs((shape[:, 0] - shape[0, 0]) * chord[1] - (shape[:, 1] - shape[0, 1]) * chord[0])
+        return float(offsets.max() / np.linalg.norm(chord))
+
+    lane = max((l for l in graph.lanes if graph.neighbours.get(l) and graph.lengths[l] > 100), key=bend)
+    other = graph.neighbours[lane][0]
+    assert bend(lane) > 10.0, "a road bent by more than 10 m"
+    start, goal = point_at(graph.shapes[lane], 5.0), point_at(graph.shapes[other], graph.lengths[other] - 5.0)
+    route, pieces = plan_route(graph, np.array([start, goal]))
+    assert [piece.lane for piece in pieces] == [lane, other]
+    dense = {l: resample(graph.shapes[l], 0.05) for l in (lane, other)}
+    spacing = distance_to(dense[other], point_at(graph.shapes[lane], graph.lengths[lane] / 2))
+    # Across the change a point lies between the two centres: its distances to them add up to the
+    # lanes' spacing. A chord cut across the bend and swung beyond one of them (and, on Town04 route
+    # 13, off the road).
+    across = [distance_to(dense[lane], p) + distance_to(dense[other], p) for p in route.points[3:-3]]
+    assert max(across) < spacing + 0.3  # the route runs on arcs through the chords: up to 0.2 m outside them
