@@ -67,5 +67,6 @@ def test_the_reference_line_follows_the_lanes_of_the_procedural_suites(town_cach
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["leaderboard_training", "leaderboard_testing", "nocrash_empty_Town01", "nocrash_empty_Town02"])
 def test_the_reference_line_follows_the_lanes_of_the_carla_suites(carla_dir, town_cache, name):
-    # Worst left: lane changes the waypoints force across a lane stub a metre long (Town06_45).
-    check_suite(name, carla_dir, town_cache, p99=0.1, worst=1.5)
+    # Worst left: lane changes the waypoints force across a lane stub a metre long (Town06_45); the
+    # percentile includes the many short lane changes of the Leaderboard routes.
+    check_suite(name, carla_dir, town_cache, p99=0.12, worst=1.5)
