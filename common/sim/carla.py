@@ -2,8 +2,9 @@
 
 Both list waypoints in CARLA world coordinates (x, y, yaw in degrees, left-handed). They become net
 coordinates by ``towns.carla_to_net`` (flip y, add the netOffset) and headings by yaw_net = −yaw_carla;
-the route is then A* through the waypoints in order (``routes.plan_route``), with each waypoint snapped
-to the nearest lane running its way.
+the route is then A* through the waypoints in order (``routes.plan_route``), each waypoint snapped to
+the lane under it as CARLA's ``Map.get_waypoint`` does (the nearest, junction lanes included; the yaw
+only chooses between lanes that both hold the point: the files' yaws are wrong in places).
 """
 
 from __future__ import annotations

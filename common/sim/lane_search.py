@@ -170,7 +170,8 @@ def _pieces(graph: LaneGraph, chain: list[tuple[str, str]], start_s: float, goal
 def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(), headings=None) -> tuple[Route, list[LanePiece]]:
     """The shortest drivable route through the waypoints in order.
 
-    ``waypoints``: (N ≥ 2, 2) x, y, or (N, 3) x, y, heading [rad] (each snaps to a lane running its way).
+    ``waypoints``: (N ≥ 2, 2) x, y, or (N, 3) x, y, heading [rad]; each snaps to the lane under it
+    (``LaneGraph.candidates``: the heading only chooses between lanes that both hold the point).
     """
     waypoints = np.asarray(waypoints, dtype=float)
     if waypoints.ndim != 2 or waypoints.shape[1] not in (2, 3) or len(waypoints) < 2:

@@ -227,7 +227,13 @@ class LaneGraph:
         # The lane polylines sample curves with chords; the route follows a smooth curve through their
         # corners instead (curve_fit), so its curvature is the lane's, not a polygon's.
         points = resample(smooth(polyline, spacing / 4, min_gap=ROUND_KINKS_OVER), spacing)
-        return Route(points, lanes, ends, tuple(self.speeds[lane] for lane in lanes))
+        return Route(points, lanes, ends, tuple(self.speed_limit(lane) for lane in lanes))
+
+    def speed_limit(self, lane: str) -> float:
+        """The map's speed limit on a lane [m/s]. A junction lane has the limit of the lane it leaves
+        from: SUMO slows junction lanes for the turn (3.8 m/s on tight procedural corners), which is
+        its drivers' model, not a limit of the map."""
+        return self.speeds[self.crossing[lane][0]] if lane in self.crossing else self.speeds[lane]
 
     def polyline(self, pieces: list[LanePiece]) -> tuple[np.ndarray, tuple[str, ...], tuple[float, ...]]:
         """The lane-centre polyline of the pieces as the lanes' shapes give it, junction lanes filled in;

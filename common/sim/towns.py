@@ -10,8 +10,9 @@ Builds are cached under ``cache_dir`` (default ``~/.cache/planrl/towns``, or ``$
 folder keyed by the spec, the seed and the SUMO version, written under a temporary name and renamed, so a
 second load only reads the file and concurrent builders never see half a net.
 
-CARLA maps: ``import_opendrive(path)`` converts a ``.xodr``; the net keeps OpenDRIVE coordinates shifted
-by its ``netOffset``, and CARLA (x, y) = OpenDRIVE (x, −y) (``carla_to_net`` does both).
+CARLA maps: ``import_opendrive(path)`` converts a ``.xodr`` (after ``opendrive.prepare``'s fix-ups: the
+roads' speed limits, one-sided links; parking lanes left out); the net keeps OpenDRIVE coordinates
+shifted by its ``netOffset``, and CARLA (x, y) = OpenDRIVE (x, −y) (``carla_to_net`` does both).
 """
 
 from __future__ import annotations

@@ -141,6 +141,11 @@ def test_the_route_progress_carries_the_speed_limit_of_the_lane_driven(graphs):
     assert route.speed_limits == (graph.speeds[lane],) and graph.speeds[lane] == pytest.approx(13.89)
     x, y = route.points[10]
     assert RouteTracker(route, window=20.0).update(float(x), float(y), 0.0).speed_limit == pytest.approx(13.89)
+    # Through a junction the limit is the road's, not SUMO's slower speed for the turn.
+    turn = next(c for l in graph.lanes for c in graph.connections[l] if min(graph.speeds[i] for i in c.internal) < 13.0)
+    origin = next(l for l in graph.lanes if turn in graph.connections[l])
+    through = graph.route([LanePiece(origin, graph.lengths[origin] - 5.0, graph.lengths[origin]), LanePiece(turn.to_lane, 0.0, 5.0)])
+    assert set(through.speed_limits) == {13.89}
 
 
 def test_a_lane_change_on_a_bent_road_stays_on_the_road(town_cache):
