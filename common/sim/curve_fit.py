@@ -101,19 +101,21 @@ def through_vertices(vertices: np.ndarray, spacing: float) -> np.ndarray:
     where the neighbour's length from the corner begins, so it stays straight up to there and only
     the corner is rounded, over the reach of the chords that sample it.
     """
-    points = [vertices[0]]
-    for k in range(len(vertices) - 1):
-        a, b = vertices[k], vertices[k + 1]
-        length = math.dist(a, b)
-        before = math.dist(vertices[k - 1], a) if k > 0 else math.inf
-        after = math.dist(b, vertices[k + 2]) if k + 2 < len(vertices) else math.inf
-        cuts = [c for c in (before, length - after) if 0.5 * spacing <= c <= length - 0.5 * spacing
-                and (c == before and length > 2.0 * before or c == length - after and length > 2.0 * after)]
-        if len(cuts) == 2 and cuts[1] - cuts[0] < 0.5 * spacing:
-            cuts = [0.5 * (cuts[0] + cuts[1])]
-        points.extend(a + c * (b - a) / length for c in cuts)
-        points.append(b)
-    vertices = np.array(points)
+    lengths = np.linalg.norm(np.diff(vertices, axis=0), axis=1)
+    before = np.concatenate([[np.inf], lengths[:-1]])
+    after = np.concatenate([lengths[1:], [np.inf]])
+    half = 0.5 * spacing
+    first = np.where((lengths > 2.0 * before) & (before >= half) & (before <= lengths - half), before, np.nan)
+    second = np.where((lengths > 2.0 * after) & (lengths - after >= half) & (after >= half), lengths - after, np.nan)
+    close = np.isfinite(first) & np.isfinite(second) & (second - first < half)
+    first = np.where(close, 0.5 * (first + second), first)
+    second = np.where(close, np.nan, second)
+    # Per chord: the cut points (where there are any), then its end; rows of NaN are dropped.
+    start, direction = vertices[:-1], np.diff(vertices, axis=0) / lengths[:, None]
+    rows = np.stack([start + first[:, None] * direction, start + second[:, None] * direction, vertices[1:]], axis=1)
+    rows = rows.reshape(-1, 2)
+    vertices = np.concatenate([vertices[:1], rows[np.isfinite(rows[:, 0])]])
+
     chords = np.diff(vertices, axis=0)
     lengths = np.linalg.norm(chords, axis=1)
     units = chords / lengths[:, None]
@@ -124,13 +126,14 @@ def through_vertices(vertices: np.ndarray, spacing: float) -> np.ndarray:
     # At the ends, the tangent mirrored about the end chord (exact on a circle).
     tangents[0] = 2.0 * units[0] * (units[0] @ tangents[1]) - tangents[1] if len(units) > 1 else units[0]
     tangents[-1] = 2.0 * units[-1] * (units[-1] @ tangents[-2]) - tangents[-2] if len(units) > 1 else units[-1]
-    pieces = [vertices[:1]]
-    for k, length in enumerate(lengths):
-        t = (np.arange(1, max(math.ceil(length / spacing), 1) + 1) / max(math.ceil(length / spacing), 1))[:, None]
-        h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
-        pieces.append(h00 * vertices[k] + h10 * length * tangents[k] + h01 * vertices[k + 1]
-                      + h11 * length * tangents[k + 1])
-    return np.concatenate(pieces)
+    counts = np.maximum(np.ceil(lengths / spacing).astype(int), 1)
+    chord = np.repeat(np.arange(len(lengths)), counts)
+    t = ((np.arange(len(chord)) - np.repeat(np.cumsum(counts) - counts, counts) + 1) / counts[chord])[:, None]
+    h00, h10, h01, h11 = 2 * t**3 - 3 * t**2 + 1, t**3 - 2 * t**2 + t, -2 * t**3 + 3 * t**2, t**3 - t**2
+    scale = lengths[chord][:, None]
+    samples = (h00 * vertices[chord] + h10 * scale * tangents[chord] + h01 * vertices[chord + 1]
+               + h11 * scale * tangents[chord + 1])
+    return np.concatenate([vertices[:1], samples])
 
 
 # --- polyline helpers ---------------------------------------------------------------------------
