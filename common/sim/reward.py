@@ -7,7 +7,8 @@
     R_act  = -0.1 if |steer_t - steer_{t-1}| > 0.01
     R_term = -1 - v  on collision, red light, stop sign;  -1 on route deviation, blockage
 
-v* = min(v_max, v_vehicle, v_pedestrian, v_light, v_stop), each hazard giving
+v* = min(v_max, v_limit, v_vehicle, v_pedestrian, v_light, v_stop), v_limit the map's speed limit at the
+ego's place on its route, each hazard giving
 v_max * clip(d - d0, 0, ramp) / ramp at distance d (``roach_facts.md`` §2). The hazard selection follows
 Roach: the nearest vehicle ahead in a 45° cone within 9.5 m that is not oncoming; the nearest pedestrian
 on the road ahead in a cone that narrows with distance; a red or yellow light, or an owed stop sign, on the
@@ -175,10 +176,12 @@ def _ramp(distance: float | None, stop_distance: float, config: RewardConfig) ->
 
 
 def desired_speed(snapshot: Snapshot, config: RewardConfig = RewardConfig()) -> float:
-    """v*: v_max lowered by the nearest hazard of each kind (Roach's rules) [m/s]."""
+    """v*: v_max, or the map's speed limit where lower, lowered by the nearest hazard of each kind (Roach's
+    rules) [m/s]."""
     ego = snapshot.ego
     return min(
         config.max_speed,
+        snapshot.progress.speed_limit,
         _ramp(hazard_vehicle_distance(ego, snapshot.vehicles, config), config.vehicle_stop_distance, config),
         _ramp(hazard_pedestrian_distance(ego, snapshot.pedestrians, config), config.pedestrian_stop_distance,
               config),

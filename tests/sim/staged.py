@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -39,8 +40,8 @@ def light(x: float, state: str = "red", distance: float | None = None, kind: str
 
 def snapshot(ego: EgoState | None = None, vehicles: Boxes | None = None, pedestrians: Boxes | None = None,
              signals: tuple[Signal, ...] = (), time: float = 0.0, events: StepEvents = StepEvents(),
-             lateral_distance: float = 0.0, heading_error: float = 0.0, distance_along: float | None = None
-             ) -> Snapshot:
+             lateral_distance: float = 0.0, heading_error: float = 0.0, distance_along: float | None = None,
+             speed_limit: float = math.inf) -> Snapshot:
     ego = ego or ego_state()
     return Snapshot(
         time=time, ego=ego,
@@ -48,7 +49,8 @@ def snapshot(ego: EgoState | None = None, vehicles: Boxes | None = None, pedestr
         pedestrians=pedestrians if pedestrians is not None else Boxes.empty(),
         signals=tuple(signals), events=events,
         progress=RouteProgress(distance_along=ego.x + 200.0 if distance_along is None else distance_along,
-                               completion=0.0, lateral_distance=lateral_distance, heading_error=heading_error),
+                               completion=0.0, lateral_distance=lateral_distance, heading_error=heading_error,
+                               speed_limit=speed_limit),
     )
 
 

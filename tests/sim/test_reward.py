@@ -114,6 +114,11 @@ def test_owed_stop_sign_lowers_the_desired_speed_until_served():
     assert desired_speed(snapshot(signals=(served,))) == 6.0
 
 
+def test_a_speed_limit_under_v_max_is_the_desired_speed_on_a_free_road():
+    assert desired_speed(snapshot(speed_limit=4.2)) == pytest.approx(4.2)
+    assert desired_speed(snapshot(speed_limit=11.18)) == 6.0  # 25 mph (Town01/02): v_max binds
+
+
 def test_desired_speed_takes_the_tightest_hazard():
     # vehicle at 9 m: 6 * 1/5 = 1.2; red light at 5.5 m: 6 * 0.5/5 = 0.6
     scene = snapshot(vehicles=boxes((9.0, 0.0, 0.0, *CAR)), signals=(light(5.5, "red"),))
