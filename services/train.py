@@ -134,6 +134,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
                     batch = batch_from_segments(segments, config.ppo)
                     metrics = learner.update(batch)
                     stats = episode_statistics(segments)
+                    stats.update({f"episode_{key}": value for key, value in collector.pop_episode_info().items()})
                     for segment in segments:
                         recent_returns.extend(segment.episode_returns.tolist())
                     samples = len(batch.log_probs)

@@ -11,6 +11,8 @@ TargetReach
     speed earns about 10 × the initial distance and a random walk about 0.
     Episode end: terminated on reaching the target (distance < 0.1) or on leaving the square [−w, w]²
     (``info["event"] = "collision"``, reward −1); truncated after 25 steps.
+    Info: ``event`` and ``route_completion``, the fraction of the starting distance to the target covered
+    (0 when no closer, 1 at the target), standing in for PlanRL/Town-v0's route completion.
     Argument: ``arena_half_width`` w = 1.5.
 
 TargetReachBev
@@ -38,6 +40,7 @@ class TargetReach(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._position = np.zeros(2)
         self._target = np.zeros(2)
+        self._start_distance = 0.0
 
     def _observation(self):
         return np.concatenate([self._position, self._target]).astype(np.float32)
@@ -46,6 +49,7 @@ class TargetReach(gym.Env):
         super().reset(seed=seed)
         self._position = self.np_random.uniform(-1.0, 1.0, 2)
         self._target = self.np_random.uniform(-1.0, 1.0, 2)
+        self._start_distance = float(np.linalg.norm(self._target - self._position))
         return self._observation(), {}
 
     def step(self, action):
@@ -55,7 +59,8 @@ class TargetReach(gym.Env):
         self._position = self._position + STEP_SCALE * action
         after = np.linalg.norm(self._target - self._position)
         reward = 10.0 * (before - after)
-        info = {"event": None}
+        covered = 1.0 - after / self._start_distance if self._start_distance > 0 else 1.0
+        info = {"event": None, "route_completion": float(np.clip(covered, 0.0, 1.0))}
         terminated = bool(after < REACH_DISTANCE)
         if np.any(np.abs(self._position) > self.arena_half_width):
             terminated, reward, info["event"] = True, -1.0, "collision"

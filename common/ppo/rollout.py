@@ -18,6 +18,9 @@ from gymnasium.vector import AutoresetMode
 from common.policy import FLAT_OBSERVATION_KEY, Policy
 from common.ppo.segment import EVENTS, Segment, event_code
 
+EPISODE_INFO_KEYS = ("route_completion", "distance_driven")
+"""Numeric info entries read at each episode's end, when the env reports them, for the training log."""
+
 
 def _as_dict(observations: Any) -> dict[str, np.ndarray]:
     if isinstance(observations, Mapping):
@@ -64,6 +67,7 @@ class RolloutCollector:
         self._sequence = 0
         self._episode_returns = np.zeros(envs.num_envs)
         self._episode_lengths = np.zeros(envs.num_envs, np.int64)
+        self._episode_info: dict[str, list[float]] = {key: [] for key in EPISODE_INFO_KEYS}
 
     def collect(self) -> list[Segment]:
         num_envs, length = self.envs.num_envs, self.segment_length
@@ -102,6 +106,9 @@ class RolloutCollector:
                     event = final_info["event"][i] if final_info.get("_event", np.zeros(num_envs, bool))[i] else None
                     events[t, i] = event_code(event)
                     finished[i].append((float(self._episode_returns[i]), int(self._episode_lengths[i]), event))
+                    for key in EPISODE_INFO_KEYS:
+                        if final_info.get(f"_{key}", np.zeros(num_envs, bool))[i]:
+                            self._episode_info[key].append(float(final_info[key][i]))
                     self._episode_returns[i], self._episode_lengths[i] = 0.0, 0
                 cut = np.flatnonzero(steps["truncated"][-1])
                 if len(cut):
@@ -141,3 +148,10 @@ class RolloutCollector:
             )
         self._sequence += 1
         return segments
+
+    def pop_episode_info(self) -> dict[str, float]:
+        """Mean of each ``EPISODE_INFO_KEYS`` entry over the episodes ended since the last call; entries no
+        env reported are left out. Kept here, not in the Segment, so the wire format does not change."""
+        means = {key: float(np.mean(values)) for key, values in self._episode_info.items() if values}
+        self._episode_info = {key: [] for key in EPISODE_INFO_KEYS}
+        return means

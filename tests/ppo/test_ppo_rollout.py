@@ -56,6 +56,17 @@ def test_segments_record_steps_episode_ends_events_and_truncation_values():
     assert batch.prior_mask[:, 0].sum() > 0
 
 
+def test_episode_end_info_is_averaged_for_the_training_log():
+    collector, _ = collector_for(TARGET_REACH_ID, 2, 30)
+    segments = collector.collect()
+    info = collector.pop_episode_info()
+    collector.envs.close()
+    assert sum(len(s.episode_returns) for s in segments) > 0
+    # The toy env reports route_completion, not distance_driven: only what an env reports is averaged.
+    assert set(info) == {"route_completion"} and 0.0 <= info["route_completion"] <= 1.0
+    assert collector.pop_episode_info() == {}, "a second call has no new episodes to average"
+
+
 def test_dict_observations_in_spawned_env_processes():
     collector, _ = collector_for(TARGET_REACH_BEV_ID, 2, 4, asynchronous=True)
     try:

@@ -40,7 +40,7 @@ def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
     assert [int(r["step"]) for r in rows] == [256, 512, 768]
     for column in ("loss/policy", "loss/value", "loss/entropy", "loss/exploration", "entropy", "approx_kl",
                    "clip_fraction", "explained_variance", "learning_rate", "episode_return", "episode_length",
-                   "events/collision"):
+                   "episode_route_completion", "events/collision"):
         assert column in rows[0] and rows[-1][column] != "", column
     assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / "tensorboard").iterdir())
 
