@@ -206,14 +206,14 @@ def evaluate_run(run: Run, args: argparse.Namespace, every: int) -> tuple[list[d
 
 def evaluation_unavailable(args: argparse.Namespace) -> str | None:
     """Why checkpoints cannot be scored here, or None."""
-    import importlib.util
+    from services.cli import COMMANDS
 
     if args.no_eval:
         return "--no-eval"
     if args.env_id and args.env_id != TOWN_ENV_ID:
         return f"planrl evaluate scores {TOWN_ENV_ID} route suites, these runs train on {args.env_id}"
-    if importlib.util.find_spec("services.evaluate") is None:
-        return "this checkout has no planrl evaluate (services/evaluate.py)"
+    if "evaluate" not in COMMANDS:  # the command the subprocesses run, whatever else is importable
+        return "this checkout has no planrl evaluate command"
     return None
 
 

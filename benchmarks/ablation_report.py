@@ -19,7 +19,7 @@ import numpy as np
 
 SMOOTHING = 5
 """Updates in the trailing mean of the training curves."""
-RETURN, COMPLETION = "episode_return", "episode_route_completion"
+RETURN, COMPLETION, DISTANCE = "episode_return", "episode_route_completion", "episode_distance_driven"
 EVALUATION_COLUMNS = (  # (summary key, header, format): the paper's Table I columns the evaluator gives
     ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
     ("success_rate", "SR %", "{:.1f}"), ("infraction_penalty", "IP", "{:.3f}"),
@@ -150,10 +150,15 @@ def write(out: Path, setup: dict[str, Any], runs: list[dict[str, Any]]) -> list[
         "training_route_completion.png": (
             "Training route completion", "route completion % (mean of 5 updates)",
             lambda run: (lambda s, v: (s, 100 * v))(*smoothed_curve(progress[run["variant"], run["seed"]], COMPLETION))),
+        # Training routes are endless (extended as they run out), so completion is a fraction of a route
+        # that keeps growing; the distance driven per episode says more there.
+        "training_distance_driven.png": (
+            "Training distance driven per episode", "metres (mean of 5 updates)",
+            lambda run: smoothed_curve(progress[run["variant"], run["seed"]], DISTANCE)),
         "evaluation_driving_score.png": (
             f"Driving score on {(setup.get('evaluation') or {}).get('suite', '-')}", "driving score %",
-            lambda run: (np.array([s["env_steps"] for s in run["evaluations"]], float),
-                         np.array([s["driving_score"] for s in run["evaluations"]], float))),
+            lambda run: (np.array([s["env_steps"] for s in run["evaluations"] if "driving_score" in s], float),
+                         np.array([s["driving_score"] for s in run["evaluations"] if "driving_score" in s], float))),
     }
     for name, (title, ylabel, curve) in figures.items():
         by_variant: dict[str, list] = {}

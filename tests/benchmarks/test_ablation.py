@@ -10,19 +10,22 @@ import pytest
 
 from benchmarks.ablation import AblationError, choose_variants
 from benchmarks.ablation_report import mean_std, smoothed_curve
+from services.cli import COMMANDS
 from tests.toy_envs import TARGET_REACH_ID
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def ablation(tmp_path, *extra):
+TOY = ["--env-id", f"tests.toy_envs:{TARGET_REACH_ID}", "--eval-every", "256", "--set", "ppo.samples_per_update=256"]
+
+
+def ablation(tmp_path, *extra, env=TOY):
     command = [
-        sys.executable, "-m", "benchmarks.ablation", "--env-id", f"tests.toy_envs:{TARGET_REACH_ID}",
-        "--num-envs", "1", "--seeds", "0", "--preset", "small", "--eval-every", "256",
-        "--set", "ppo.samples_per_update=256", "--set", "ppo.epochs=1", "--set", "policy.head_hidden=16",
+        sys.executable, "-m", "benchmarks.ablation", *env, "--num-envs", "1", "--seeds", "0", "--preset", "small",
+        "--set", "ppo.epochs=1", "--set", "policy.head_hidden=16",
         "--out", str(tmp_path / "out"), "--runs", str(tmp_path / "runs"), *extra,
     ]
-    return subprocess.run(command, capture_output=True, text=True, timeout=300)
+    return subprocess.run(command, capture_output=True, text=True, timeout=600)
 
 
 def progress_steps(run_dir):
@@ -64,7 +67,8 @@ def test_ablation_trains_each_variant_writes_table_json_curves_and_resumes(tmp_p
     for name in ("training_return.png", "training_route_completion.png"):
         data = (tmp_path / "out" / name).read_bytes()
         assert data.startswith(PNG_MAGIC) and len(data) > 5000, name
-    assert not (tmp_path / "out" / "evaluation_driving_score.png").exists()  # nothing scored, nothing drawn
+    for name in ("evaluation_driving_score.png", "training_distance_driven.png"):
+        assert not (tmp_path / "out" / name).exists(), f"{name}: no data, so no figure"
 
     # Rerunning skips finished runs; a larger budget continues one from its newest checkpoint.
     again = ablation(tmp_path, "--steps", "512", *variants)
@@ -78,6 +82,25 @@ def test_ablation_trains_each_variant_writes_table_json_curves_and_resumes(tmp_p
     report = json.loads((tmp_path / "out" / "ablation.json").read_text())
     [run] = report["runs"]
     assert run["steps"] == 768 and [s["from_steps"] for s in run["training_commands"]] == [0, 512]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif("evaluate" not in COMMANDS, reason="planrl evaluate is not in this checkout yet")
+def test_ablation_scores_checkpoints_with_planrl_evaluate_once(tmp_path):
+    # The smallest real Town run: one update of 64 steps, scored on the 120 m smoke route.
+    town = ["--eval-every", "64", "--set", "ppo.samples_per_update=64", "--suite", "procedural_smoke", "--routes", "0"]
+    first = ablation(tmp_path, "--steps", "64", "--variants", "plan", env=town)
+    assert first.returncode == 0, first.stderr
+    [run] = json.loads((tmp_path / "out" / "ablation.json").read_text())["runs"]
+    [score] = run["evaluations"]
+    assert score["env_steps"] == 64 and score["checkpoint"] == "checkpoint_000000001.pt"
+    assert 0.0 <= score["driving_score"] <= 100.0 and 0.0 <= score["route_completion"] <= 100.0
+    assert "--suite procedural_smoke" in score["command"] and "--routes 0" in score["command"]
+    assert (tmp_path / "out" / "evaluation_driving_score.png").read_bytes().startswith(PNG_MAGIC)
+    table = (tmp_path / "out" / "ablation.md").read_text()
+    assert f"| plan | 0 | 64 | {score['driving_score']:.1f} |" in table
+    again = ablation(tmp_path, "--steps", "64", "--variants", "plan", env=town)
+    assert again.returncode == 0 and "scoring" not in again.stderr, again.stderr  # cached beside the run
 
 
 def test_variant_choice_and_bad_input():
