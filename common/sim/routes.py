@@ -2,10 +2,12 @@
 
 The graph's nodes are car lanes of normal edges; an arc is either a junction connection (to a lane of
 the next edge, through the internal lanes that cross the junction) or a change to the neighbouring lane
-of the same edge, which costs a fixed penalty so routes change lanes only when a turn needs it. A route
+of the same edge, which costs a penalty so routes change lanes only when a turn needs it (the search
+and the routes through waypoints are in ``lane_search``; their names are re-exported here). A route
 is a chain of lane pieces (lane, from, to); its points follow the lane centres, internal junction lanes
-included, resampled about 1 m apart (CARLA's route planner uses the same 1 m hop). A lane change is the
-straight blend from one lane's centre to the next over the middle third of the piece of road.
+included, along a smooth curve through their corners (``common.polyline``), resampled about 1 m apart
+(CARLA's route planner uses the same 1 m hop). A lane change is the blend from one lane's centre to
+the next over the middle third of the piece of road.
 Random routes keep out of dead-end roads where any other way on exists: the turnaround at a dead end
 turns 180° within a few metres, which no car can drive. A* likewise takes a turnaround only when no
 route without one exists (a start or goal inside a dead-end road), however much shorter it would be.
@@ -14,45 +16,18 @@ route without one exists (a start or goal inside a dead-end road), however much 
 from __future__ import annotations
 
 import dataclasses
-import heapq
 import math
 
 import numpy as np
 
+from common.sim import lane_search
+from common.polyline import cut, point_at, polyline_length, project, resample, smooth
+from common.sim.lane_search import LanePiece, RouteError, RoutesConfig, plan_route
 from common.sim.road_map import is_car_lane
 from common.sim.state import Route
 
-
-class RouteError(ValueError):
-    """No drivable route exists between the points asked for, or a point is too far from any lane."""
-
-
-@dataclasses.dataclass(frozen=True)
-class RoutesConfig:
-    """How routes are planned and sampled."""
-
-    spacing: float = 1.0
-    """Distance between route points [m] (CARLA's 1 m hop)."""
-    lane_change_cost: float = 30.0
-    """Extra cost of a lane change in the search, in metres of driving."""
-    max_snap_distance: float = 10.0
-    """A start, goal or waypoint further than this from every car lane is an error [m]."""
-    random_route_length: float = 1000.0
-    """Length of a random training route, and of each extension (Roach: at least 1000 m) [m]."""
-
-    def __post_init__(self) -> None:
-        if not 0.1 <= self.spacing <= 5.0:
-            raise ValueError(f"spacing must be in [0.1, 5] m, got {self.spacing}")
-        if self.lane_change_cost < 0 or self.max_snap_distance <= 0 or self.random_route_length <= 0:
-            raise ValueError("lane_change_cost must be >= 0, max_snap_distance and random_route_length > 0")
-
-
-@dataclasses.dataclass(frozen=True)
-class LanePiece:
-    lane: str
-    start: float
-    """[m] along the lane."""
-    end: float
+__all__ = ["LaneGraph", "LanePiece", "RouteError", "RoutesConfig", "extend_route", "plan_route", "point_at",
+           "random_route"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,9 +42,9 @@ class _Connection:
     metres, tighter than any car can steer, so routes take one only when nothing else leads on."""
 
 
-_LOOP = "\0loop"
-"""Search node for a goal on the start lane but behind the start."""
-
+ROUND_KINKS_OVER = 2.0
+"""Polyline corners closer than this are merged before the route's curve is drawn through them [m]:
+SUMO joins junction lanes to roads with short kinks (Town01: 23° within 0.4 m) no car can follow."""
 
 class LaneGraph:
     """Car lanes of a net and how they connect; built once per town."""
@@ -78,14 +53,21 @@ class LaneGraph:
         self.shapes: dict[str, np.ndarray] = {}
         self.lengths: dict[str, float] = {}
         self.edge_of: dict[str, str] = {}
+        self.widths: dict[str, float] = {}
+        self.speeds: dict[str, float] = {}
+        """Speed limit of each car lane, internal ones included [m/s]."""
         self.connections: dict[str, list[_Connection]] = {}
+        self.crossing: dict[str, tuple[str, _Connection]] = {}
+        """Internal junction lane -> (lane it leaves from, the connection it belongs to)."""
         self.neighbours: dict[str, list[str]] = {}
         for edge in net.getEdges():
             for lane in edge.getLanes():
                 if is_car_lane(lane):
                     self.shapes[lane.getID()] = np.asarray(lane.getShape(), dtype=float)
-                    self.lengths[lane.getID()] = _polyline_length(self.shapes[lane.getID()])
+                    self.lengths[lane.getID()] = polyline_length(self.shapes[lane.getID()])
                     self.edge_of[lane.getID()] = edge.getID()
+                    self.widths[lane.getID()] = lane.getWidth()
+                    self.speeds[lane.getID()] = lane.getSpeed()
         self.lanes = tuple(lane for lane in self.shapes if not lane.startswith(":"))
         for edge in net.getEdges():
             if edge.getFunction() != "":
@@ -104,19 +86,27 @@ class LaneGraph:
                     internal = self._internal_chain(net, connection.getViaLaneID(), target.getID())
                     length = sum(self.lengths.get(i, 0.0) for i in internal)
                     found.append(_Connection(target.getID(), internal, length, connection.getDirection() == "t"))
+                    for crossed in internal:
+                        self.crossing.setdefault(crossed, (lane.getID(), found[-1]))
                 self.connections[lane.getID()] = found
         # Lanes from which driving can go on for ever: a random walk must not enter a lane that only
         # ends (the right lane of a dead-end road, whose turnaround leaves from the left lane). ``onward``:
         # the same without turnarounds, so random routes keep out of dead-end roads altogether.
         self.endless = self._endless(lambda connection: True)
         self.onward = self._endless(lambda connection: not connection.turnaround)
-        starts = [self.shapes[lane][:-1] for lane in self.lanes]
-        ends = [self.shapes[lane][1:] for lane in self.lanes]
+        # Junction lanes can be located too, but only those a connection crosses can be routed through.
+        self._locatable = self.lanes + tuple(lane for lane in self.crossing if lane in self.shapes)
+        starts = [self.shapes[lane][:-1] for lane in self._locatable]
+        ends = [self.shapes[lane][1:] for lane in self._locatable]
         self._segment_start = np.concatenate(starts)
         self._segment_end = np.concatenate(ends)
         self._segment_lane = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)])
+        self._segment_half_width = np.concatenate(
+            [np.full(len(s), self.widths[lane] / 2) for lane, s in zip(self._locatable, starts)])
+        self._segment_internal = np.concatenate(
+            [np.full(len(s), lane.startswith(":")) for lane, s in zip(self._locatable, starts)])
         along = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.shapes[lane], axis=0), axis=1))[:-1]])
-                 for lane in self.lanes]
+                 for lane in self._locatable]
         self._segment_offset = np.concatenate(along)
 
     def _endless(self, usable) -> set[str]:
@@ -147,32 +137,52 @@ class LaneGraph:
 
     # --- where a point is ------------------------------------------------------------------------
 
-    def locate(self, xy, heading: float | None = None, max_distance: float = 10.0) -> tuple[str, float]:
+    def locate(
+        self, xy, heading: float | None = None, max_distance: float = 10.0, junctions: bool = False
+    ) -> tuple[str, float]:
         """Nearest car lane to (x, y) and the distance along it [m].
 
-        With ``heading`` [rad], lanes running against it by more than 90° are passed over, so a point on
-        a two-way road picks the lane of its travel direction.
+        As CARLA's ``Map.get_waypoint``: the nearest lane centre wins, whatever its direction (the yaw
+        in route files is not reliable: Town03 route 13 gives a northbound lane a southbound yaw).
+        ``heading`` [rad] only chooses among the lanes whose surface holds the point: a point on the
+        line between two lanes, or where junction lanes overlap, takes a lane running its way.
+        ``junctions``: junction lanes count too (a waypoint inside a junction then fixes the turn);
+        a normal lane wins a tie with them, as at a junction's border.
         """
+        return self.candidates(xy, heading, max_distance, junctions)[0]
+
+    def candidates(
+        self, xy, heading: float | None = None, max_distance: float = 10.0, junctions: bool = False
+    ) -> list[tuple[str, float]]:
+        """``locate``'s answer first; if that is a junction lane, then the other junction lanes whose
+        surface holds the point (running its way, given a heading): where junction lanes overlap
+        (lanes merging through a junction), any of them may be the one meant."""
         point = np.asarray(xy, dtype=float)
         segment = self._segment_end - self._segment_start
         squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
         t = np.clip(np.einsum("ij,ij->i", point - self._segment_start, segment) / squared, 0.0, 1.0)
         foot = self._segment_start + t[:, None] * segment
         distance = np.linalg.norm(foot - point, axis=1)
+        usable = np.ones(len(distance), bool) if junctions else ~self._segment_internal
+        rank = np.where(usable, distance + 1e-6 * self._segment_internal, np.inf)
+        holding = (distance <= self._segment_half_width) & usable
         if heading is not None:
             direction = np.array([math.cos(heading), math.sin(heading)])
-            against = segment @ direction < 0
-            distance = np.where(against, distance + 1e6, distance)
-        best = int(np.argmin(distance))
+            if (holding & (segment @ direction > 0)).any():
+                holding &= segment @ direction > 0
+        best = int(np.argmin(np.where(holding, rank, np.inf))) if holding.any() else int(np.argmin(rank))
         if distance[best] > max_distance:
             raise RouteError(
-                f"point ({point[0]:.1f}, {point[1]:.1f}) is {min(distance[best], float(np.min(np.linalg.norm(foot - point, axis=1)))):.1f} m "
-                f"from the nearest car lane{' in its direction' if heading is not None else ''} "
+                f"point ({point[0]:.1f}, {point[1]:.1f}) is {distance[best]:.1f} m from the nearest car lane "
                 f"(at most {max_distance} m allowed)"
             )
-        lane = self.lanes[self._segment_lane[best]]
-        along = self._segment_offset[best] + t[best] * math.sqrt(squared[best])
-        return lane, float(along)
+        found: dict[str, tuple[float, float]] = {}
+        others = np.flatnonzero(holding & self._segment_internal) if self._segment_internal[best] else []
+        for k in [best] + sorted(others, key=lambda k: rank[k]):
+            lane = self._locatable[self._segment_lane[k]]
+            if lane not in found:
+                found[lane] = (rank[k], self._segment_offset[k] + t[k] * math.sqrt(squared[k]))
+        return [(lane, float(along)) for lane, (_, along) in found.items()]
 
     # --- search ----------------------------------------------------------------------------------
 
@@ -180,89 +190,12 @@ class LaneGraph:
         self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float = 30.0,
         avoid_turnarounds: bool = True,
     ) -> list[LanePiece]:
-        """A* from (lane, s) to (lane, s); the pieces to drive, lane changes as separate pieces.
+        """A* from (lane, s) to (lane, s); the pieces to drive (``lane_search.shortest_path``)."""
+        return lane_search.shortest_path(self, start, goal, lane_change_cost, avoid_turnarounds)
 
-        ``avoid_turnarounds``: take a turnaround only if no route without one exists (False: a
-        turnaround costs its length like any connection).
-        """
-        if avoid_turnarounds:
-            try:
-                return self._search(start, goal, lane_change_cost, turnarounds=False)
-            except RouteError:
-                pass  # inside a dead-end road, or the goal is: the turnaround is the only way
-        return self._search(start, goal, lane_change_cost, turnarounds=True)
-
-    def _search(
-        self, start: tuple[str, float], goal: tuple[str, float], lane_change_cost: float, turnarounds: bool
-    ) -> list[LanePiece]:
-        start_lane, start_s = start
-        goal_lane, goal_s = goal
-        if start_lane == goal_lane and goal_s >= start_s:
-            return [LanePiece(start_lane, start_s, goal_s)]
-        goal_point = point_at(self.shapes[goal_lane], goal_s)
-
-        def heuristic(lane: str) -> float:
-            return float(np.linalg.norm(self.shapes[goal_lane if lane == _LOOP else lane][-1] - goal_point))
-
-        # Cost of a node is metres driven to the lane's start. A goal behind the start on the same
-        # lane is reached by a loop, so it gets a node of its own.
-        goal_node = _LOOP if start_lane == goal_lane else goal_lane
-        best: dict[str, float] = {start_lane: 0.0}
-        parent: dict[str, tuple[str, str]] = {}
-        queue = [(heuristic(start_lane), 0.0, start_lane)]
-        first_length = self.lengths[start_lane] - start_s
-        while queue:
-            _, cost, lane = heapq.heappop(queue)
-            if cost > best.get(lane, math.inf):
-                continue
-            if lane == goal_node:
-                break
-            leave = cost + (first_length if lane == start_lane else self.lengths[lane])
-            steps = [(c.to_lane, leave + c.length, "connect") for c in self.connections.get(lane, [])
-                     if turnarounds or not c.turnaround]
-            steps += [(n, cost + lane_change_cost, "change") for n in self.neighbours.get(lane, [])]
-            for nxt, nxt_cost, how in steps:
-                if how == "change" and lane in parent and parent[lane][1] == "change":
-                    continue  # one change at a time keeps the geometry simple; chains go via parents
-                key = _LOOP if nxt == start_lane == goal_lane else nxt
-                if nxt_cost < best.get(key, math.inf):
-                    best[key] = nxt_cost
-                    parent[key] = (lane, how)
-                    heapq.heappush(queue, (nxt_cost + heuristic(nxt), nxt_cost, key))
-        else:
-            raise RouteError(f"no drivable route from lane {start_lane} to lane {goal_lane}")
-        chain = [(goal_lane, "")]
-        node = goal_node
-        while True:
-            previous, how = parent[node]
-            chain.append((previous, how))
-            if previous == start_lane:
-                break
-            node = previous
-        chain.reverse()  # [(lane, how it is left), ...]
-        return self._pieces(chain, start_s, goal_s)
-
-    def _pieces(self, chain: list[tuple[str, str]], start_s: float, goal_s: float) -> list[LanePiece]:
-        """Turn a lane chain into pieces, splitting each road among its lane changes."""
-        pieces: list[LanePiece] = []
-        k = 0
-        entry = start_s
-        while k < len(chain):
-            run = [chain[k][0]]
-            while chain[k][1] == "change":
-                k += 1
-                run.append(chain[k][0])
-            last = k == len(chain) - 1
-            exit_s = goal_s if last else self.lengths[run[-1]]
-            span = max(exit_s - entry, 0.0)
-            part = span / (2 * len(run) - 1)
-            for j, lane in enumerate(run):
-                begin = entry if j == 0 else entry + 2 * j * part
-                end = exit_s if j == len(run) - 1 else entry + (2 * j + 1) * part
-                pieces.append(LanePiece(lane, begin, end))
-            k += 1
-            entry = 0.0
-        return pieces
+    def position_on(self, lane: str, s: float, other: str) -> float:
+        """Distance along ``other`` of the point nearest to ``lane`` at ``s`` (lanes side by side) [m]."""
+        return s if lane == other else project(self.shapes[other], point_at(self.shapes[lane], s))
 
     def random_pieces(self, start: tuple[str, float], length: float, rng: np.random.Generator) -> list[LanePiece]:
         """A random drive of at least ``length`` metres from (lane, s), turning at random at junctions."""
@@ -290,60 +223,81 @@ class LaneGraph:
 
     def route(self, pieces: list[LanePiece], spacing: float = 1.0) -> Route:
         """Points along the pieces, internal junction lanes filled in, resampled every ``spacing`` m."""
-        polylines: list[np.ndarray] = []
+        polyline, lanes, ends = self.polyline(pieces)
+        # The lane polylines sample curves with chords; the route follows a smooth curve through their
+        # corners instead (common.polyline), so its curvature is the lane's, not a polygon's.
+        points = resample(smooth(polyline, spacing / 4, min_gap=ROUND_KINKS_OVER), spacing)
+        return Route(points, lanes, ends, tuple(self.speeds[lane] for lane in lanes))
+
+    def polyline(self, pieces: list[LanePiece]) -> tuple[np.ndarray, tuple[str, ...], tuple[float, ...]]:
+        """The lane-centre polyline of the pieces as the lanes' shapes give it, junction lanes filled in;
+        the lanes it runs through and the arc length at which it leaves each."""
+        polylines: list[tuple[np.ndarray, bool]] = []
+        """Each part and whether a lane ends with it (a lane change's blend counts to the next lane)."""
         lanes: list[str] = []
         for k, piece in enumerate(pieces):
-            polylines.append(_cut(self.shapes[piece.lane], piece.start, piece.end))
+            polylines.append((cut(self.shapes[piece.lane], piece.start, piece.end), True))
             lanes.append(piece.lane)
-            if k + 1 < len(pieces) and pieces[k + 1].lane not in self.neighbours.get(piece.lane, []):
-                connection = self._connection(piece.lane, pieces[k + 1].lane)
-                for internal in connection.internal:
-                    polylines.append(self.shapes[internal])
+            if k + 1 < len(pieces) and pieces[k + 1].lane in self.neighbours.get(piece.lane, []):
+                polylines.append((self._blend(piece, pieces[k + 1]), False))
+            elif k + 1 < len(pieces):
+                for internal in self.between(piece.lane, pieces[k + 1].lane):
+                    polylines.append((self.shapes[internal], True))
                     lanes.append(internal)
         raw = []
         ends = []
         length = 0.0
-        for polyline in polylines:
-            if raw and np.linalg.norm(raw[-1][-1] - polyline[0]) < 1e-6:
+        for polyline, ends_lane in polylines:
+            if raw and len(polyline) and np.linalg.norm(raw[-1][-1] - polyline[0]) < 1e-6:
                 polyline = polyline[1:]
             if len(polyline):
                 start = raw[-1][-1] if raw else polyline[0]
-                length += float(np.linalg.norm(polyline[0] - start)) + _polyline_length(polyline)
+                length += float(np.linalg.norm(polyline[0] - start)) + polyline_length(polyline)
                 raw.append(polyline)
-            ends.append(length)
-        points = _resample(np.concatenate(raw), spacing)
-        return Route(points, tuple(lanes), tuple(ends))
+            if ends_lane:
+                ends.append(length)
+        return np.concatenate(raw), tuple(lanes), tuple(ends)
+
+    def _blend(self, piece: LanePiece, to: LanePiece) -> np.ndarray:
+        """A lane change from the end of ``piece`` to the start of ``to`` on the lane beside it: the
+        point slides across (smoothstep) while both lanes' centres are followed, so the change
+        stays on the road where it bends (a straight chord left the road on long curved changes)."""
+        a, b = self.shapes[piece.lane], self.shapes[to.lane]
+        end = self.position_on(to.lane, to.start, piece.lane)
+        count = max(int(math.ceil(abs(end - piece.end))), 1)
+        u = np.arange(1, count) / count
+        along = piece.end + u * (end - piece.end)
+        weight = (3.0 - 2.0 * u) * u * u
+        here = np.array([point_at(a, x) for x in along]).reshape(-1, 2)
+        there = np.array([point_at(b, self.position_on(piece.lane, x, to.lane)) for x in along]).reshape(-1, 2)
+        return (1.0 - weight)[:, None] * here + weight[:, None] * there
+
+    def between(self, lane: str, to_lane: str) -> tuple[str, ...]:
+        """The junction lanes driven from the end of ``lane`` to the start of ``to_lane`` (either may be
+        a junction lane itself); none for a lane change."""
+        if to_lane in self.neighbours.get(lane, []):
+            return ()
+        if lane.startswith(":"):
+            origin, connection = self.crossing[lane]
+            chain = connection.internal
+            rest = chain[chain.index(lane) + 1:]
+            if to_lane == connection.to_lane:
+                return rest
+            if to_lane in rest:
+                return rest[: rest.index(to_lane)]
+            raise RouteError(f"junction lane {lane} does not lead to lane {to_lane}")
+        if to_lane.startswith(":"):
+            origin, connection = self.crossing[to_lane]
+            if origin != lane:
+                raise RouteError(f"lane {lane} does not lead into junction lane {to_lane}")
+            return connection.internal[: connection.internal.index(to_lane)]
+        return self._connection(lane, to_lane).internal
 
     def _connection(self, lane: str, to_lane: str) -> _Connection:
         for connection in self.connections.get(lane, []):
             if connection.to_lane == to_lane:
                 return connection
         raise RouteError(f"lane {lane} does not lead to lane {to_lane}")
-
-
-def plan_route(graph: LaneGraph, waypoints, config: RoutesConfig = RoutesConfig(), headings=None) -> tuple[Route, list[LanePiece]]:
-    """The shortest drivable route through the waypoints in order.
-
-    ``waypoints``: (N ≥ 2, 2) x, y, or (N, 3) x, y, heading [rad] (each snaps to a lane running its way).
-    """
-    waypoints = np.asarray(waypoints, dtype=float)
-    if waypoints.ndim != 2 or waypoints.shape[1] not in (2, 3) or len(waypoints) < 2:
-        raise RouteError(f"a route needs at least two (x, y[, heading]) waypoints, got shape {waypoints.shape}")
-    if waypoints.shape[1] == 3:
-        waypoints, headings = waypoints[:, :2], waypoints[:, 2]
-    stops = [
-        graph.locate(point, None if headings is None else headings[k], config.max_snap_distance)
-        for k, point in enumerate(waypoints)
-    ]
-    pieces: list[LanePiece] = []
-    for a, b in zip(stops[:-1], stops[1:]):
-        for piece in graph.shortest_path(a, b, config.lane_change_cost):
-            if pieces and pieces[-1].lane == piece.lane and abs(pieces[-1].end - piece.start) < 1e-6:
-                pieces[-1] = LanePiece(piece.lane, pieces[-1].start, piece.end)
-            else:
-                pieces.append(piece)
-    pieces = [p for p in pieces if p.end - p.start > 1e-6 or len(pieces) == 1]
-    return graph.route(pieces, config.spacing), pieces
 
 
 def random_route(
@@ -374,33 +328,8 @@ def extend_route(
         np.concatenate([route.points, tail.points[1:]]),
         route.lanes + tail.lanes[1:],
         route.lane_ends + tuple(route.length + e for e in tail.lane_ends[1:]),
+        route.speed_limits + tail.speed_limits[1:],
     )
     return extended, pieces + more
 
 
-# --- polyline helpers ------------------------------------------------------------------------------
-
-
-def _polyline_length(points: np.ndarray) -> float:
-    return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-
-
-def point_at(points: np.ndarray, s: float) -> np.ndarray:
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
-
-
-def _cut(points: np.ndarray, start: float, end: float) -> np.ndarray:
-    """The part of a polyline between arc lengths ``start`` and ``end``."""
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    inner = points[(along > start) & (along < end)]
-    return np.concatenate([point_at(points, start)[None], inner, point_at(points, end)[None]])
-
-
-def _resample(points: np.ndarray, spacing: float) -> np.ndarray:
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
-    keep = np.concatenate([[True], np.diff(along) > 1e-9])
-    points, along = points[keep], along[keep]
-    count = max(int(math.ceil(along[-1] / spacing)), 1)
-    s = np.linspace(0.0, along[-1], count + 1)
-    return np.stack([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])], axis=1)
