@@ -13,10 +13,10 @@ suite, same settings) into one index whose file paths point into their folders.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from common.atomic_file import write_atomically
 
 INDEX_NAME = "index.json"
 FORMAT_VERSION = 1
@@ -47,21 +47,8 @@ def read_index(folder: str | Path) -> dict[str, Any]:
 
 
 def write_index(folder: str | Path, index: dict[str, Any]) -> None:
-    """Write the index under a temporary name, flush it to disk and rename it over the old one."""
-    path = index_path(folder)
-    handle, temporary = tempfile.mkstemp(prefix=".index_", suffix=".tmp", dir=path.parent)
-    try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temporary, 0o666 & ~umask)  # readable like any file, not mkstemp's 0600
-        with os.fdopen(handle, "w") as stream:
-            json.dump(index, stream, indent=1, sort_keys=True, default=str)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    text = json.dumps(index, indent=1, sort_keys=True, default=str).encode()
+    write_atomically(index_path(folder), lambda stream: stream.write(text))
 
 
 def new_index(settings: dict[str, Any]) -> dict[str, Any]:

@@ -11,17 +11,15 @@ Loading uses ``torch.load(weights_only=True)``, which refuses anything but tenso
 from __future__ import annotations
 
 import io
-import os
 import random
 import re
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 import torch
 
+from common.atomic_file import write_atomically
 from common.config import from_dict, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.update import Learner
@@ -83,26 +81,6 @@ def _restore_rng(state: dict[str, Any]) -> None:
     )
     version, internal, gauss = state["python"]
     random.setstate((version, tuple(internal), gauss))
-
-
-def write_atomically(path: Path, write: Callable[[BinaryIO], Any]) -> None:
-    """``write(stream)`` into a temporary file beside ``path``, flushed to disk, then renamed over it: a
-    crash leaves the old file or the new one, never half of one."""
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.stem}_", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            write(stream)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
-    directory_handle = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(directory_handle)
-    finally:
-        os.close(directory_handle)
 
 
 def save_checkpoint(

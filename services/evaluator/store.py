@@ -13,6 +13,7 @@ import logging
 import os
 from pathlib import Path
 
+from common.atomic_file import write_atomically
 from common.wire.schema import EvaluationResult, WireError
 
 log = logging.getLogger(__name__)
@@ -91,8 +92,6 @@ class ResultStore:
             # best.pt first: a crash between the two writes then re-evaluates this checkpoint on restart
             # (its result is not on file) instead of leaving a best result without its best.pt.
             if became_best and checkpoint is not None:
-                from common.ppo.checkpoint import write_atomically  # here: planrl results reads the store without torch
-
                 write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
             with self.path.open("a") as stream:
                 stream.write(json.dumps(result_to_json(result)) + "\n")
