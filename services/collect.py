@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -39,11 +38,7 @@ from common.data.index import (
     settings_differences,
     write_index,
 )
-
-DEFAULT_CARLA_DIR = Path(__file__).resolve().parents[2] / "shared" / "carla"
-RUN_CONFIG_KEYS = ("train_config", "learner_config")
-"""Where a checkpoint's ``extra`` keeps the run's settings (planrl train, planrl learner)."""
-_ENV_KEYS_FROM_RUN = ("action_mode", "feasibility_check", "rule_brake")
+from services.drivers import DriverError, carla_dir, parse_routes, read_checkpoint
 
 
 class InputError(Exception):
@@ -76,28 +71,6 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def parse_subset(text: str | None, count: int) -> list[int]:
-    """'0-9,12,20-' -> the indices in 0..count-1 it names, sorted."""
-    if not text:
-        return list(range(count))
-    chosen: set[int] = set()
-    for part in text.split(","):
-        first, dash, last = part.strip().partition("-")
-        try:
-            low = int(first)
-            high = (int(last) if last else count - 1) if dash else low
-        except ValueError:
-            raise InputError(f'--routes: cannot read {part!r}; use e.g. "0-9" or "0-4,10,20-"') from None
-        if not 0 <= low <= high < count:
-            raise InputError(f"--routes: {part!r} is outside 0-{count - 1}")
-        chosen.update(range(low, high + 1))
-    return sorted(chosen)
-
-
-def carla_dir(given: Path | None) -> Path:
-    return given or Path(os.environ.get("PLANRL_CARLA_DIR") or DEFAULT_CARLA_DIR)
-
-
 def resolve_town(town: str, carla: Path) -> str:
     from common.sim.towns import TOWNS
 
@@ -114,24 +87,13 @@ def read_policy(spec: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """(settings naming the policy, env settings its run was trained with) for --policy."""
     if spec == "scripted":
         return {"policy": "scripted", "policy_sha256": ""}, {}
-    path = Path(spec)
-    if not path.is_file():
-        raise InputError(f"--policy: checkpoint {path} does not exist (or use --policy scripted)")
-    import torch
-
-    from common.ppo.checkpoint import FORMAT_VERSION
-
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - any unreadable file is the same bad input
-        raise InputError(f"--policy: cannot read {path} as a checkpoint: {error}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT_VERSION or "policy_config" not in payload:
-        raise InputError(f"--policy: {path} is not a planrl checkpoint (format {FORMAT_VERSION})")
-    extra = payload.get("extra") or {}
-    run_config = next((extra[key] for key in RUN_CONFIG_KEYS if key in extra), {})
-    env = {key: value for key, value in (run_config.get("env") or {}).items() if key in _ENV_KEYS_FROM_RUN}
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return {"policy": str(path.resolve()), "policy_sha256": digest, "policy_run_config": run_config}, env
+        checkpoint = read_checkpoint(spec)
+    except DriverError as error:
+        raise InputError(f"--policy: {error}") from None
+    digest = hashlib.sha256(checkpoint.data).hexdigest()
+    return ({"policy": str(checkpoint.path.resolve()), "policy_sha256": digest, "policy_run_config": checkpoint.run},
+            checkpoint.env)
 
 
 def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
@@ -173,7 +135,11 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
     attributes = {"policy": policy_settings["policy"], "policy_run_config": policy_settings.get("policy_run_config"),
                   "suite": args.suite or "", "planrl_version": _version(), "sampled": bool(args.sample)}
     jobs = {}
-    for key in parse_subset(args.routes, count):
+    try:
+        selected = parse_routes(args.routes, count)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+    for key in selected:
         seed = args.seed + key
         jobs[name.format(key)] = {
             "key": key, "env": env, "policy": args.policy, "sample": bool(args.sample), "seed": seed,

@@ -1,4 +1,5 @@
-"""What ``planrl evaluate`` and ``planrl render`` share: reading a checkpoint as a driver, finding CARLA data.
+"""What ``planrl evaluate``, ``collect`` and ``render`` share: reading a checkpoint as a driver, finding CARLA
+data, choosing routes.
 
 A checkpoint stores the run's configuration beside the weights (``train_config`` from ``planrl train``,
 ``learner_config`` from the learner service); its ``env`` settings say how the policy's actions are
@@ -31,6 +32,8 @@ class Checkpoint:
     env_id: str
     env: dict[str, Any]
     """The run's env settings that matter for acting (TRAINING_ONLY left out); {} when it stored none."""
+    run: dict[str, Any]
+    """The whole run configuration the checkpoint stored; {} when it stored none."""
 
 
 def read_checkpoint(path: str | Path) -> Checkpoint:
@@ -53,7 +56,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     extra = payload.get("extra") or {}
     run = extra.get("train_config") or extra.get("learner_config") or {}
     env = {key: value for key, value in (run.get("env") or {}).items() if key not in TRAINING_ONLY}
-    return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env)
+    return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env, run)
 
 
 def load_checkpoint_policy(checkpoint: Checkpoint, observation_space: Any, action_space: Any) -> Any:
@@ -78,3 +81,21 @@ def carla_dir(given: str | Path | None) -> Path:
 
 def is_carla_suite(name: str) -> bool:
     return name.startswith(("nocrash_", "leaderboard_"))
+
+
+def parse_routes(text: str | None, count: int) -> list[int]:
+    """'0,3,7', '2-5' (inclusive) or '20-' (to the end) as sorted indices of ``count`` routes; all of them
+    for None or ''; ValueError saying what is wrong otherwise."""
+    if not text:
+        return list(range(count))
+    chosen: set[int] = set()
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        if not first.isdigit() or (last and not last.isdigit()):
+            raise ValueError(f"--routes takes indices like 0,3,7, 2-5 or 20-, got {text!r}")
+        low = int(first)
+        high = (int(last) if last else count - 1) if dash else low
+        if not low <= high < count:
+            raise ValueError(f"--routes: {part.strip()!r} is outside the routes 0-{count - 1}")
+        chosen.update(range(low, high + 1))
+    return sorted(chosen)

@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from services.drivers import CARLA_DIR_VARIABLE, DEFAULT_ENV_ID, DriverError, carla_dir, is_carla_suite
+from services.drivers import CARLA_DIR_VARIABLE, DEFAULT_ENV_ID, DriverError, carla_dir, is_carla_suite, parse_routes
 
 COLUMNS = (  # (summary key, header, format)
     ("success_rate", "SR %", "{:.1f}"), ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
@@ -51,26 +51,6 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, help="JSON file for the summary and one record per route")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
-
-
-def parse_routes(text: str | None, count: int) -> list[int]:
-    """'0,3,7' or '2-5' (inclusive) into indices of a suite of ``count`` routes; ValueError when malformed."""
-    if text is None:
-        return list(range(count))
-    indices: list[int] = []
-    for part in text.split(","):
-        first, dash, last = part.strip().partition("-")
-        if not first.isdigit() or (dash and not last.isdigit()):
-            raise ValueError(f"--routes takes indices like 0,3,7 or 2-5, got {text!r}")
-        span = range(int(first), int(last) + 1) if dash else [int(first)]
-        for index in span:
-            if index >= count:
-                raise ValueError(f"--routes: route {index} is outside the suite (routes 0..{count - 1})")
-            if index not in indices:
-                indices.append(index)
-    if not indices:
-        raise ValueError(f"--routes selects no route: {text!r}")
-    return indices
 
 
 def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, str, dict[str, Any], str]:

@@ -35,8 +35,8 @@ def run(capsys, *argv) -> tuple[int, str]:
 @pytest.mark.parametrize("argv, message", [
     (["--suite", "no_such_suite"], "unknown suite 'no_such_suite'"),
     (["--town", "no_such_town"], "unknown town 'no_such_town'"),
-    (["--town", "grid_small", "--routes", "3-1"], "outside 0-9"),
-    (["--town", "grid_small", "--routes", "a-b"], "cannot read 'a-b'"),
+    (["--town", "grid_small", "--routes", "3-1"], "outside the routes 0-9"),
+    (["--town", "grid_small", "--routes", "a-b"], "indices like 0,3,7"),
     (["--town", "grid_small", "--envs", "0"], "at least 1"),
     ([], "--suite NAME"),
 ])
@@ -48,7 +48,7 @@ def test_bad_input_is_one_line_and_status_2(capsys, tmp_path, argv, message):
 
 def test_bad_policy_and_out(capsys, tmp_path):
     status, text = run(capsys, "--policy", tmp_path / "missing.pt", "--town", "grid_small", "--out", tmp_path / "o")
-    assert status == 2 and "does not exist" in text
+    assert status == 2 and "missing.pt not found" in text
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     status, text = run(capsys, "--policy", tmp_path / "junk.pt", "--town", "grid_small", "--out", tmp_path / "o")
     assert status == 2 and "cannot read" in text
@@ -77,13 +77,6 @@ def test_merge_refuses_collections_of_other_settings(capsys, tmp_path):
     assert status == 2 and "other settings" in text and "town" in text and "routes" not in text
     status, text = run(capsys, "--merge", tmp_path / "nothing", "--out", tmp_path / "all")
     assert status == 2 and "not a collection folder" in text
-
-
-def test_route_subsets():
-    assert collect.parse_subset(None, 4) == [0, 1, 2, 3]
-    assert collect.parse_subset("0-1,3", 5) == [0, 1, 3]
-    assert collect.parse_subset("2-", 5) == [2, 3, 4]
-    assert collect.parse_subset("4", 5) == [4]
 
 
 def _files(folder: Path) -> dict[str, tuple[int, int]]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from services import evaluate as command
+from services.drivers import parse_routes
 
 SHORT = [[177.75, 230.65], [177.75, 250.65]]
 """20 m straight north on grid_small."""
@@ -120,7 +121,7 @@ def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
         (["--suite", str(tmp_path / "missing.toml")], "not found"),
         (["--suite", "nocrash_dense_Town01", "--carla-dir", str(tmp_path / "no_carla")], "needs the CARLA data"),
         (["--suite", "procedural_smoke", "--routes", "0,x"], "--routes takes indices"),
-        (["--suite", "procedural_smoke", "--routes", "7"], "outside the suite"),
+        (["--suite", "procedural_smoke", "--routes", "7"], "outside the routes 0-2"),
         (["--suite", "procedural_smoke", "--envs", "0"], "--envs must be at least 1"),
         (["--suite", "procedural_smoke", "--policy", str(tmp_path / "none.pt")], "not found"),
         (["--suite", "procedural_smoke", "--policy", str(garbage)], "cannot read checkpoint"),
@@ -137,8 +138,10 @@ def test_list_suites_names_the_shipped_ones(capsys):
     assert status == 0 and "procedural_smoke" in printed.split()
 
 
-def test_route_selections(capsys):
-    assert command.parse_routes(None, 3) == [0, 1, 2]
-    assert command.parse_routes("2, 0-1,2", 5) == [2, 0, 1]
-    with pytest.raises(ValueError):
-        command.parse_routes("1-", 5)
+def test_route_selections():
+    assert parse_routes(None, 3) == [0, 1, 2]
+    assert parse_routes("2, 0-1,2", 5) == [0, 1, 2]
+    assert parse_routes("2-", 5) == [2, 3, 4]
+    for bad in ("1-x", "a", "3-1", "5", "0,7-"):
+        with pytest.raises(ValueError, match="--routes"):
+            parse_routes(bad, 5)
