@@ -14,6 +14,10 @@ Town01/Town02; for other towns the Town01 counts are scaled by car-lane length.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import os
+import tempfile
+from pathlib import Path
 from typing import Literal
 
 import libsumo
@@ -65,10 +69,37 @@ class TrafficConfig:
     vehicle_type: str = "DEFAULT_VEHTYPE"
     """SUMO vehicle type of NPCs (passenger car, 5 m × 1.8 m, Krauss car following)."""
     pedestrian_type: str = "DEFAULT_PEDTYPE"
+    crossing_gap: float = 3.0
+    """NPCs cross a pedestrian crossing unless a walker heading for their path is within this distance
+    of it [m] (SUMO's jmCrossingGap, default 10). At SUMO's 10 m a NoCrash-dense walker stream on a busy
+    crossing holds turning cars for minutes and the queue behind them locks the town; CARLA's walkers
+    instead wait for cars to pass."""
+    impatience: float = 0.5
+    """SUMO impatience of NPCs: after waiting at a minor road they accept gaps that make priority traffic
+    brake (0: never, SUMO's default; 1: at the foe's full deceleration)."""
 
     def __post_init__(self) -> None:
         if self.clearance < 0 or self.min_trip_distance < 0:
             raise ValueError("clearance and min_trip_distance must be non-negative")
+        if self.crossing_gap < 0 or not 0.0 <= self.impatience <= 1.0:
+            raise ValueError(f"crossing_gap must be >= 0 and impatience in [0, 1], got {self.crossing_gap}, "
+                             f"{self.impatience}")
+
+
+def vehicle_type_file(config: TrafficConfig) -> Path:
+    """A SUMO additional file that sets the junction behaviour of the NPC type (``--additional-files``):
+    SUMO only reads junction-model parameters from type definitions, not through TraCI. Named by its
+    content and written atomically, so parallel worlds share it safely."""
+    text = (f'<additional>\n    <vType id="{config.vehicle_type}" jmCrossingGap="{config.crossing_gap:g}" '
+            f'impatience="{config.impatience:g}"/>\n</additional>\n')
+    digest = hashlib.sha1(text.encode()).hexdigest()[:12]
+    path = Path(tempfile.gettempdir()) / f"planrl-npc-type-{digest}.add.xml"
+    if not path.is_file():
+        handle, partial = tempfile.mkstemp(dir=path.parent, suffix=".partial")
+        with os.fdopen(handle, "w") as file:
+            file.write(text)
+        os.replace(partial, path)
+    return path
 
 
 class Traffic:

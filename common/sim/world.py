@@ -17,8 +17,12 @@ SUMO's walkers keep to sidewalks, walking areas and crossings; one standing on a
 jaywalker) is placed with ``hold_pedestrian``. SUMO files a person moved off its pedestrian network under
 the edge it left, however far away, and a context subscription gathers persons by the edges near the ego,
 so the world reads held walkers directly (a person moved there with ``libsumo.person.moveToXY`` instead
-is missing from the snapshot, so from the BEV, the hazard rule and the collision check). For the same
-reason ``on_road`` is true for a walker on a crossing by SUMO's edge, or on the car surface by position.
+is missing from the snapshot, so from the BEV, the hazard rule and the collision check). ``on_road`` is
+true for a walker on a crossing by SUMO's edge, or whose centre is on a car lane by position: imported
+towns' walking areas overlap turning lanes, and SUMO's lane type would hide walkers standing there.
+Walkers wait for the ego rather than walk into it (``common.sim.walkers``); NPC junction behaviour is set
+in a SUMO type file (``common.sim.traffic``). Traffic is placed before SUMO's first step, so the reset's
+snapshot already shows it.
 
 libsumo holds one simulation per process and a second start silently replaces the first, so only one
 open World per process is allowed. A SUMO failure raises WorldError naming the cause; the world is then
@@ -39,12 +43,13 @@ import numpy as np
 from libsumo import constants as tc
 
 from common.sim.ego import EgoModel, EgoModelConfig
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
+from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
 from common.sim.towns import Town, TownError, load_town
-from common.sim.traffic import Traffic, TrafficConfig
+from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
+from common.sim.walkers import Walker, WalkerYield, WalkerYieldConfig
 from common.vehicle import VehicleControl
 
 
@@ -65,11 +70,14 @@ class WorldConfig:
     """Lights and stop signs whose stop line is within this distance are reported [m] (Roach: 50)."""
     lateral_resolution: float | None = 0.8
     """SUMO sublane width [m]; None runs the lane model (faster, but blind to lane-straddling egos)."""
+    time_to_teleport: float = 300.0
+    """SUMO moves an NPC that has stood this long in a jam to the next free lane on its route [s]."""
     route_extend_remaining: float = 150.0
     """A random route is extended when less than this much of it is left [m]."""
     rules: RulesConfig = RulesConfig()
     routes: RoutesConfig = RoutesConfig()
     traffic: TrafficConfig = TrafficConfig()
+    walkers: WalkerYieldConfig = WalkerYieldConfig()
     ego: EgoModelConfig = EgoModelConfig()
     cache_dir: str | None = None
     """Where built towns are kept; None: ``$PLANRL_TOWN_CACHE`` or ``~/.cache/planrl/towns``."""
@@ -111,8 +119,9 @@ class _TownData:
     stops: list[StopLine]
     stop_middles: np.ndarray
     sidewalks: dict[str, tuple[np.ndarray, float]]
-    crossings: frozenset[str]
-    road_off_walkways: DrivableArea
+    crossings: dict[str, tuple[np.ndarray, float]]
+    """Crossing edge id → (centre line, width)."""
+    road_surface: DrivableArea
     lane_index: dict[str, int]
 
 
@@ -120,11 +129,9 @@ _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
-_SHIFT = 3
-"""Fixed-point bits of polygon vertices given to OpenCV (sub-pixel exact rasters)."""
-_ROAD_DEPTH = 0.5
-"""How far inside the car surface, away from any walkway, a walker off the pedestrian network must be to
-count as on the road [m]: SUMO stands walkers waiting at a corner up to about 0.3 m over an internal lane."""
+_ROAD_DEPTH = 0.2
+"""How far inside the car surface a walker's centre must be to count as on the road [m]. Walking areas of
+imported towns overlap turning lanes, and walkers waiting there stand where a turning car drives."""
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
@@ -144,6 +151,8 @@ class World:
         self._ego = EgoModel(config.ego)
         self._person_size = (0.0, 0.0)
         self._held: dict[str, tuple[float, float]] = {}
+        self._walkers: list[Walker] = []
+        """Walkers of the SUMO pedestrian network near the ego at the last step (held ones not)."""
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -185,13 +194,15 @@ class World:
         start, second = self.route.points[0], self.route.points[1]
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
-        self._guard(lambda: self._start_sumo(seed, ego), "starting SUMO")
-        _active = weakref.ref(self)
         self._traffic = Traffic(
             {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
             data.sidewalks, rng, self.config.traffic,
         )
-        self._guard(lambda: self._traffic.spawn(vehicles, pedestrians, start), "placing traffic")
+        if vehicles < 0 or pedestrians < 0:
+            raise ValueError(f"traffic counts must be non-negative, got {vehicles} vehicles, {pedestrians} pedestrians")
+        self._guard(lambda: self._start_sumo(seed, ego, vehicles, pedestrians), "starting SUMO with its traffic")
+        _active = weakref.ref(self)
+        self._walker_yield = WalkerYield(data.crossings, self._person_size[1], self.config.walkers)
         geometry = self.config.ego.geometry
         self._rules = RuleChecker(self.config.rules, data.drivable, geometry.length, geometry.width)
         self._tracker = RouteTracker(self.route, self.config.rules.progress_window)
@@ -266,11 +277,12 @@ class World:
 
     # --- SUMO ------------------------------------------------------------------------------------
 
-    def _start_sumo(self, seed: int, ego) -> None:
+    def _start_sumo(self, seed: int, ego, vehicles: int, pedestrians: int) -> None:
         args = [
             "sumo", "-n", str(self._data.town.net_path), "--step-length", str(self.config.step_length),
             "--seed", str(seed), "--no-step-log", "true", "--no-warnings", "true", "--collision.action", "none",
-            "--time-to-teleport", "300", "--ignore-route-errors", "true", "--begin", "0",
+            "--time-to-teleport", str(self.config.time_to_teleport), "--ignore-route-errors", "true",
+            "--begin", "0", "--additional-files", str(vehicle_type_file(self.config.traffic)),
         ]
         if self.config.lateral_resolution is not None:
             args += ["--lateral-resolution", str(self.config.lateral_resolution)]
@@ -291,6 +303,8 @@ class World:
         libsumo.vehicle.setSpeedMode(_EGO, 0)
         libsumo.vehicle.setLaneChangeMode(_EGO, 0)
         self._move_ego(ego)
+        # Placed before the first step, so SUMO inserts them in it and the reset's snapshot shows them.
+        self._traffic.spawn(vehicles, pedestrians, self.route.points[0])
         libsumo.simulationStep()
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.config.perception_radius, _VEHICLE_VARS)
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_PERSON_VARIABLE, self.config.perception_radius, _PERSON_VARS)
@@ -308,6 +322,9 @@ class World:
 
     def _advance(self, ego) -> None:
         self._move_ego(ego)
+        geometry = self.config.ego.geometry
+        self._walker_yield.update(self.time, ego, geometry.length, geometry.width, self._walkers,
+                                  self.config.step_length)
         for person, (x, y) in self._held.items():
             libsumo.person.moveToXY(person, "", x, y, keepRoute=2)  # else SUMO walks it on from there
         libsumo.simulationStep()
@@ -358,8 +375,11 @@ class World:
                     for edge in net.getEdges() if edge.getFunction() == ""
                     for lane in edge.getLanes() if lane.allows("pedestrian") and not lane.allows("passenger")
                 },
-                crossings=frozenset(edge.getID() for edge in net.getEdges() if edge.getFunction() == "crossing"),
-                road_off_walkways=_road_off_walkways(road_map, net),
+                crossings={
+                    edge.getID(): (np.asarray(edge.getLanes()[0].getShape()), edge.getLanes()[0].getWidth())
+                    for edge in net.getEdges() if edge.getFunction() == "crossing"
+                },
+                road_surface=_road_surface(road_map),
                 lane_index={
                     lane.getID(): lane.getIndex() for edge in net.getEdges() for lane in edge.getLanes()
                 },
@@ -397,6 +417,7 @@ class World:
 
     def _agents(self, ego) -> tuple[Boxes, Boxes]:
         vehicle_rows, persons = [], {}
+        self._walkers = []
         for agent, values in libsumo.vehicle.getContextSubscriptionResults(_EGO).items():
             if agent == _EGO or tc.VAR_POSITION not in values:
                 continue  # the ego itself, or the person-type entry of the libsumo size bug
@@ -408,6 +429,7 @@ class World:
                 vehicle_rows.append((agent, x - length / 2 * math.cos(yaw), y - length / 2 * math.sin(yaw), yaw, speed, length, width))
             else:
                 persons[agent] = (agent, x, y, yaw, speed, values[tc.VAR_ROAD_ID] in self._data.crossings)
+                self._walkers.append(Walker(agent, x, y, yaw, values[tc.VAR_ROAD_ID]))
         front_x, front_y = self._front(ego)
         for person in self._held:
             x, y = libsumo.person.getPosition(person)
@@ -417,8 +439,8 @@ class World:
                 persons[person] = (person, x, y, yaw, libsumo.person.getSpeed(person), on_crossing)
         vehicle_rows.sort()
         pedestrians = _person_boxes(sorted(persons.values()), self._person_size)
-        # Off SUMO's pedestrian network the edge says nothing; where the walker stands does.
-        pedestrians.on_road[:] |= self._data.road_off_walkways.contains(pedestrians.xy)
+        # Where the walker stands decides, not SUMO's lane type: imported walking areas overlap car lanes.
+        pedestrians.on_road[:] |= self._data.road_surface.contains(pedestrians.xy)
         return _boxes(vehicle_rows), pedestrians
 
     def _signals(self, ego, distance_along: float):
@@ -500,20 +522,9 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
     )
 
 
-def _road_off_walkways(road_map: RoadMap, net) -> DrivableArea:
-    """The drivable surface less sidewalks, walking areas and crossings, shrunk by ``_ROAD_DEPTH``: a
-    walker here has been placed off SUMO's pedestrian network onto the road."""
+def _road_surface(road_map: RoadMap) -> DrivableArea:
+    """The car lanes shrunk by ``_ROAD_DEPTH``: a walker whose centre is here stands on the road."""
     area = DrivableArea.from_road_map(road_map, tolerance=0.0)
-    scale = (1 << _SHIFT) / area.resolution
-    for edge in net.getEdges():
-        for lane in edge.getLanes():
-            if not lane.allows("pedestrian") or lane.allows("passenger"):
-                continue
-            shape = np.asarray(lane.getShape())
-            # A walking area's lane shape is its outline; sidewalks and crossings have centre lines.
-            polygon = shape if edge.getFunction() == "walkingarea" else lane_polygon(shape, lane.getWidth())
-            points = np.round((polygon - area.origin) * scale).astype(np.int32).reshape(-1, 1, 2)
-            cv2.fillPoly(area.mask, [points], 0, lineType=cv2.LINE_8, shift=_SHIFT)
     depth = int(round(_ROAD_DEPTH / area.resolution))
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * depth + 1, 2 * depth + 1))
     return dataclasses.replace(area, mask=cv2.erode(area.mask, disc))
