@@ -43,7 +43,7 @@ import numpy as np
 from libsumo import constants as tc
 
 from common.sim.ego import EgoModel, EgoModelConfig
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, read_net
+from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
@@ -129,6 +129,8 @@ _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
+_TURN_SWEPT_WIDTH = 3.0
+"""Width of the band a car sweeps along a junction lane, its width with a margin for corner cutting [m]."""
 _ROAD_DEPTH = 0.2
 """How far inside the car surface a walker's centre must be to count as on the road [m]. Walking areas of
 imported towns overlap turning lanes, and walkers waiting there stand where a turning car drives."""
@@ -379,7 +381,7 @@ class World:
                     edge.getID(): (np.asarray(edge.getLanes()[0].getShape()), edge.getLanes()[0].getWidth())
                     for edge in net.getEdges() if edge.getFunction() == "crossing"
                 },
-                road_surface=_road_surface(road_map),
+                road_surface=_road_surface(road_map, net),
                 lane_index={
                     lane.getID(): lane.getIndex() for edge in net.getEdges() for lane in edge.getLanes()
                 },
@@ -522,9 +524,19 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
     )
 
 
-def _road_surface(road_map: RoadMap) -> DrivableArea:
-    """The car lanes shrunk by ``_ROAD_DEPTH``: a walker whose centre is here stands on the road."""
-    area = DrivableArea.from_road_map(road_map, tolerance=0.0)
+def _road_surface(road_map: RoadMap, net) -> DrivableArea:
+    """Where cars drive, shrunk by ``_ROAD_DEPTH``: a walker whose centre is here stands on the road.
+
+    Car lanes at their width; junction lanes only as wide as a car sweeps (``_TURN_SWEPT_WIDTH``): SUMO
+    draws a turning lane at full lane width across the corner's walking area, where walkers wait for
+    their green beside, not in, the path of turning cars."""
+    polygons = []
+    for edge in net.getEdges():
+        for lane in edge.getLanes():
+            if is_car_lane(lane):
+                width = lane.getWidth() if edge.getFunction() == "" else min(lane.getWidth(), _TURN_SWEPT_WIDTH)
+                polygons.append(lane_polygon(np.asarray(lane.getShape()), width))
+    area = DrivableArea.from_road_map(dataclasses.replace(road_map, drivable=tuple(polygons)), tolerance=0.0)
     depth = int(round(_ROAD_DEPTH / area.resolution))
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * depth + 1, 2 * depth + 1))
     return dataclasses.replace(area, mask=cv2.erode(area.mask, disc))
