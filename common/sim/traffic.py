@@ -4,7 +4,8 @@ Agents are placed straight into the running SUMO simulation (no randomTrips/duar
 costs about a second per town): a vehicle on a random car lane, weighted by lane length, driving a SUMO
 shortest route to a random far edge; a pedestrian on a random sidewalk walking to another. Nothing is
 placed within ``clearance`` metres of the ego's start (Roach keeps 10 m). Agents that arrive are replaced
-each ``replenish`` call, so the count holds however long the episode runs. All draws come from the
+each ``replenish`` call, so the count holds however long the episode runs; so are NPCs that have stood
+``patience`` seconds (``remove_stuck``), which ends gridlocks and junction deadlocks with the ego. All draws come from the
 generator handed in, so a seed gives the same traffic.
 
 NoCrash levels (``../shared/notes/roach_facts.md`` §5): empty, regular, dense, with the CARLA counts for
@@ -74,6 +75,11 @@ class TrafficConfig:
     of it [m] (SUMO's jmCrossingGap, default 10). At SUMO's 10 m a NoCrash-dense walker stream on a busy
     crossing holds turning cars for minutes and the queue behind them locks the town; CARLA's walkers
     instead wait for cars to pass."""
+    patience: float = 60.0
+    """An NPC that has stood this long is taken out, and replaced elsewhere by ``replenish`` [s]: SUMO's
+    jam teleport, but sooner than the ego's blocked rule (90 s), which a deadlocked NPC in front of it
+    (one that waits for the standing ego as its junction foe while the ego waits for it) would fire.
+    No traffic light holds a car this long."""
     impatience: float = 0.5
     """SUMO impatience of NPCs: after waiting at a minor road they accept gaps that make priority traffic
     brake (0: never, SUMO's default; 1: at the foe's full deceleration)."""
@@ -81,6 +87,8 @@ class TrafficConfig:
     def __post_init__(self) -> None:
         if self.clearance < 0 or self.min_trip_distance < 0:
             raise ValueError("clearance and min_trip_distance must be non-negative")
+        if self.patience <= 0:
+            raise ValueError(f"patience must be positive, got {self.patience}")
         if self.crossing_gap < 0 or not 0.0 <= self.impatience <= 1.0:
             raise ValueError(f"crossing_gap must be >= 0 and impatience in [0, 1], got {self.crossing_gap}, "
                              f"{self.impatience}")
@@ -150,6 +158,14 @@ class Traffic:
             if missing <= 0:
                 break
             missing -= self._add_pedestrian()
+
+    def remove_stuck(self, ego_id: str) -> list[str]:
+        """Take out the NPCs that have stood ``patience`` seconds; returns their ids."""
+        stuck = [vehicle for vehicle in libsumo.vehicle.getIDList()
+                 if vehicle != ego_id and libsumo.vehicle.getWaitingTime(vehicle) >= self.config.patience]
+        for vehicle in stuck:
+            libsumo.vehicle.remove(vehicle)
+        return stuck
 
     def _place(self, lanes, weights, margin: float) -> tuple[str, float, np.ndarray] | None:
         lane, shape, length = lanes[int(self.rng.choice(len(lanes), p=weights))]

@@ -70,8 +70,6 @@ class WorldConfig:
     """Lights and stop signs whose stop line is within this distance are reported [m] (Roach: 50)."""
     lateral_resolution: float | None = 0.8
     """SUMO sublane width [m]; None runs the lane model (faster, but blind to lane-straddling egos)."""
-    time_to_teleport: float = 300.0
-    """SUMO moves an NPC that has stood this long in a jam to the next free lane on its route [s]."""
     route_extend_remaining: float = 150.0
     """A random route is extended when less than this much of it is left [m]."""
     rules: RulesConfig = RulesConfig()
@@ -283,7 +281,9 @@ class World:
         args = [
             "sumo", "-n", str(self._data.town.net_path), "--step-length", str(self.config.step_length),
             "--seed", str(seed), "--no-step-log", "true", "--no-warnings", "true", "--collision.action", "none",
-            "--time-to-teleport", str(self.config.time_to_teleport), "--ignore-route-errors", "true",
+            # SUMO's own teleport would take the ego too (it stands on a one-edge route): stuck NPCs are
+            # taken out by Traffic.remove_stuck instead, well before this.
+            "--time-to-teleport", "300", "--ignore-route-errors", "true",
             "--begin", "0", "--additional-files", str(vehicle_type_file(self.config.traffic)),
         ]
         if self.config.lateral_resolution is not None:
@@ -331,6 +331,7 @@ class World:
             libsumo.person.moveToXY(person, "", x, y, keepRoute=2)  # else SUMO walks it on from there
         libsumo.simulationStep()
         if self._steps % 10 == 9:  # once a simulated second
+            self._traffic.remove_stuck(_EGO)
             self._traffic.replenish(_EGO)
 
     def _guard(self, action, what: str):

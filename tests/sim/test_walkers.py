@@ -114,3 +114,4 @@ def test_the_first_snapshot_after_reset_shows_the_spawned_traffic(world):
     snapshot = world.reset("grid_two_lane", seed=0, vehicles=120, pedestrians=120)
     assert math.isclose(snapshot.time, 0.0)
     assert len(snapshot.vehicles) > 0 and len(snapshot.pedestrians) > 0
+
