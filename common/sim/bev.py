@@ -8,6 +8,9 @@
     8-11               pedestrians at the same times, boxes x2          255
     12-15              stop lines of lights and stop signs, same times  green 80, yellow 170, red 255, stop 255
 
+``BevConfig()`` is the paper's 192 px at 5 px/m; ``COMPACT_BEV`` draws the same 38.4 m field on 96 px at
+2.5 px/m (the ``compact`` preset, common/presets.py), rendered directly rather than downsampled.
+
 The static layers (1, 3) are rasterised once per town into a ``BevMap``; each step crops them around
 the ego with one nearest-neighbour affine warp, whose cost does not depend on the town's size
 (``../shared/notes/sumo.md`` §D). The dynamic layers are drawn on top in the image frame. Every time
@@ -106,6 +109,31 @@ class BevConfig:
         """Snapshots the caller must keep so the oldest slice is available."""
         return self.history_steps[0] + 1
 
+    def scaled(self, size_px: int) -> BevConfig:
+        """The same field of view and ego placement drawn on a ``size_px`` square (e.g. 96: 2.5 px/m).
+
+        Every length in pixels scales with the image, rounded and kept at least 1 px, so the route stays
+        a 3.2 m band and stop lines 1.2 m wide; box sizes are set in metres and need no change. Refused
+        where the ego row would not land on a whole pixel (the crop would shift the ego off its box).
+        """
+        factor = size_px / self.size_px
+        ego_row = self.ego_from_bottom_px * factor
+        if size_px < 16 or not math.isclose(ego_row, round(ego_row)):
+            raise ValueError(
+                f"cannot draw a {self.size_px} px BEV on {size_px} px: need at least 16 px and a size that "
+                f"puts the ego on a whole pixel ({self.ego_from_bottom_px} x {size_px}/{self.size_px})"
+            )
+
+        def pixels(value: int) -> int:
+            return max(1, round(value * factor))
+
+        return dataclasses.replace(
+            self, size_px=size_px, pixels_per_metre=self.pixels_per_metre * factor,
+            ego_from_bottom_px=round(ego_row), route_thickness_px=pixels(self.route_thickness_px),
+            lane_line_thickness_px=pixels(self.lane_line_thickness_px),
+            signal_thickness_px=pixels(self.signal_thickness_px),
+        )
+
     def signal_value(self, signal: Signal) -> int:
         """Pixel value of a stop line in channels 12-15; 0 means it is not drawn."""
         return {
@@ -114,6 +142,10 @@ class BevConfig:
             "red": self.red_value,
             "stop": self.stop_sign_value,
         }.get(signal.state, 0)
+
+
+COMPACT_BEV = BevConfig().scaled(96)
+"""96 px, 2.5 px/m, ego 20 px above the bottom, route 8 px, stop lines 3 px, lane lines 1 px (0.4 m)."""
 
 
 def world_to_pixels(points: np.ndarray, ego_x: float, ego_y: float, ego_yaw: float,
