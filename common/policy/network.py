@@ -4,7 +4,8 @@
                   └─► value head  256→256→256→1
 
 The trunk follows the observation space (paper §III-B "Network Architecture"):
-- ``Dict(bev=Box(uint8, (C, H, W)), measurements=Box((M,)))`` → Roach's CNN (``roach_cnn.RoachCnn``);
+- ``Dict(bev=Box(uint8, (C, H, W)), measurements=Box((M,)))`` → Roach's CNN (``roach_cnn.RoachCnn``), or
+  its cut-down version for 96 px with ``encoder="compact"`` (``compact_cnn.CompactCnn``);
 - a flat ``Box((N,))`` → a small MLP, for tests and small control tasks.
 The action space is any bounded ``Box((A,))``; the same network serves the plan mode ([a_lon, a_lat])
 and the control mode ([acceleration, steer]): only the bounds differ. Dimension 0 is longitudinal and
@@ -24,6 +25,7 @@ from torch import nn
 
 from common.config import ConfigError
 from common.policy import beta as beta_dist
+from common.policy.compact_cnn import CompactCnn
 from common.policy.roach_cnn import RoachCnn
 
 FLAT_OBSERVATION_KEY = "obs"
@@ -36,6 +38,10 @@ class PolicyConfig:
 
     head_hidden: int = 256
     """Width of the two hidden layers of the policy head and of the value head (Roach: 256)."""
+    encoder: Literal["roach", "compact"] = "roach"
+    """BEV encoder: "roach" (Roach's CNN, rasters of 141 px and up: the paper's 192) or "compact"
+    (``compact_cnn.CompactCnn``, for the compact preset's 96 px). Checkpoints written before this
+    setting existed load as "roach"."""
     mlp_hidden: tuple[int, ...] = (64, 64)
     """Hidden widths of the MLP trunk used for flat Box observations (not used with a BEV)."""
     channels_last: bool = True
@@ -49,6 +55,8 @@ class PolicyConfig:
             raise ConfigError(f"head_hidden must be positive, got {self.head_hidden}")
         if not self.mlp_hidden or any(width <= 0 for width in self.mlp_hidden):
             raise ConfigError(f"mlp_hidden must be a non-empty list of positive widths, got {self.mlp_hidden}")
+        if self.encoder not in ("roach", "compact"):
+            raise ConfigError(f"encoder must be roach or compact, got {self.encoder!r}")
         if self.bf16_convolutions not in ("auto", "on", "off"):
             raise ConfigError(f"bf16_convolutions must be auto, on or off, got {self.bf16_convolutions!r}")
 
@@ -156,7 +164,8 @@ class Policy(nn.Module):
             bf16 = config.bf16_convolutions == "on" or (
                 config.bf16_convolutions == "auto" and cpu_has_native_bf16()
             )
-            trunk: nn.Module = RoachCnn(
+            encoder = CompactCnn if config.encoder == "compact" else RoachCnn
+            trunk: nn.Module = encoder(
                 tuple(bev_space.shape),
                 measurement_space.shape[0],
                 channels_last=config.channels_last,

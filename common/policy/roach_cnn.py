@@ -6,7 +6,8 @@
     measurements (6,) → 256 → 256 (ReLU)
     concatenation (1280) → 512 → 256 (ReLU)
 
-The flatten size comes from a dummy pass, so another raster size (at least 141 px) works unchanged.
+The flatten size comes from a dummy pass, so another raster size (at least 141 px) works unchanged; a
+smaller raster needs fewer or smaller layers (``compact_cnn.CompactCnn`` for 96 px).
 Initialisation as Roach: Xavier-uniform with the ReLU gain on the convolutions, conv bias 0.1; linear
 layers keep PyTorch's default.
 
@@ -34,6 +35,14 @@ MEASUREMENT_HIDDEN = 256
 FUSION_HIDDEN = (512, 256)
 
 
+def smallest_side(conv_layers: tuple[tuple[int, int, int], ...]) -> int:
+    """Fewest pixels per side that leave one pixel after these unpadded convolutions (Roach's: 141)."""
+    side = 1
+    for _, kernel, stride in reversed(conv_layers):
+        side = (side - 1) * stride + kernel
+    return side
+
+
 def _roach_conv_init(module: nn.Module) -> None:
     if isinstance(module, nn.Conv2d):
         nn.init.xavier_uniform_(module.weight, gain=nn.init.calculate_gain("relu"))
@@ -50,11 +59,13 @@ class RoachCnn(nn.Module):
         *,
         channels_last: bool = False,
         bf16_convolutions: bool = False,
+        conv_layers: tuple[tuple[int, int, int], ...] = CONV_LAYERS,
     ) -> None:
+        """``conv_layers`` lets an encoder for another raster size (compact_cnn.py) reuse the rest."""
         super().__init__()
         layers: list[nn.Module] = []
         in_channels = bev_shape[0]
-        for out_channels, kernel, stride in CONV_LAYERS:
+        for out_channels, kernel, stride in conv_layers:
             layers += [nn.Conv2d(in_channels, out_channels, kernel, stride), nn.ReLU()]
             in_channels = out_channels
         layers.append(nn.Flatten())
@@ -64,8 +75,8 @@ class RoachCnn(nn.Module):
                 flat_size = self.convolutions(torch.zeros(1, *bev_shape)).shape[1]
             except RuntimeError as error:
                 raise ValueError(
-                    f"BEV shape {bev_shape} is too small for Roach's six unpadded convolutions "
-                    "(each side needs at least 141 px)"
+                    f"BEV shape {bev_shape} is too small for the {len(conv_layers)} unpadded convolutions of "
+                    f"{type(self).__name__} (each side needs at least {smallest_side(conv_layers)} px)"
                 ) from error
         self.measurements = nn.Sequential(
             nn.Linear(measurement_size, MEASUREMENT_HIDDEN),
@@ -88,14 +99,14 @@ class RoachCnn(nn.Module):
             self.convolutions.to(memory_format=torch.channels_last)
 
     def forward(self, bev: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
-        image = bev.float() / 255.0
-        if self.channels_last:
-            image = image.contiguous(memory_format=torch.channels_last)
+        # Layout change on the uint8 tensor and a direct bf16 conversion: a quarter and a half of the
+        # memory traffic of doing both in fp32 (the same values: every uint8 is exact in bf16).
+        image = bev.contiguous(memory_format=torch.channels_last) if self.channels_last else bev
         if self.bf16_convolutions:
             with torch.autocast(image.device.type, dtype=torch.bfloat16):
-                bev_features = self.convolutions(image)
+                bev_features = self.convolutions(image.to(torch.bfloat16) / 255.0)
             bev_features = bev_features.float()
         else:
-            bev_features = self.convolutions(image)
+            bev_features = self.convolutions(image.float() / 255.0)
         fused = torch.cat([bev_features, self.measurements(measurements.float())], dim=1)
         return self.fusion(fused)
