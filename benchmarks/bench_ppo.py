@@ -1,43 +1,50 @@
-"""PPO update throughput of Roach's network: samples/s through forward + backward + Adam, minibatch 256.
+"""PPO update throughput of each preset's network: samples/s through forward + backward + Adam, minibatch 256.
 
-    python -m benchmarks.bench_ppo [--steps 5] [--threads 2] [--device cpu]
+    python -m benchmarks.bench_ppo [--steps 6] [--threads 2] [--device cpu]
 
 Each setting runs one-epoch updates over a 256-sample batch (one minibatch step: Beta log-prob and
 entropy, clipped surrogate, exploration KL, value loss, backward, grad-norm clip, Adam) and prints the
-median and p99 throughput. Settings: fp32 eager; channels_last; channels_last + bf16 autocast over the
-convolutions (the default on a CPU with native bf16). Issue target on 2 CPU cores: ≥ 300 samples/s.
-Roach's schedule needs 12288 × 20 = 245,760 sample passes per update, printed as minutes per update.
-Figures on a shared machine are noisy: compare settings within one run.
+median and p99 throughput, the speed-up over the first setting and the minutes one update of the
+preset's own schedule takes (samples per update × epochs sample passes). Settings: the paper preset
+(192 px BEV, Roach's CNN) and the compact one (96 px, compact CNN; common/presets.py), each in fp32
+eager and with channels_last + bf16 autocast over the convolutions (the default on a CPU with native
+bf16). Issue targets on 2 CPU cores: paper ≥ 300, compact ≥ 1,200 samples/s. Figures on a shared
+machine are noisy: compare settings within one run (they take turns step by step).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from common.policy import Policy, PolicyConfig
+from common.policy import Policy
 from common.ppo.batch import RolloutBatch
 from common.ppo.update import Learner, PpoConfig
+from common.presets import get_preset
 
-OBSERVATIONS = gym.spaces.Dict(
-    bev=gym.spaces.Box(0, 255, (15, 192, 192), np.uint8),
-    measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32),
-)
 ACTIONS = gym.spaces.Box(np.array([-3.2, -3.5], np.float32), np.array([3.5, 3.5], np.float32))
-PAPER_SAMPLE_PASSES = 12288 * 20
 
 
-def synthetic_batch(size: int) -> RolloutBatch:
+def observations(size: int) -> gym.spaces.Dict:
+    return gym.spaces.Dict(bev=gym.spaces.Box(0, 255, (15, size, size), np.uint8),
+                           measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32))
+
+
+OBSERVATIONS = observations(192)
+
+
+def synthetic_batch(size: int, bev_size: int = 192) -> RolloutBatch:
     generator = torch.Generator().manual_seed(0)
     mask = torch.zeros(size, 2, dtype=torch.bool)
     mask[: size // 4, 0] = True
     return RolloutBatch(
         observations={
-            "bev": (torch.rand(size, 15, 192, 192, generator=generator) < 0.05).to(torch.uint8) * 255,
+            "bev": (torch.rand(size, 15, bev_size, bev_size, generator=generator) < 0.05).to(torch.uint8) * 255,
             "measurements": torch.randn(size, 6, generator=generator),
         },
         unit_actions=torch.rand(size, 2, generator=generator) * 0.98 + 0.01,
@@ -52,17 +59,19 @@ def synthetic_batch(size: int) -> RolloutBatch:
 
 
 SETTINGS = (
-    # (name, channels_last, bf16 convolutions)
-    ("fp32 eager", False, False),
-    ("channels_last", True, False),
-    ("channels_last + bf16 convs", True, True),
+    # (name, preset, channels_last, bf16 convolutions)
+    ("paper 192 px fp32 eager", "paper", False, False),
+    ("paper 192 px cl + bf16", "paper", True, True),
+    ("compact 96 px fp32 eager", "compact", False, False),
+    ("compact 96 px cl + bf16", "compact", True, True),
 )
 
 
-def build_learner(channels_last: bool, bf16: bool, minibatch: int, device: str) -> Learner:
+def build_learner(preset: str, channels_last: bool, bf16: bool, minibatch: int, device: str) -> Learner:
     torch.manual_seed(0)
-    config = PolicyConfig(channels_last=channels_last, bf16_convolutions="on" if bf16 else "off")
-    policy = Policy.build(config, OBSERVATIONS, ACTIONS)
+    chosen = get_preset(preset)
+    config = dataclasses.replace(chosen.policy, channels_last=channels_last, bf16_convolutions="on" if bf16 else "off")
+    policy = Policy.build(config, observations(chosen.bev.size_px), ACTIONS)
     ppo = PpoConfig(samples_per_update=minibatch, minibatch_size=minibatch, epochs=1, target_kl=0.0)
     return Learner(policy, ppo, device)
 
@@ -86,21 +95,26 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, device {args.device}, minibatch {args.minibatch}")
-    batch = synthetic_batch(args.minibatch)
-    learners = [build_learner(channels_last, bf16, args.minibatch, args.device) for _, channels_last, bf16 in SETTINGS]
-    for learner in learners:  # warm-up: allocator, oneDNN primitive caches
+    batches = {preset: synthetic_batch(args.minibatch, get_preset(preset).bev.size_px) for preset in ("paper", "compact")}
+    learners = [build_learner(preset, channels_last, bf16, args.minibatch, args.device)
+                for _, preset, channels_last, bf16 in SETTINGS]
+    for learner, (_, preset, _, _) in zip(learners, SETTINGS):  # warm-up: allocator, oneDNN primitive caches
         for _ in range(2):
-            learner.update(batch)
+            learner.update(batches[preset])
     # Settings take turns step by step, so a busy neighbour slows them all alike.
     rates: list[list[float]] = [[] for _ in SETTINGS]
     for _ in range(args.steps):
-        for index, learner in enumerate(learners):
-            rates[index].append(timed_step(learner, batch))
-    print(f"{'setting':<32} {'median samples/s':>17} {'p99-slow samples/s':>19} {'min/Roach update':>17}")
-    for (name, _, _), setting_rates in zip(SETTINGS, rates):
+        for index, (learner, (_, preset, _, _)) in enumerate(zip(learners, SETTINGS)):
+            rates[index].append(timed_step(learner, batches[preset]))
+    print(f"{'setting':<26} {'median samples/s':>17} {'p99-slow':>9} {'vs first':>9} {'min/update of its preset':>25}")
+    first = None
+    for (name, preset, _, _), setting_rates in zip(SETTINGS, rates):
         median, slow = float(np.median(setting_rates)), float(np.percentile(setting_rates, 1))
-        print(f"{name:<32} {median:>17.0f} {slow:>19.0f} {PAPER_SAMPLE_PASSES / median / 60:>17.1f}")
-    print("issue target on 2 CPU cores: >= 300 samples/s (notes: eager fp32 ~155, channels_last + bf16 ~307)")
+        first = first or median
+        schedule = get_preset(preset).ppo
+        minutes = schedule.samples_per_update * schedule.epochs / median / 60
+        print(f"{name:<26} {median:>17.0f} {slow:>9.0f} {median / first:>8.2f}x {minutes:>25.2f}")
+    print("issue targets on 2 CPU cores: paper >= 300, compact >= 1200 samples/s (cl + bf16)")
 
 
 if __name__ == "__main__":

@@ -1,14 +1,19 @@
-"""End-to-end throughput of ``planrl up`` with 1, 2 and 4 actors, and the scaling efficiency.
+"""End-to-end throughput of ``planrl up`` per preset: env steps/s collected and learned, and the share learned.
 
-    python benchmarks/bench_up.py                                   # toy BEV env, 20 s windows
-    python benchmarks/bench_up.py --env-id PlanRL/Town-v0 --window 60 --actors 1 2 4 8
+    python -m benchmarks.bench_up                                    # small vs compact, 1 actor x 2 envs
+    python -m benchmarks.bench_up --presets paper compact --window 900
+    python -m benchmarks.bench_up --env-id tests.toy_envs:PlanRLTest/TargetReachBev-v0 --presets compact \
+        --actors 1 2 4 --envs-per-actor 1 --schedule fast                     # actor scaling (issue 6)
 
-For each actor count a fresh ``planrl up`` run (router, learner, N actors of one env process each,
-evaluator) is started; after every actor has published, the env steps all actors report in their
-heartbeats are summed over a ``--window`` of seconds (aggregate actor throughput), next to the steps the
-learner consumed. Efficiency = rate(N) / (N x rate(1)). Target (issue 6): within 90 % of linear up to
-the core count. The learner and the evaluator share the cores with the actors, so on a small machine
-the figure falls below that well before N reaches the core count; say which machine gave the numbers.
+For each preset and actor count a fresh ``planrl up`` run (router, learner, actors, evaluator) is started
+with the preset's own schedule ("--schedule fast": 2048 samples and one epoch per update, to study actor
+scaling). The learner's heartbeats give the moments its learned env-step count changes (an update
+ended); from the first such moment, after ``--window`` seconds the next one closes the interval. Over
+it: learned env steps/s (end to end: collection, batching, the update and weight publication), the
+env steps all actors collected per second, and the share of the collected experience that was learned
+(the rest went stale or surplus while the learner was busy). Actor efficiency = rate(N) / (N x rate(1)).
+Presets run one after the other, so a busy neighbour does not hit them alike: rerun and compare ratios.
+The issue's target on 2 cores: compact >= 150 learned env steps/s on PlanRL/Town-v0.
 """
 
 from __future__ import annotations
@@ -29,18 +34,20 @@ from common.wire.schema import Heartbeat, WireError
 from common.wire.session import WireConfig, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
-TOY_BEV_ENV = "tests.toy_envs:PlanRLTest/TargetReachBev-v0"
 
 
-def measure(actors: int, env_id: str, window: float, run_dir: Path) -> tuple[float, float]:
-    """(aggregate actor env steps/s, learner env steps/s) of one ``planrl up`` run with ``actors`` actors."""
+def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -> dict[str, float]:
+    """Learned and collected env steps/s of one ``planrl up`` run, between two update ends."""
     port = free_tcp_endpoint().rsplit(":", 1)[1]
     argv = [sys.executable, "-m", "services.cli", "up", "--run", "bench", "--run-dir", str(run_dir),
-            "--env-id", env_id, "--actors", str(actors), "--envs-per-actor", "1", "--port", port,
-            "--steps", "100000000", "--learner", "ppo.samples_per_update=2048", "--learner", "ppo.epochs=1",
-            "--episodes", "1"]
+            "--env-id", args.env_id, "--actors", str(actors), "--envs-per-actor", str(args.envs_per_actor),
+            "--port", port, "--steps", "100000000", "--episodes", "1", "--preset", preset]
+    if args.schedule == "fast":
+        argv += ["--learner", "ppo.samples_per_update=2048", "--learner", "ppo.epochs=1"]
     up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     latest: dict[str, dict] = {}
+    changes: list[tuple[float, int, int]] = []
+    """(time, learned env steps, collected env steps) whenever the learned count changed."""
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
@@ -50,28 +57,32 @@ def measure(actors: int, env_id: str, window: float, run_dir: Path) -> tuple[flo
             return
         with lock:
             latest[f"{beat.service}/{beat.instance}"] = dict(beat.status)
+            learned = int(latest.get("learner/learner", {}).get("env_steps", 0))
+            if learned and (not changes or learned != changes[-1][1]):
+                collected = sum(int(s.get("env_steps", 0)) for n, s in latest.items() if n.startswith("actor/"))
+                changes.append((time.monotonic(), learned, collected))
 
-    def totals() -> tuple[int, int, int]:
-        with lock:
-            steps = [s.get("env_steps", 0) for name, s in latest.items() if name.startswith("actor/")]
-            learner = latest.get("learner/learner", {}).get("env_steps", 0)
-        return len([s for s in steps if s > 0]), sum(steps), learner
+    def wait_for(condition, seconds: float, what: str) -> None:
+        deadline = time.monotonic() + seconds
+        while not condition():
+            if time.monotonic() > deadline or up.poll() is not None:
+                raise RuntimeError(f"{preset}: {what} did not happen; see {run_dir / 'logs'}")
+            time.sleep(0.2)
 
     try:
         wire = WireConfig(run="bench", mode="client", connect=(f"tcp/127.0.0.1:{port}",), client_wait_s=60)
         with open_session(wire) as session:
             subscriber = session.declare_subscriber(keys.heartbeats("bench"), on_sample)
-            deadline = time.monotonic() + 300
-            while totals()[0] < actors:
-                if time.monotonic() > deadline or up.poll() is not None:
-                    raise RuntimeError(f"not all {actors} actors published; see {run_dir / 'logs'}")
-                time.sleep(0.2)
-            time.sleep(2.0)  # past start-up transients
-            _, actor_start, learner_start = totals()
-            started = time.monotonic()
-            time.sleep(window)
-            _, actor_end, learner_end = totals()
-            elapsed = time.monotonic() - started
+            # the first update ends the start-up (processes, towns, the first collection)
+            wait_for(lambda: len(changes) >= 1, args.start_timeout, "a first update")
+            with lock:
+                first = changes[0]
+            time.sleep(args.window)
+            with lock:
+                seen = len(changes)
+            wait_for(lambda: len(changes) > seen, args.start_timeout, "an update after the window")
+            with lock:
+                last = changes[-1]
             subscriber.undeclare()
     finally:
         up.send_signal(signal.SIGINT)
@@ -80,24 +91,40 @@ def measure(actors: int, env_id: str, window: float, run_dir: Path) -> tuple[flo
         except subprocess.TimeoutExpired:
             up.kill()
             up.wait()
-    return (actor_end - actor_start) / elapsed, (learner_end - learner_start) / elapsed
+    elapsed = last[0] - first[0]
+    learned, collected = (last[1] - first[1]) / elapsed, (last[2] - first[2]) / elapsed
+    return {"learned": learned, "collected": collected, "share": learned / collected if collected else 0.0,
+            "seconds": elapsed}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default=TOY_BEV_ENV, help=f"env of the actors (default {TOY_BEV_ENV})")
-    parser.add_argument("--actors", type=int, nargs="+", default=[1, 2, 4], help="actor counts (default 1 2 4)")
-    parser.add_argument("--window", type=float, default=20.0, help="seconds measured per count (default 20)")
+    parser.add_argument("--env-id", default="PlanRL/Town-v0", help="env of the actors (default PlanRL/Town-v0)")
+    parser.add_argument("--presets", nargs="+", default=["small", "compact"],
+                        help="presets to compare (default: small, the earlier CPU default, and compact)")
+    parser.add_argument("--actors", type=int, nargs="+", default=[1], help="actor counts (default 1)")
+    parser.add_argument("--envs-per-actor", type=int, default=2, help="env processes per actor (default 2)")
+    parser.add_argument("--schedule", choices=("preset", "fast"), default="preset",
+                        help="each preset's own PPO schedule, or 2048 samples x 1 epoch (default preset)")
+    parser.add_argument("--window", type=float, default=120.0, help="least seconds measured per run (default 120)")
+    parser.add_argument("--start-timeout", type=float, default=900.0,
+                        help="longest wait for an update to end [s] (default 900)")
     args = parser.parse_args(argv)
-    print(f"{os.cpu_count()} CPUs; env {args.env_id}; one env process per actor; window {args.window:.0f} s")
-    print(f"{'actors':>6}  {'actor steps/s':>13}  {'learner steps/s':>15}  {'efficiency':>10}")
-    base = None
+    print(f"{os.cpu_count()} CPUs; env {args.env_id}; {args.envs_per_actor} env processes per actor; "
+          f"schedule {args.schedule}; window {args.window:.0f} s")
+    print(f"{'preset':>8}  {'actors':>6}  {'learned steps/s':>15}  {'collected steps/s':>17}  {'learned share':>13}  "
+          f"{'vs first':>8}  {'efficiency':>10}  {'measured s':>10}")
+    first = None
     with tempfile.TemporaryDirectory() as scratch:
-        for count in args.actors:
-            actor_rate, learner_rate = measure(count, args.env_id, args.window, Path(scratch) / f"up{count}")
-            base = base or actor_rate / count
-            print(f"{count:>6}  {actor_rate:>13.0f}  {learner_rate:>15.0f}  {actor_rate / (count * base):>10.0%}",
-                  flush=True)
+        for preset in args.presets:
+            base = None
+            for count in args.actors:
+                result = measure(preset, count, args, Path(scratch) / f"{preset}{count}")
+                first = first or result["learned"]
+                base = base or result["collected"] / count
+                print(f"{preset:>8}  {count:>6}  {result['learned']:>15.0f}  {result['collected']:>17.0f}  "
+                      f"{result['share']:>13.0%}  {result['learned'] / first:>7.2f}x  "
+                      f"{result['collected'] / (count * base):>10.0%}  {result['seconds']:>10.0f}", flush=True)
     return 0
 
 

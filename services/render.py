@@ -70,7 +70,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                        pedestrians=(args.pedestrians, args.pedestrians + 1))
     from common.sim.world import WorldError
 
-    env = PlanRLEnv(config, render_mode="rgb_array")
+    # A checkpoint's policy sees the BEV it was trained on (the compact preset's 96 px, say).
+    settings = {}
+    if args.policy == "checkpoint":
+        from common.ppo.checkpoint import observation_settings
+
+        try:
+            settings = observation_settings(args.checkpoint)
+        except (OSError, ValueError, RuntimeError) as error:
+            print(f"planrl render: cannot read {args.checkpoint}: {error}", file=sys.stderr)
+            return 2
+    env = PlanRLEnv(config, render_mode="rgb_array", **settings)
     try:
         try:
             observation, _ = env.reset(seed=args.seed)

@@ -37,7 +37,8 @@ from common.ppo.batch import batch_from_segments, episode_statistics
 from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
 from common.ppo.rollout import RolloutCollector
 from common.ppo.training_log import CSV_NAME, TrainingLog
-from common.ppo.update import PRESETS, Learner, PpoConfig, resolve_device
+from common.ppo.update import Learner, PpoConfig, resolve_device
+from common.presets import PRESETS, default_preset, get_preset, merged
 from common.ppo.vector_env import make_vector_env
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
@@ -65,6 +66,8 @@ class TrainConfig:
     """Newest checkpoints kept on disk."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
+    preset: str = "paper"
+    """Name of the preset the settings started from (common/presets.py), recorded in checkpoints."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "total_steps", "checkpoint_every", "keep_checkpoints"):
@@ -78,17 +81,23 @@ class TrainConfig:
 
 
 def build_config(preset: str, path: Path | None, overrides: list[str], device: str | None) -> TrainConfig:
-    """Preset PPO settings, then the TOML file, then ``--set`` overrides, checked once."""
+    """The preset's env, policy and PPO settings, then the TOML file, then ``--set`` overrides, checked once.
+    "auto": paper on a GPU, compact otherwise."""
     if preset == "auto":
-        preset = "paper" if resolve_device(device or "auto").type == "cuda" else "small"
-    data: dict[str, Any] = {"ppo": to_dict(PRESETS[preset])}
+        preset = default_preset(resolve_device(device or "auto").type == "cuda")
+    chosen = get_preset(preset)
+    data: dict[str, Any] = {"preset": preset, "ppo": to_dict(chosen.ppo), "policy": to_dict(chosen.policy)}
     if path is not None:
         loaded = read_file(path)
-        data["ppo"].update(loaded.pop("ppo", {}))
+        for section in ("ppo", "policy"):
+            data[section].update(loaded.pop(section, {}))
         data.update(loaded)
     if device is not None:
         data["device"] = device
-    return from_dict(TrainConfig, apply_overrides(data, overrides))
+    data = apply_overrides(data, overrides)
+    env_id = data.get("env_id", DEFAULT_ENV_ID)
+    data["env"] = merged(chosen.env_settings(env_id if isinstance(env_id, str) else ""), data.get("env", {}))
+    return from_dict(TrainConfig, data)
 
 
 def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False) -> int:
@@ -123,6 +132,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
         )
         recent_returns: collections.deque[float] = collections.deque(maxlen=100)
         extra = {"train_config": to_dict(config)}
+        recorded = {"preset": config.preset, "env": config.env}
         bar = tqdm(total=config.total_steps, initial=learner.env_steps, unit="step", disable=not progress, dynamic_ncols=True)
         with TrainingLog(run_dir) as log, bar:
             try:
@@ -143,13 +153,13 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
                         bar.set_postfix(ret=f"{np.mean(recent_returns):.2f}", upd=learner.update_count, refresh=False)
                     bar.update(samples)
                     if learner.update_count % config.checkpoint_every == 0:
-                        save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints)
+                        save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
             except KeyboardInterrupt:
-                path = save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints)
+                path = save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
                 print(f"\ninterrupted; saved {path}", file=sys.stderr)
                 return 130
             if latest_checkpoint(checkpoints) != checkpoint_path(checkpoints, learner.update_count):
-                save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints)
+                save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
     finally:
         envs.close()
     return 0
@@ -168,8 +178,9 @@ def main(argv: list[str] | None = None) -> int:
         "--preset",
         choices=("auto", *PRESETS),
         default="auto",
-        help='PPO settings to start from: "paper" (Roach: 12288 samples, 20 epochs), "small" (4096, 4 epochs; '
-        'for a small CPU machine), "auto" (paper on a GPU, small otherwise)',
+        help='settings to start from (common/presets.py): "paper" (192 px BEV, Roach\'s CNN, 12288 samples, 20 '
+        'epochs), "compact" (96 px BEV, compact CNN, a 2-core PPO schedule), "small" (earlier CPU preset), '
+        '"auto" (default: paper on a GPU, compact otherwise)',
     )
     parser.add_argument("--config", type=Path, help="TOML file with TrainConfig fields and [ppo], [policy], [env] tables")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting, e.g. ppo.epochs=10")

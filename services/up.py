@@ -1,7 +1,7 @@
 """``planrl up``: a whole training run on this machine, one command: zenoh router, learner, N actors and an
 evaluator as separate processes wired over zenoh on loopback, with one progress display.
 
-    planrl up                                   # PlanRL/Town-v0, 1 actor x 2 envs, the small PPO preset
+    planrl up                                   # PlanRL/Town-v0, 1 actor x 2 envs, compact preset on a CPU
     planrl up --actors 4 --steps 2000000 --run-dir runs/try2
     planrl up --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 30000   # a toy task: a minute
 
@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, to_dict
+from common.config import ConfigError
 from common.wire import keys
 from common.wire.codec import decode
 from common.wire.schema import Heartbeat, WireError
@@ -54,8 +54,9 @@ class UpConfig:
     """Env processes per actor."""
     total_steps: int = 10_000_000
     """Env-step budget of the learner (paper: 10M)."""
-    preset: str = "small"
-    """PPO preset of common.ppo.update.PRESETS ("small" for a laptop, "paper" for Roach's schedule)."""
+    preset: str = "auto"
+    """Preset of common/presets.py (env BEV, network, PPO): "compact" (96 px, for a CPU), "paper" (192 px,
+    Roach's CNN and schedule), "small" (earlier CPU preset); "auto": paper where a GPU is, else compact."""
     evaluation_episodes: int = 4
     """Episodes per checkpoint in the evaluator (envs without route suites)."""
     evaluation_suite: str = "procedural_smoke"
@@ -69,6 +70,15 @@ class UpConfig:
     """After the budget is spent, how long to wait for the evaluator to finish [s]."""
 
     def __post_init__(self) -> None:
+        if self.preset == "auto":
+            import torch
+
+            from common.presets import default_preset
+
+            object.__setattr__(self, "preset", default_preset(torch.cuda.is_available()))
+        from common.presets import get_preset
+
+        get_preset(self.preset)
         for name in ("actors", "envs_per_actor", "total_steps", "evaluation_episodes"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -86,13 +96,10 @@ def _toml(value: Any) -> str:
     return json.dumps(value)
 
 
-def preset_overrides(preset: str) -> list[str]:
-    from common.ppo.update import PRESETS, PpoConfig
+def preset_overrides(preset: str, service: str = "learner", env_id: str = DEFAULT_ENV_ID) -> list[str]:
+    from common.presets import service_overrides
 
-    if preset not in PRESETS:
-        raise ConfigError(f"preset {preset!r}: one of {', '.join(PRESETS)}")
-    chosen, default = to_dict(PRESETS[preset]), to_dict(PpoConfig())
-    return [f"ppo.{name}={_toml(value)}" for name, value in chosen.items() if value != default[name]]
+    return service_overrides(preset, service, env_id)
 
 
 def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str, list[str]]:
@@ -107,12 +114,13 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
 
     commands = {"router": [*base, "router", "--listen", config.endpoint, "--exit-with-parent"]}
     learner = {"env_id": config.env_id, "run_dir": str(run_dir), "total_steps": config.total_steps}
-    commands["learner"] = [*base, "learner", *wire, *settings(learner, "learner", preset_overrides(config.preset))]
+    commands["learner"] = [*base, "learner", *wire,
+                           *settings(learner, "learner", preset_overrides(config.preset, "learner", config.env_id))]
     # On one machine actors and learner share the cores: each actor collects its share of the learner's
     # next update, then waits for the new weights instead of producing experience that would go stale.
-    from common.ppo.update import PRESETS
+    from common.presets import get_preset
 
-    samples = PRESETS[config.preset].samples_per_update
+    samples = get_preset(config.preset).ppo.samples_per_update
     for override in extra.get("learner", []):
         key, _, value = override.partition("=")
         if key.strip() == "ppo.samples_per_update" and value.strip().isdigit():
@@ -120,12 +128,14 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
     for index in range(config.actors):
         actor = {"actor_id": f"actor-{index}", "env_id": config.env_id, "num_envs": config.envs_per_actor,
                  "in_process": config.in_process_envs, "steps_per_version": -(-samples // config.actors)}
-        commands[f"actor-{index}"] = [*base, "actor", *wire, *settings(actor, "actor")]
+        commands[f"actor-{index}"] = [*base, "actor", *wire,
+                                      *settings(actor, "actor", preset_overrides(config.preset, "actor", config.env_id))]
     evaluator = {"env_id": config.env_id, "results_dir": str(run_dir / "evaluation"),
                  "episodes": config.evaluation_episodes, "in_process": config.in_process_envs}
     if config.env_id.startswith("PlanRL/"):
         evaluator.update({"env.mode": "eval", "env.suite": config.evaluation_suite})
-    commands["evaluator"] = [*base, "evaluator", *wire, *settings(evaluator, "evaluator")]
+    commands["evaluator"] = [*base, "evaluator", *wire,
+                             *settings(evaluator, "evaluator", preset_overrides(config.preset, "evaluator", config.env_id))]
     return commands
 
 
@@ -284,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--envs-per-actor", type=int, default=defaults.envs_per_actor,
                         help="env processes per actor (default: %(default)s)")
     parser.add_argument("--steps", type=int, default=defaults.total_steps, help="env-step budget (default: 10M, the paper's)")
-    parser.add_argument("--preset", default=defaults.preset, help='PPO preset: "small" (default) or "paper"')
+    parser.add_argument("--preset", default=defaults.preset,
+                        help='"compact", "paper", "small" or "auto" (default: paper with a GPU, else compact)')
     parser.add_argument("--episodes", type=int, default=defaults.evaluation_episodes,
                         help="evaluation episodes per checkpoint (default: %(default)s)")
     parser.add_argument("--suite", default=defaults.evaluation_suite,
@@ -300,7 +311,6 @@ def main(argv: list[str] | None = None) -> int:
         config = UpConfig(run=args.run, run_dir=args.run_dir, env_id=args.env_id, actors=args.actors,
                           envs_per_actor=args.envs_per_actor, total_steps=args.steps, preset=args.preset,
                           evaluation_episodes=args.episodes, evaluation_suite=args.suite, port=args.port, in_process_envs=args.in_process_envs)
-        preset_overrides(config.preset)
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)
         return 2

@@ -2,7 +2,9 @@
 
 A checkpoint is one torch file holding only tensors and plain data: the Learner's state (weights,
 optimiser, learning rate, KL-stop count, update and env-step counters, shuffling generator, PPO settings),
-the policy's settings (so the policy alone can be rebuilt from the file), the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
+the policy's settings (so the policy alone can be rebuilt from the file), the preset's name and the env
+settings that shape the observation (``observation_settings``: the BEV table; empty for the paper's),
+the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
 dict (e.g. the run configuration). It is written to a temporary file in the same directory, flushed to
 disk and renamed over the final name, so a crash leaves either the old set of files or the new one.
 Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers.
@@ -102,9 +104,14 @@ def write_atomically(path: Path, write: Callable[[BinaryIO], Any]) -> None:
 
 
 def save_checkpoint(
-    directory: str | Path, learner: Learner, extra: dict[str, Any] | None = None, keep: int = 5
+    directory: str | Path, learner: Learner, extra: dict[str, Any] | None = None, keep: int = 5, *,
+    preset: str = "", env: dict[str, Any] | None = None,
 ) -> Path:
-    """Write ``checkpoint_<update>.pt`` atomically and delete all but the newest ``keep``; returns its path."""
+    """Write ``checkpoint_<update>.pt`` atomically and delete all but the newest ``keep``; returns its path.
+
+    ``preset`` (common/presets.py) and ``env``, the env settings the run trained with, are recorded so
+    evaluation rebuilds the same observation; only env's ``bev`` table is kept for that.
+    """
     if keep < 1:
         raise ValueError(f"keep must be at least 1, got {keep}")
     directory = Path(directory)
@@ -113,6 +120,8 @@ def save_checkpoint(
         "format": FORMAT_VERSION,
         "learner": learner.state_dict(),
         "policy_config": to_dict(learner.policy.config),
+        "preset": preset,
+        "observation": {"bev": dict((env or {})["bev"])} if (env or {}).get("bev") else {},
         "rng": _rng_state(),
         "extra": extra or {},
     }
@@ -136,14 +145,53 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     return payload["extra"]
 
 
-def load_policy(source: str | Path | bytes, observation_space: Any, action_space: Any) -> Policy:
-    """The policy alone, in eval mode, from a checkpoint file or its bytes (for evaluation, rendering and
-    distillation; bytes let a reader keep exactly what it scored while the learner prunes old files)."""
+def _read(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:
     name = "checkpoint bytes" if isinstance(source, bytes) else str(source)
     payload = torch.load(io.BytesIO(source) if isinstance(source, bytes) else Path(source), map_location="cpu",
                          weights_only=True)
     if payload.get("format") != FORMAT_VERSION:
         raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
-    policy = Policy.build(from_dict(PolicyConfig, payload["policy_config"]), observation_space, action_space)
-    policy.load_state_dict(payload["learner"]["policy"])
+    return name, payload
+
+
+def _observation_settings(payload: dict[str, Any]) -> dict[str, Any]:
+    if "observation" in payload:
+        return payload["observation"]
+    # Written before checkpoints recorded it: the run's own config, kept in extra, names any BEV change.
+    extra = payload.get("extra", {})
+    for key in ("train_config", "learner_config"):
+        bev = extra.get(key, {}).get("env", {}).get("bev")
+        if bev:
+            return {"bev": bev}
+    return {}
+
+
+def observation_settings(source: str | Path | bytes) -> dict[str, Any]:
+    """The env settings that shape the observation the checkpoint's policy was trained on: ``{}`` for the
+    paper's 192 px BEV, ``{"bev": {...}}`` otherwise (e.g. the compact preset's 96 px). Pass them to the
+    env (``gymnasium.make(env_id, **settings)``) to evaluate or render the policy."""
+    return _observation_settings(_read(source)[1])
+
+
+def checkpoint_preset(source: str | Path | bytes) -> str:
+    """The preset the checkpoint was trained with; "" for one written before presets were recorded."""
+    return str(_read(source)[1].get("preset", ""))
+
+
+def load_policy(source: str | Path | bytes, observation_space: Any, action_space: Any) -> Policy:
+    """The policy alone, in eval mode, from a checkpoint file or its bytes (for evaluation, rendering and
+    distillation; bytes let a reader keep exactly what it scored while the learner prunes old files)."""
+    name, payload = _read(source)
+    config = from_dict(PolicyConfig, payload["policy_config"])
+    try:
+        policy = Policy.build(config, observation_space, action_space)
+        policy.load_state_dict(payload["learner"]["policy"])
+    except (ValueError, RuntimeError) as error:
+        preset = payload.get("preset") or "unrecorded"
+        raise ValueError(
+            f"{name}: its {config.encoder} network (preset {preset}) does not fit this env's observation "
+            f"{getattr(observation_space, 'spaces', observation_space)}; build the env with the checkpoint's "
+            f"observation settings {_observation_settings(payload) or '(the defaults)'} "
+            f"(common.ppo.checkpoint.observation_settings). {str(error).splitlines()[0]}"
+        ) from None
     return policy.eval()

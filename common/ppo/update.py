@@ -6,14 +6,18 @@ gradient-norm clipping. Roach's "kl" schedule (roach_facts.md §4): after an epo
 KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped, and every
 ``lr_halving_stops``-th such early stop halves the learning rate.
 
-Presets: ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs,
-lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 2048 samples per update, 4 epochs, lr 5e-5.
-Each collected sample is passed through the network 4 times instead of 20, so an update costs 8,192
-sample passes instead of 245,760 (about 13 minutes alone on 2 cores with the fast CPU settings, 26 in
-plain fp32; measured inside ``planrl up`` on 2 cores, with the actor paused during updates, 160–190
-samples/s, i.e. under a minute per small update). The product of learning rate and optimiser steps per
-collected sample is the paper's (1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 ≈ 7.8e-7), so the policy moves
-about as far per sample of experience; the KL early stop still guards each update.
+Presets (PPO part; common/presets.py bundles them with the env and network they belong to):
+``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs, lr 1e-5):
+245,760 sample passes per update, about 14 minutes on 2 cores even with the fast CPU settings.
+
+``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): see COMPACT_REASONS.
+
+``PRESETS["small"]`` is the earlier CPU preset for the paper's 192 px network: 2048 samples per update, 4
+epochs, lr 5e-5, kept so its runs resume.
+
+All three keep the paper's step size per collected sample: learning rate × optimiser steps per sample
+(1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 = 1e-4 × 16 / 2048 ≈ 7.8e-7), so the policy moves about as far per
+sample of experience; the KL early stop still guards each update.
 """
 
 from __future__ import annotations
@@ -107,6 +111,7 @@ class PpoConfig:
 
 PRESETS: dict[str, PpoConfig] = {
     "paper": PpoConfig(),
+    "compact": PpoConfig(samples_per_update=2048, epochs=2, learning_rate=1e-4),
     "small": PpoConfig(samples_per_update=2048, epochs=4, learning_rate=5e-5),
 }
 

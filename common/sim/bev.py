@@ -262,22 +262,35 @@ def render_bev(bev_map: BevMap, history: Sequence[Snapshot], route_points_ahead:
         cv2.polylines(out[1], [np.round(route_px * _SCALE).astype(np.int32)], False, 255,
                       config.route_thickness_px, cv2.LINE_8, _SHIFT)
 
+    # All time slices in one pass: per-call numpy overhead, not pixels, is what drawing boxes costs.
+    groups, signals = [], []
     for slot, steps_back in enumerate(config.history_steps):
         frame = history[max(len(history) - 1 - steps_back, 0)]
-        _draw_boxes(out[3 + slot], frame.vehicles, config.vehicle_scale, ego, config)
-        _draw_boxes(out[7 + slot], frame.pedestrians, config.pedestrian_scale, ego, config)
-        _draw_signals(out[11 + slot], frame.signals, ego, config)
+        groups += [(3 + slot, frame.vehicles, config.vehicle_scale), (7 + slot, frame.pedestrians,
+                                                                      config.pedestrian_scale)]
+        signals.append((11 + slot, frame.signals))
+    _draw_boxes(out, groups, ego, config)
+    _draw_signals(out, signals, ego, config)
     return out
 
 
-def _draw_boxes(channel: np.ndarray, boxes: Boxes, scale: float, ego: EgoState, config: BevConfig) -> None:
-    if len(boxes) == 0:
+def _draw_boxes(out: np.ndarray, groups: Sequence[tuple[int, Boxes, float]], ego: EgoState,
+                config: BevConfig) -> None:
+    """Fill each (channel, boxes, size factor) group's boxes into ``out[channel]``."""
+    groups = [group for group in groups if len(group[1])]
+    if not groups:
         return
     ppm = config.pixels_per_metre
-    centre = world_to_pixels(boxes.xy, ego.x, ego.y, ego.yaw, config)
-    half_length = np.maximum(boxes.length * (scale / 2), config.min_half_extent_m) * ppm
-    half_width = np.maximum(boxes.width * (scale / 2), config.min_half_extent_m) * ppm
-    relative_yaw = boxes.yaw - ego.yaw
+    xy = np.concatenate([boxes.xy for _, boxes, _ in groups])
+    half_scale = np.concatenate([np.full(len(boxes), scale / 2) for _, boxes, scale in groups])
+    channels = np.concatenate([np.full(len(boxes), channel) for channel, boxes, _ in groups])
+    length = np.concatenate([boxes.length for _, boxes, _ in groups])
+    width = np.concatenate([boxes.width for _, boxes, _ in groups])
+    yaw = np.concatenate([boxes.yaw for _, boxes, _ in groups])
+    centre = world_to_pixels(xy, ego.x, ego.y, ego.yaw, config)
+    half_length = np.maximum(length * half_scale, config.min_half_extent_m) * ppm
+    half_width = np.maximum(width * half_scale, config.min_half_extent_m) * ppm
+    relative_yaw = yaw - ego.yaw
     cos_yaw, sin_yaw = np.cos(relative_yaw), np.sin(relative_yaw)
     # the box's forward and left axes in image (column, row) space, scaled to its half-extents
     forward = np.empty_like(centre)
@@ -290,22 +303,26 @@ def _draw_boxes(channel: np.ndarray, boxes: Boxes, scale: float, ego: EgoState, 
     size = config.size_px
     visible = ((centre > -reach[:, None]) & (centre < size + reach[:, None])).all(axis=1)
     # one convex fill per box: a shared fillPoly would XOR overlapping boxes (dense crowds, doubled size)
-    for polygon in np.round(corners[visible] * _SCALE).astype(np.int32):
-        cv2.fillConvexPoly(channel, polygon, 255, cv2.LINE_8, _SHIFT)
+    polygons = np.round(corners[visible] * _SCALE).astype(np.int32)
+    for channel, polygon in zip(channels[visible].tolist(), polygons):
+        cv2.fillConvexPoly(out[channel], polygon, 255, cv2.LINE_8, _SHIFT)
 
 
-def _draw_signals(channel: np.ndarray, signals: Sequence[Signal], ego: EgoState, config: BevConfig) -> None:
-    values = [config.signal_value(signal) for signal in signals]
-    drawn = [(value, signal.line) for value, signal in zip(values, signals) if value]
+def _draw_signals(out: np.ndarray, groups: Sequence[tuple[int, Sequence[Signal]]], ego: EgoState,
+                  config: BevConfig) -> None:
+    """Draw each (channel, signals) group's stop lines into ``out[channel]``."""
+    drawn = []
+    for channel, signals in groups:
+        lit = [(config.signal_value(signal), channel, signal.line) for signal in signals]
+        # brightest last, so a red line crossing a green one stays red
+        drawn += sorted((item for item in lit if item[0]), key=lambda item: item[0])
     if not drawn:
         return
-    # brightest last, so a red line crossing a green one stays red
-    drawn.sort(key=lambda item: item[0])
-    lines = np.stack([line for _, line in drawn])
+    lines = np.stack([line for _, _, line in drawn])
     middle = lines.mean(axis=1)
     near = np.hypot(middle[:, 0] - ego.x, middle[:, 1] - ego.y) <= config.signal_range_m
     ends = np.round(world_to_pixels(lines.reshape(-1, 2), ego.x, ego.y, ego.yaw, config) * _SCALE)
     ends = ends.astype(np.int32).reshape(-1, 2, 2)
-    for (value, _), (a, b), keep in zip(drawn, ends.tolist(), near):
+    for (value, channel, _), (a, b), keep in zip(drawn, ends.tolist(), near.tolist()):
         if keep:
-            cv2.line(channel, a, b, value, config.signal_thickness_px, cv2.LINE_8, _SHIFT)
+            cv2.line(out[channel], a, b, value, config.signal_thickness_px, cv2.LINE_8, _SHIFT)

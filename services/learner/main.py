@@ -81,6 +81,9 @@ class LearnerConfig:
     """Continue from the newest checkpoint in run_dir when there is one."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
+    preset: str = ""
+    """Name of the preset these settings came from (common/presets.py; planrl up sets it), recorded in
+    checkpoints with env's BEV settings so evaluation rebuilds the same observation."""
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
@@ -191,7 +194,8 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             weights_publisher.put(payload)
 
         def checkpoint_and_announce() -> None:
-            path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints)
+            path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints,
+                                   preset=config.preset, env=config.env)
             announcement = CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path), time.time())
             index.add(announcement)
             put(session, keys.checkpoint(run, learner.env_steps), encode(announcement), "announcement")

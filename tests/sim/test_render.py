@@ -95,25 +95,29 @@ def test_planrl_render_records_an_episode(tmp_path, capsys):
     assert command.main(["--out", str(tmp_path / "x.avi")]) == 2
 
 
-def test_planrl_render_drives_a_checkpoint(tmp_path):
+@pytest.mark.parametrize("preset", ["paper", "compact"])
+def test_planrl_render_drives_a_checkpoint_on_the_bev_it_was_trained_on(tmp_path, preset):
     import gymnasium as gym
 
-    from common.policy import Policy, PolicyConfig
+    from common.policy import Policy
     from common.ppo.checkpoint import save_checkpoint
-    from common.ppo.update import PRESETS, Learner
+    from common.ppo.update import Learner
+    from common.presets import get_preset
     import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
     from services import render as command
 
-    env = gym.make("PlanRL/Town-v0")
+    chosen = get_preset(preset)
+    settings = chosen.env_settings("PlanRL/Town-v0")
+    env = gym.make("PlanRL/Town-v0", **settings)
     spaces = env.observation_space, env.action_space
     env.close()
-    learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
-    checkpoint = save_checkpoint(tmp_path / "checkpoints", learner)
+    learner = Learner(Policy.build(chosen.policy, *spaces), chosen.ppo, "cpu", seed=0)
+    checkpoint = save_checkpoint(tmp_path / "checkpoints", learner, preset=preset, env=settings)
     out = tmp_path / "expert.gif"
     argv = ["--policy", "checkpoint", "--checkpoint", str(checkpoint), "--steps", "3", "--out", str(out)]
     assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
     with Image.open(out) as gif:
-        assert gif.n_frames == 4
+        assert gif.n_frames == 4 and gif.size[1] == 2 * chosen.bev.size_px
 
 
 def test_planrl_render_reports_a_bad_town_without_a_traceback(tmp_path, capsys):
