@@ -10,7 +10,21 @@ Presets (PPO part; common/presets.py bundles them with the env and network they 
 ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs, lr 1e-5):
 245,760 sample passes per update, about 14 minutes on 2 cores even with the fast CPU settings.
 
-``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): see COMPACT_REASONS.
+``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): 2048 samples per
+update, 2 epochs, lr 1e-4. Why, from measurements on the 2 shared cores (benchmarks/bench_ppo.py,
+bench_env.py and a 20k-step ``planrl train --local`` run; all at once slower than quiet, ratios hold):
+- Where actors and learner share the cores, collection and learning take turns, so the learned rate is
+  1 / (1/collect + epochs/learn). The compact network learns 2-5x faster than Roach's at 192 px
+  (bf16 + channels_last; 5.1x in the quietest run) while an env step is only ~1.15x faster (the world,
+  SUMO, is 75 % of it), so the update's passes, not the envs, are what epochs trade against: 2 epochs
+  instead of 4 halve the learner's turn (in the train run 2 epochs took 30-40 % of each cycle; 4 would
+  take about half).
+- 2048 samples keep a policy version every few tens of seconds on a quiet 2-core machine, so the KL
+  schedule, the evaluator and the progress display see frequent points; more samples per update give
+  steadier gradients but no more steps per second.
+- lr 1e-4 keeps the paper's step per collected sample (below). In the 20k-step run the approximate KL
+  per update stayed at 0.0004-0.006, under the 0.015 early-stop bound, so the KL stop never fired:
+  the step is safe, and room is left above it.
 
 ``PRESETS["small"]`` is the earlier CPU preset for the paper's 192 px network: 2048 samples per update, 4
 epochs, lr 5e-5, kept so its runs resume.
