@@ -14,7 +14,7 @@ and bf16 convolutions are Roach's (``roach_cnn.RoachCnn``); the output is the sa
 the Beta and value heads are unchanged.
 
 Why this one, measured in one run of ``benchmarks/bench_ppo.py``-style minibatch steps on the 2 shared
-cores (bf16 + channels_last, 256 samples): it was the fastest of five 96 px candidates, ~5× Roach's
+cores (bf16 + channels_last, 256 samples): it was the fastest of five 96 px candidates, 2-5× Roach's
 CNN at 192 px. Stems with fewer multiply-adds were not faster under oneDNN: a 4×4 stride-4 patch stem
 ran at 0.7× (16 channels) and 0.4× (32) of this, a 2×2 stride-2 one at 0.6×, a 3×3 stride-2 one at
 0.9×; 16 stem channels instead of 8 at 0.6×.

@@ -23,7 +23,7 @@ bench_env.py and a 20k-step ``planrl train --local`` run; all at once slower tha
   schedule, the evaluator and the progress display see frequent points; more samples per update give
   steadier gradients but no more steps per second.
 - lr 1e-4 keeps the paper's step per collected sample (below). In the 20k-step run the approximate KL
-  per update stayed at 0.0004-0.006, under the 0.015 early-stop bound, so the KL stop never fired:
+  per update stayed at 0.0004-0.011, under the 0.015 early-stop bound, so the KL stop never fired:
   the step is safe, and room is left above it.
 
 ``PRESETS["small"]`` is the earlier CPU preset for the paper's 192 px network: 2048 samples per update, 4
