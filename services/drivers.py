@@ -42,6 +42,8 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
 
     import torch
 
+    from common.ppo.checkpoint import observation_settings
+
     path = Path(path)
     if not path.is_file():
         raise DriverError(f"checkpoint {path} not found (give a checkpoint file or 'scripted')")
@@ -56,6 +58,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     extra = payload.get("extra") or {}
     run = extra.get("train_config") or extra.get("learner_config") or {}
     env = {key: value for key, value in (run.get("env") or {}).items() if key not in TRAINING_ONLY}
+    env.update(observation_settings(data))  # the BEV its policy was trained on, as the checkpoint recorded it
     return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env, run)
 
 

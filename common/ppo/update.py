@@ -6,14 +6,32 @@ gradient-norm clipping. Roach's "kl" schedule (roach_facts.md §4): after an epo
 KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped, and every
 ``lr_halving_stops``-th such early stop halves the learning rate.
 
-Presets: ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs,
-lr 1e-5). ``PRESETS["small"]`` is for a small CPU machine: 2048 samples per update, 4 epochs, lr 5e-5.
-Each collected sample is passed through the network 4 times instead of 20, so an update costs 8,192
-sample passes instead of 245,760 (about 13 minutes alone on 2 cores with the fast CPU settings, 26 in
-plain fp32; measured inside ``planrl up`` on 2 cores, with the actor paused during updates, 160–190
-samples/s, i.e. under a minute per small update). The product of learning rate and optimiser steps per
-collected sample is the paper's (1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 ≈ 7.8e-7), so the policy moves
-about as far per sample of experience; the KL early stop still guards each update.
+Presets (PPO part; common/presets.py bundles them with the env and network they belong to):
+``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs, lr 1e-5):
+245,760 sample passes per update, about 14 minutes on 2 cores even with the fast CPU settings.
+
+``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): 2048 samples per
+update, 2 epochs, lr 1e-4. Why, from measurements on the 2 shared cores (benchmarks/bench_ppo.py,
+bench_env.py and a 20k-step ``planrl train --local`` run; all at once slower than quiet, ratios hold):
+- Where actors and learner share the cores, collection and learning take turns, so the learned rate is
+  1 / (1/collect + epochs/learn). The compact network learns 2-5x faster than Roach's at 192 px
+  (bf16 + channels_last; 5.1x in the quietest run) while an env step is only ~1.15x faster (the world,
+  SUMO, is 75 % of it), so the update's passes, not the envs, are what epochs trade against: 2 epochs
+  instead of 4 halve the learner's turn (in the train run 2 epochs took 30-40 % of each cycle; 4 would
+  take about half).
+- 2048 samples keep a policy version every few tens of seconds on a quiet 2-core machine, so the KL
+  schedule, the evaluator and the progress display see frequent points; more samples per update give
+  steadier gradients but no more steps per second.
+- lr 1e-4 keeps the paper's step per collected sample (below). In the 20k-step run the approximate KL
+  per update stayed at 0.0004-0.011, under the 0.015 early-stop bound, so the KL stop never fired:
+  the step is safe, and room is left above it.
+
+``PRESETS["small"]`` is the earlier CPU preset for the paper's 192 px network: 2048 samples per update, 4
+epochs, lr 5e-5, kept so its runs resume.
+
+All three keep the paper's step size per collected sample: learning rate × optimiser steps per sample
+(1e-5 × 960 / 12288 = 5e-5 × 32 / 2048 = 1e-4 × 16 / 2048 ≈ 7.8e-7), so the policy moves about as far per
+sample of experience; the KL early stop still guards each update.
 """
 
 from __future__ import annotations
@@ -107,6 +125,7 @@ class PpoConfig:
 
 PRESETS: dict[str, PpoConfig] = {
     "paper": PpoConfig(),
+    "compact": PpoConfig(samples_per_update=2048, epochs=2, learning_rate=1e-4),
     "small": PpoConfig(samples_per_update=2048, epochs=4, learning_rate=5e-5),
 }
 

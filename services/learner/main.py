@@ -99,6 +99,9 @@ class LearnerConfig:
     """Rollout bytes one source may send per second (4x that as a burst) [MiB/s]; the excess is dropped."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
+    preset: str = ""
+    """Name of the preset these settings came from (common/presets.py; planrl up sets it), recorded in
+    checkpoints with env's BEV settings so evaluation rebuilds the same observation."""
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
@@ -232,7 +235,8 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
             nonlocal saved_version, write_failures
             extra = {"learner_config": to_dict(config), "recent_returns": list(recent_returns)}
             try:
-                path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints)
+                path = save_checkpoint(config.checkpoint_dir, learner, extra, keep=config.keep_checkpoints,
+                                       preset=config.preset, env=config.env)
                 announcement = CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path), time.time())
                 index.add(announcement)
             except OSError as error:
