@@ -245,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--restart-window", type=float, default=defaults.restart_window_s,
                         help="window of --max-restarts [s] (default: %(default)s)")
     parser.add_argument("--in-process-envs", action="store_true", help="no env processes: step envs inside each service")
+    parser.add_argument("--env", action="append", default=[], metavar="KEY=VALUE",
+                        help='an env setting of every service, e.g. action_mode="control": actors act with it, the '
+                             "learner records it in each checkpoint, the evaluator scores in it")
     for service in ("learner", "actor", "evaluator"):
         parser.add_argument(f"--{service}", action="append", default=[], metavar="KEY=VALUE",
                             help=f"a setting of every {service} (see planrl {service} --help), e.g. "
@@ -258,7 +261,14 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)
         return 2
-    return up(config, {"learner": args.learner, "actor": args.actor, "evaluator": args.evaluator})
+    return up(config, service_settings(args.env, learner=args.learner, actor=args.actor, evaluator=args.evaluator))
+
+
+def service_settings(env: list[str], **own: list[str]) -> dict[str, list[str]]:
+    """Each service's ``--set`` overrides: the shared env settings first, then its own. An action mode given
+    to the actors alone would leave the learner's checkpoints and the evaluator in the default plan mode."""
+    shared = [f"env.{setting.strip()}" for setting in env]
+    return {service: [*shared, *settings] for service, settings in own.items()}
 
 
 if __name__ == "__main__":

@@ -10,7 +10,7 @@ from common.sim.env import EnvConfig
 from services.actor.main import ActorConfig
 from services.evaluator.main import EvaluatorConfig
 from services.learner.main import LearnerConfig
-from services.up import UpConfig, service_commands
+from services.up import UpConfig, service_commands, service_settings
 
 
 def built(cls, lines):
@@ -49,3 +49,12 @@ def test_merged_lays_user_settings_over_the_preset_table_by_table():
     assert merged({"bev": {"size_px": 96, "pixels_per_metre": 2.5}, "towns": ["a"]},
                   {"bev": {"size_px": 144}, "vehicles": [0, 1]}) == {
         "bev": {"size_px": 144, "pixels_per_metre": 2.5}, "towns": ["a"], "vehicles": [0, 1]}
+
+
+def test_an_env_setting_of_up_reaches_every_service_before_its_own_settings():
+    extra = service_settings(['action_mode="control"'], learner=[], actor=["segment_length=64"], evaluator=[])
+    commands = service_commands(UpConfig(preset="compact"), extra)
+    for name in ("learner", "actor-0", "evaluator"):
+        assert 'env.action_mode="control"' in commands[name], name
+    actor = commands["actor-0"]
+    assert actor.index('env.action_mode="control"') < actor.index("segment_length=64")
