@@ -1,112 +1,264 @@
-"""A hand-written driver for PlanRLEnv: follows the route at the reward's desired speed, in either mode.
+"""The privileged rule-based expert for PlanRLEnv (the "Autopilot" row), in either action mode.
 
-Used to record demonstration videos (``planrl render --policy scripted``), to drive tests and the
-benchmark, and as a sanity floor for learned policies. It reads the env's privileged state (snapshot,
-route), as Roach's autopilot does, and stops for the hazards of the reward's desired speed, braking
-smoothly so that it stands at their stop distances (d0).
+It reads the world's ground truth, as CARLA's Autopilot tuned by Roach does (``shared/notes/autopilot.md``):
+the hazards on its route (``common.sim.scripted_hazards``: leaders, crossing vehicles, walkers, lights,
+stop signs), the route's curves, and a cruise speed (the reward's v_max). Where the Autopilot brakes fully
+on a 9.5 m hazard, this expert keeps a time gap to the nearest obstacle with the Intelligent Driver
+Model's braking term, which holds the deceleration near a comfortable ``comfort_decel`` when obstacles
+are seen far enough ahead, so that it also stops in plan mode, whose a_lon cannot go below −3.2 m/s².
 
-- plan mode: a_lon from a proportional speed loop, a_lat = 0 (stay on the route line);
-- control mode: the same speed loop as [-1, 1] accel, and pure-pursuit steering on the route.
+- plan mode: [a_lon, a_lat = 0] (stay on the route line; the Frenet planner and PID do the rest);
+- control mode: the same acceleration mapped to throttle (÷ ``full_accel``) or brake (÷ ``full_brake``),
+  full brake when a collision is imminent, and pure-pursuit steering on the route.
+
+``driver.act(snapshot, route, action_mode)``; ``driver.reason`` names what it slowed for on the last step.
 """
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 
 import numpy as np
 
-from common.sim.reward import (
-    RewardConfig,
-    hazard_light_distance,
-    hazard_pedestrian_distance,
-    hazard_stop_sign_distance,
-    hazard_vehicle_distance,
+from common.sim.rule_brake import RuleBrakeConfig, emergency_brake_needed
+from common.sim.scripted_hazards import (
+    HazardConfig,
+    Obstacle,
+    RouteWindow,
+    signal_obstacles,
+    vehicle_obstacles,
+    walker_obstacles,
 )
 from common.sim.state import Route, Snapshot
 from common.vehicle import VehicleGeometry
 
+_PLAN_ACCEL = (-3.2, 3.5)
+"""Plan mode's a_lon range [m/s²] (PlannerConfig.accel_lon_range)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class ScriptedDriverConfig:
-    """Gains of the scripted driver."""
+    """Gains of the scripted expert."""
 
     cruise_speed: float = 6.0
     """Speed aimed for on a free road [m/s] (the reward's v_max)."""
     speed_gain: float = 1.5
-    """a_lon per m/s of speed error [1/s]; in control mode divided by ``full_accel``."""
+    """Acceleration per m/s of speed error toward the free-road target [1/s]."""
+    max_accel: float = 2.0
+    """Acceleration on a free road, the IDM's a [m/s²]."""
+    comfort_decel: float = 2.0
+    """The IDM's comfortable deceleration b [m/s²]: well inside plan mode's 3.2."""
+    time_gap: float = 1.2
+    """Time gap kept to a leader, the IDM's T [s]."""
+    vehicle_standstill: float = 2.5
+    """Gap kept to a standing vehicle, bumper to bumper, the IDM's s0 [m]."""
+    walker_standstill: float = 3.0
+    """Gap kept to a walker in the corridor [m]."""
+    line_standstill: float = 0.8
+    """Gap kept between the front bumper and a stop line [m]."""
+    hold_gap: float = 0.4
+    """Within this of its standstill gap and nearly stopped, the expert holds the brake [m]."""
+    emergency_decel: float = 4.5
+    """Control mode brakes fully when stopping short of an obstacle needs more than this [m/s²]."""
     full_accel: float = 3.5
-    """Acceleration that maps to accel = 1 in control mode [m/s²]."""
+    """Acceleration at throttle 1 in control mode [m/s²] (the ego model's)."""
+    full_brake: float = 8.0
+    """Deceleration at brake 1 in control mode [m/s²] (the ego model's)."""
     lookahead_min: float = 3.0
     """Pure pursuit: shortest lookahead along the route [m]."""
     lookahead_time: float = 0.4
     """Pure pursuit: extra lookahead per m/s [s]."""
     lateral_accel: float = 2.0
-    """Curves ahead cap the speed at sqrt(lateral_accel / curvature) [m/s²]."""
-    curve_preview: float = 15.0
+    """Curves cap the speed at sqrt(lateral_accel / curvature) [m/s²]."""
+    curve_preview: float = 25.0
     """How far ahead along the route curves are looked for [m]."""
-    brake_decel: float = 2.5
-    """Deceleration planned towards a hazard's stop distance [m/s²]."""
+    hazards: HazardConfig = HazardConfig()
 
 
 class ScriptedDriver:
     """``driver.act(snapshot, route, action_mode) -> action`` in the env's physical units."""
 
     def __init__(self, config: ScriptedDriverConfig = ScriptedDriverConfig(),
-                 geometry: VehicleGeometry = VehicleGeometry(), hazards: RewardConfig = RewardConfig()) -> None:
+                 geometry: VehicleGeometry = VehicleGeometry()) -> None:
         self.config = config
         self.geometry = geometry
-        self.hazards = hazards
+        self.reason = ""
+        """What limited the speed on the last step: "cruise", "curve" or an Obstacle kind."""
         self._route: Route | None = None
         self._arc = np.zeros(0)
+        self._curve_limit = np.zeros(0)
+        self._speeds: dict[str, float] = {}
+        self._speeds_time = -math.inf
+        self._accel: dict[str, float] = {}
+        self._walkers: dict[str, np.ndarray] = {}
 
     def act(self, snapshot: Snapshot, route: Route, action_mode: str) -> np.ndarray:
-        cfg = self.config
-        ego = snapshot.ego
+        if action_mode not in ("plan", "control"):
+            raise ValueError(f"action_mode must be 'plan' or 'control', got {action_mode!r}")
         if route is not self._route:
-            self._route, self._arc = route, route.arc_length
-        along = snapshot.progress.distance_along
-        target = min(cfg.cruise_speed, self._stopping_speed(snapshot), self._curve_speed(along))
-        accel = float(np.clip(cfg.speed_gain * (target - ego.speed), -3.2, 3.5))
-        if target < 0.05 and ego.speed < 0.5:
-            accel = -3.2  # hold still instead of creeping into the hazard
+            self._set_route(route)
+        accel, emergency = self._acceleration(snapshot)
         if action_mode == "plan":
-            return np.array([accel, 0.0], np.float32)
-        goal = self._point_at(along + cfg.lookahead_min + cfg.lookahead_time * ego.speed)
+            return np.array([np.clip(accel, *_PLAN_ACCEL), self._lateral_target(snapshot, accel)], np.float32)
+        if emergency:
+            pedal = -1.0
+        elif accel >= 0:
+            pedal = min(accel / self.config.full_accel, 1.0)
+        else:
+            pedal = max(accel / self.config.full_brake, -1.0)
+        return np.array([pedal, self._steer(snapshot)], np.float32)
+
+    # --- longitudinal ---------------------------------------------------------------------------
+
+    def _acceleration(self, snapshot: Snapshot) -> tuple[float, bool]:
+        """(acceleration [m/s²], whether control mode should brake fully)."""
+        cfg, ego = self.config, snapshot.ego
+        along = snapshot.progress.distance_along
+        speed = max(ego.speed, 0.0)
+        target, self.reason = self._free_speed(along)
+        accel = cfg.speed_gain * (target - speed)
+        if target > speed:
+            accel = min(accel, cfg.max_accel)
+        emergency = False
+        window = RouteWindow(self._route, self._arc, along, cfg.hazards.lookahead)
+        walkers = self._walker_motion(snapshot)
+        self._update_accel(snapshot)
+        # Once its front is inside a junction the expert clears it rather than wait there for traffic that
+        # might come: it still stops for what is in its way.
+        predict = not self._in_junction(along + self.geometry.length / 2)
+        obstacles = (vehicle_obstacles(snapshot, window, self.geometry, cfg.hazards, self._accel, predict)
+                     + walker_obstacles(walkers, window, self.geometry, cfg.hazards)
+                     + signal_obstacles(snapshot, self.geometry, cfg.hazards))
+        remaining = self._arc[-1] - along - self.geometry.length / 2
+        if remaining < cfg.hazards.lookahead:
+            obstacles.append(Obstacle(max(remaining, 0.0), 0.0, "route_end"))  # stop where the route ends
+        for obstacle in obstacles:
+            standstill = self._standstill(obstacle)
+            follow = self._follow_accel(speed, obstacle, standstill)
+            if follow < accel:
+                accel, self.reason = follow, obstacle.kind
+            room = obstacle.gap - standstill
+            if room < cfg.hold_gap and speed < 0.5 and obstacle.speed < 0.5:
+                accel, self.reason = -cfg.full_brake, obstacle.kind  # stand still, do not creep in
+            closing = speed - max(obstacle.speed, 0.0)
+            if closing > 0 and closing * closing > 2 * cfg.emergency_decel * max(obstacle.gap - 0.5, 0.01):
+                emergency = True
+        if speed > 1.0 and emergency_brake_needed(snapshot, self.geometry, RuleBrakeConfig(min_gap=1.5, time_gap=0.5)):
+            accel, emergency, self.reason = -cfg.full_brake, True, "last_resort"
+        return accel, emergency
+
+    def _walker_motion(self, snapshot: Snapshot) -> Snapshot:
+        """The snapshot with each walker's heading and speed taken from how it moved since the previous
+        call, where it did: a walker placed by hand, or one SUMO moves sideways, reports neither."""
+        walkers = snapshot.pedestrians
+        dt = snapshot.time - self._speeds_time
+        previous, self._walkers = self._walkers, dict(zip(walkers.ids, walkers.xy.copy()))
+        if len(walkers) == 0 or not 0 < dt < 1.0:
+            return snapshot
+        yaw, speed = walkers.yaw.copy(), walkers.speed.copy()
+        for k, walker in enumerate(walkers.ids):
+            if walker in previous:
+                motion = (walkers.xy[k] - previous[walker]) / dt
+                moved = float(np.hypot(*motion))
+                if moved > 0.2:
+                    yaw[k], speed[k] = math.atan2(motion[1], motion[0]), moved
+                else:
+                    speed[k] = 0.0
+        return dataclasses.replace(snapshot, pedestrians=dataclasses.replace(walkers, yaw=yaw, speed=speed))
+
+    def _update_accel(self, snapshot: Snapshot) -> None:
+        """Each vehicle's acceleration from its speed on the previous call."""
+        vehicles = snapshot.vehicles
+        dt = snapshot.time - self._speeds_time
+        speeds = dict(zip(vehicles.ids, vehicles.speed.tolist()))
+        if 0 < dt < 1.0:
+            self._accel = {agent: (speed - self._speeds[agent]) / dt
+                           for agent, speed in speeds.items() if agent in self._speeds}
+        else:
+            self._accel = {}
+        self._speeds, self._speeds_time = speeds, snapshot.time
+
+    def _in_junction(self, arc: float) -> bool:
+        """Whether the route at arc length ``arc`` runs on a junction's internal lane."""
+        ends = self._route.lane_ends
+        if not ends:
+            return False
+        k = bisect.bisect_left(ends, arc)
+        return k < len(ends) and self._route.lanes[k].startswith(":")
+
+    def _standstill(self, obstacle: Obstacle) -> float:
+        cfg = self.config
+        if obstacle.kind in ("light", "stop_sign", "route_end"):
+            return cfg.line_standstill
+        if obstacle.kind == "walker":
+            return cfg.walker_standstill
+        return cfg.vehicle_standstill
+
+    def _follow_accel(self, speed: float, obstacle: Obstacle, standstill: float) -> float:
+        """The IDM's acceleration toward ``obstacle`` with the free-road term left out (min() adds it)."""
+        cfg = self.config
+        closing = speed - obstacle.speed
+        desired = standstill + max(0.0, speed * cfg.time_gap
+                                   + speed * closing / (2 * math.sqrt(cfg.max_accel * cfg.comfort_decel)))
+        gap = max(obstacle.gap, 0.1)
+        return cfg.max_accel * (1.0 - (desired / gap) ** 2)
+
+    def _free_speed(self, along: float) -> tuple[float, str]:
+        """The cruise speed, lowered so that braking at ``comfort_decel`` makes each curve ahead."""
+        cfg = self.config
+        arc = self._arc
+        ahead = (arc >= along) & (arc <= along + cfg.curve_preview)
+        if ahead.any():
+            reachable = np.sqrt(self._curve_limit[ahead] ** 2 + 2 * cfg.comfort_decel * (arc[ahead] - along))
+            curve = float(reachable.min())
+            if curve < cfg.cruise_speed:
+                return curve, "curve"
+        return cfg.cruise_speed, "cruise"
+
+    def _set_route(self, route: Route) -> None:
+        """Cache the arc length and the speed each route point's curvature allows."""
+        self._route, self._arc = route, route.arc_length
+        points = route.points
+        if len(points) < 5:
+            self._curve_limit = np.full(len(points), self.config.cruise_speed)
+            return
+        heading = np.unwrap(np.arctan2(*np.diff(points, axis=0).T[::-1]))
+        step = np.maximum(np.diff(self._arc), 1e-6)
+        # heading change over about 3 m either side, per metre: robust to the 1 m point jitter
+        span = 3
+        padded = np.concatenate([np.full(span, heading[0]), heading, np.full(span, heading[-1])])
+        change = np.abs(padded[2 * span:] - padded[:-2 * span])
+        length = np.convolve(np.concatenate([np.full(span, step[0]), step, np.full(span, step[-1])]),
+                             np.ones(2 * span), "valid")[: len(change)]
+        curvature = change / np.maximum(length, 1e-6)
+        limit = np.sqrt(self.config.lateral_accel / np.maximum(curvature, 1e-6))
+        self._curve_limit = np.concatenate([limit, limit[-1:]])
+
+    # --- lateral ---------------------------------------------------------------------------------
+
+    def _lateral_target(self, snapshot: Snapshot, accel: float) -> float:
+        """Plan mode's a_lat: the route line, except when stopping at low speed. The planned speed counts the
+        lateral motion too, so a plan that still steers back to the line while it stops keeps the tracker
+        creeping forward: there the offset is held where it is."""
+        ego = snapshot.ego
+        if accel >= 0 or ego.speed > 1.5:
+            return 0.0
+        window = RouteWindow(self._route, self._arc, snapshot.progress.distance_along, 5.0)
+        _, offset, _ = window.project(np.array([[ego.x, ego.y]]))
+        return float(np.clip(offset[0], -3.5, 3.5))
+
+    def _steer(self, snapshot: Snapshot) -> float:
+        """Control mode: pure pursuit of the route point a speed-dependent distance ahead."""
+        cfg, ego = self.config, snapshot.ego
+        along = snapshot.progress.distance_along + cfg.lookahead_min + cfg.lookahead_time * ego.speed
+        goal = np.array([np.interp(along, self._arc, self._route.points[:, i]) for i in range(2)])
         dx, dy = goal[0] - ego.x, goal[1] - ego.y
         # the goal in the frame of the rear axle, which pure pursuit steers about
         rear = self.geometry.wheelbase / 2
         forward = math.cos(ego.yaw) * dx + math.sin(ego.yaw) * dy + rear
         left = -math.sin(ego.yaw) * dx + math.cos(ego.yaw) * dy
-        distance_sq = forward * forward + left * left
-        curvature = 2.0 * left / max(distance_sq, 1e-6)
+        curvature = 2.0 * left / max(forward * forward + left * left, 1e-6)
         steer_angle = math.atan(self.geometry.wheelbase * curvature)
-        steer = float(np.clip(steer_angle / self.geometry.max_steer_angle, -1.0, 1.0))
-        return np.array([np.clip(accel / cfg.full_accel, -1.0, 1.0), steer], np.float32)
-
-    def _stopping_speed(self, snapshot: Snapshot) -> float:
-        """The speed from which braking at ``brake_decel`` stops at the nearest hazard's d0."""
-        h, ego = self.hazards, snapshot.ego
-        gaps = [
-            (hazard_vehicle_distance(ego, snapshot.vehicles, h), h.vehicle_stop_distance),
-            (hazard_pedestrian_distance(ego, snapshot.pedestrians, h), h.pedestrian_stop_distance),
-            (hazard_light_distance(snapshot, h), h.light_stop_distance),
-            (hazard_stop_sign_distance(snapshot), h.stop_sign_stop_distance),
-        ]
-        gap = min((distance - stop for distance, stop in gaps if distance is not None), default=math.inf)
-        return math.sqrt(2.0 * self.config.brake_decel * max(gap, 0.0))
-
-    def _point_at(self, along: float) -> np.ndarray:
-        return np.array([np.interp(along, self._arc, self._route.points[:, i]) for i in range(2)])
-
-    def _curve_speed(self, along: float) -> float:
-        """The speed that keeps the lateral acceleration in the sharpest curve ahead under the limit."""
-        cfg = self.config
-        spacing = 1.5
-        stations = np.arange(along, min(along + cfg.curve_preview, float(self._arc[-1])), spacing)
-        if len(stations) < 3:
-            return cfg.cruise_speed  # the route ends here
-        samples = np.stack([self._point_at(station) for station in stations])
-        heading = np.unwrap(np.arctan2(*np.diff(samples, axis=0).T[::-1]))
-        curvature = float(np.abs(np.diff(heading)).max()) / spacing
-        return float(math.sqrt(cfg.lateral_accel / max(curvature, 1e-6)))
+        return float(np.clip(steer_angle / self.geometry.max_steer_angle, -1.0, 1.0))
