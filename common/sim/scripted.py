@@ -131,9 +131,10 @@ class ScriptedDriver:
         obstacles = (vehicle_obstacles(snapshot, window, self.geometry, cfg.hazards, self._accel, predict)
                      + walker_obstacles(walkers, window, self.geometry, cfg.hazards)
                      + signal_obstacles(snapshot, self.geometry, cfg.hazards))
-        remaining = self._arc[-1] - along - self.geometry.length / 2
+        # stop with the centre just past the route's end, where the route counts as completed
+        remaining = self._arc[-1] + 1.0 - along
         if remaining < cfg.hazards.lookahead:
-            obstacles.append(Obstacle(max(remaining, 0.0), 0.0, "route_end"))  # stop where the route ends
+            obstacles.append(Obstacle(max(remaining, 0.0), 0.0, "route_end"))
         for obstacle in obstacles:
             standstill = self._standstill(obstacle)
             follow = self._follow_accel(speed, obstacle, standstill)
@@ -190,7 +191,9 @@ class ScriptedDriver:
 
     def _standstill(self, obstacle: Obstacle) -> float:
         cfg = self.config
-        if obstacle.kind in ("light", "stop_sign", "route_end"):
+        if obstacle.kind == "route_end":
+            return 0.0
+        if obstacle.kind in ("light", "stop_sign"):
             return cfg.line_standstill
         if obstacle.kind == "walker":
             return cfg.walker_standstill
