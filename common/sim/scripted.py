@@ -85,10 +85,11 @@ class ScriptedDriver:
         self.config = config
         self.geometry = geometry
         self.reason = ""
-        """What limited the speed on the last step: "cruise", "curve" or an Obstacle kind."""
+        """What limited the speed on the last step: "cruise", "route" (a curve or the map's speed limit ahead)
+        or an Obstacle kind."""
         self._route: Route | None = None
         self._arc = np.zeros(0)
-        self._curve_limit = np.zeros(0)
+        self._route_limit = np.zeros(0)
         self._speeds: dict[str, float] = {}
         self._speeds_time = -math.inf
         self._accel: dict[str, float] = {}
@@ -209,23 +210,23 @@ class ScriptedDriver:
         return cfg.max_accel * (1.0 - (desired / gap) ** 2)
 
     def _free_speed(self, along: float) -> tuple[float, str]:
-        """The cruise speed, lowered so that braking at ``comfort_decel`` makes each curve ahead."""
+        """The cruise speed, lowered so that braking at ``comfort_decel`` makes each curve and speed limit ahead."""
         cfg = self.config
         arc = self._arc
         ahead = (arc >= along) & (arc <= along + cfg.curve_preview)
         if ahead.any():
-            reachable = np.sqrt(self._curve_limit[ahead] ** 2 + 2 * cfg.comfort_decel * (arc[ahead] - along))
+            reachable = np.sqrt(self._route_limit[ahead] ** 2 + 2 * cfg.comfort_decel * (arc[ahead] - along))
             curve = float(reachable.min())
             if curve < cfg.cruise_speed:
-                return curve, "curve"
+                return curve, "route"
         return cfg.cruise_speed, "cruise"
 
     def _set_route(self, route: Route) -> None:
-        """Cache the arc length and the speed each route point's curvature allows."""
+        """Cache the arc length and the speed each route point allows: its curvature's and the map's limit."""
         self._route, self._arc = route, route.arc_length
         points = route.points
         if len(points) < 5:
-            self._curve_limit = np.full(len(points), self.config.cruise_speed)
+            self._route_limit = np.full(len(points), self.config.cruise_speed)
             return
         heading = np.unwrap(np.arctan2(*np.diff(points, axis=0).T[::-1]))
         step = np.maximum(np.diff(self._arc), 1e-6)
@@ -237,7 +238,8 @@ class ScriptedDriver:
                              np.ones(2 * span), "valid")[: len(change)]
         curvature = change / np.maximum(length, 1e-6)
         limit = np.sqrt(self.config.lateral_accel / np.maximum(curvature, 1e-6))
-        self._curve_limit = np.concatenate([limit, limit[-1:]])
+        mapped = np.array([route.speed_limit_at(s) for s in self._arc])
+        self._route_limit = np.minimum(np.concatenate([limit, limit[-1:]]), mapped)
 
     # --- lateral ---------------------------------------------------------------------------------
 

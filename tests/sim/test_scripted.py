@@ -7,6 +7,7 @@ its lane, a stop sign. Plan mode runs the env's own planner and tracker on the w
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import libsumo
@@ -193,3 +194,21 @@ def test_a_yellow_light_is_a_stop_only_while_the_ego_can_stop_comfortably():
 def test_rejects_an_unknown_action_mode():
     with pytest.raises(ValueError, match="action_mode"):
         ScriptedDriver().act(staged_snapshot(), straight_route(), "teleport")
+
+
+def test_the_expert_keeps_to_a_speed_limit_under_its_cruise_speed_and_slows_before_it():
+    # 400 m east: the first 200 m at 11.18 m/s (25 mph), then 3 m/s; the ego at x = -150 (50 m along).
+    points = straight_route().points
+    route = dataclasses.replace(straight_route(), lanes=("fast_0", "slow_0"), lane_ends=(200.0, 400.0),
+                                speed_limits=(11.18, 3.0))
+    driver = ScriptedDriver()
+
+    def accel_at(x: float, speed: float) -> float:
+        scene = staged_snapshot(ego_state(x=x, speed=speed), distance_along=x - points[0, 0])
+        return float(driver.act(scene, route, "plan")[0])
+
+    assert accel_at(-150.0, 6.0) == pytest.approx(0.0, abs=0.05)  # cruise: v_max binds under 25 mph
+    assert accel_at(60.0, 3.0) == pytest.approx(0.0, abs=0.05)  # 10 m into the 3 m/s lane: at its limit
+    assert accel_at(60.0, 6.0) < -1.0
+    assert accel_at(-20.0, 6.0) == pytest.approx(0.0, abs=0.05)  # 20 m before it: no need to brake yet
+    assert accel_at(-5.0, 6.0) < 0.0  # 5 m before: braking at its comfortable rate to reach 3 m/s there
