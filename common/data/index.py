@@ -13,6 +13,7 @@ suite, same settings) into one index whose file paths point into their folders.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
