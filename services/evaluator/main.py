@@ -30,7 +30,7 @@ import torch
 import zenoh
 from gymnasium.vector import AutoresetMode
 
-from common.config import ConfigError, from_dict
+from common.config import ConfigError
 from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys

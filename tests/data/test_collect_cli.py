@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -20,7 +19,6 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.checkpoint import save_checkpoint
 from common.ppo.update import Learner, PpoConfig
 from common.sim.env import PlanRLEnv
-from services import collect
 from services.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[2]
