@@ -193,6 +193,7 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
 
 def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dict[str, float],
            records: list[dict], seconds: float) -> None:
+    from common.atomic_file import write_atomically
     from common.evaluation import expand_record
 
     table_keys = {key for key, _, _ in COLUMNS} | {"routes", "km_driven"}
@@ -211,8 +212,9 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
         "wall_seconds": seconds,
         "routes": [expand_record(record) for record in records],
     }
+    text = (json.dumps(report, indent=1) + "\n").encode()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(report, indent=1) + "\n")
+    write_atomically(args.out, lambda stream: stream.write(text))  # an interrupted run keeps the old file
 
 
 if __name__ == "__main__":
