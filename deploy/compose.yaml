@@ -32,6 +32,15 @@ services:
     configs:
       - source: learner
         target: /etc/planrl/learner.toml
+    # The learner takes the machine's GPU (its device "auto" picks CUDA when it sees one); on a machine
+    # without an NVIDIA GPU and its container toolkit, delete this block and it trains on the CPU.
+    deploy:
+      resources:
+        reservations:
+          devices:
+            - driver: nvidia
+              count: 1
+              capabilities: [gpu]
 
   actor:
     <<: *planrl-service

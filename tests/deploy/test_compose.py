@@ -68,3 +68,10 @@ def test_config_files_load_and_point_at_the_router(compose):
     learner = load(LearnerConfig, DEPLOY / "learner.toml")
     evaluator = load(EvaluatorConfig, DEPLOY / "evaluator.toml")
     assert Path(evaluator.results_dir).is_relative_to(Path(learner.run_dir).parent), "results off the shared volume"
+
+
+def test_the_learner_reserves_a_gpu_and_no_other_service_does(compose):
+    services = compose["services"]
+    devices = services["learner"]["deploy"]["resources"]["reservations"]["devices"]
+    assert devices == [{"driver": "nvidia", "count": 1, "capabilities": ["gpu"]}]
+    assert all("resources" not in services[name].get("deploy", {}) for name in services if name != "learner")
