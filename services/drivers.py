@@ -58,7 +58,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     extra = payload.get("extra") or {}
     run = extra.get("train_config") or extra.get("learner_config") or {}
     env = {key: value for key, value in (run.get("env") or {}).items() if key not in TRAINING_ONLY}
-    env.update(observation_settings(data))  # the BEV its policy was trained on, as the checkpoint recorded it
+    env.update(observation_settings(payload))  # the BEV its policy was trained on, as the checkpoint recorded it
     return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env, run)
 
 

@@ -156,11 +156,12 @@ def _observation_settings(payload: dict[str, Any]) -> dict[str, Any]:
     return {}
 
 
-def observation_settings(source: str | Path | bytes) -> dict[str, Any]:
+def observation_settings(source: str | Path | bytes | dict[str, Any]) -> dict[str, Any]:
     """The env settings that shape the observation the checkpoint's policy was trained on: ``{}`` for the
     paper's 192 px BEV, ``{"bev": {...}}`` otherwise (e.g. the compact preset's 96 px). Pass them to the
-    env (``gymnasium.make(env_id, **settings)``) to evaluate or render the policy."""
-    return _observation_settings(_read(source)[1])
+    env (``gymnasium.make(env_id, **settings)``) to evaluate or render the policy. ``source`` may also be a
+    checkpoint already loaded with torch.load, so a reader need not load it twice."""
+    return _observation_settings(source if isinstance(source, dict) else _read(source)[1])
 
 
 def checkpoint_preset(source: str | Path | bytes) -> str:
