@@ -101,12 +101,24 @@ def plan_trajectory(
     else:
         terminal = (lateral_offset, 0.0, 0.0)
     coefficients = quintic_coefficients((start.d, start.d_dot, start.d_ddot), terminal, horizon)
+    # A car cannot move sideways on the spot: once the longitudinal profile has stopped, the offset holds.
+    # Otherwise a stop planned while steering back asks for the lateral speed alone, and the controller
+    # creeps forward at it (about 0.2 m/s) instead of standing.
+    stop_time = math.inf
+    if accel_lon < 0.0:
+        stop_time = max(start.s_dot, 0.0) / -accel_lon
+    elif accel_lon == 0.0 and start.s_dot <= 0.0:
+        stop_time = 0.0
+    held = quintic_state(coefficients, stop_time) if stop_time < horizon else None
 
     flat: list[float] = []  # one flat list and one array conversion: the cheapest way to 8 arrays
     to_world = reference.to_world
     for t in config.sample_times:
         s, s_dot = longitudinal_state(start.s, start.s_dot, accel_lon, t)
-        d, d_dot, d_ddot = quintic_state(coefficients, t)
+        if held is not None and t >= stop_time:
+            d, d_dot, d_ddot = held[0], 0.0, 0.0
+        else:
+            d, d_dot, d_ddot = quintic_state(coefficients, t)
         point = to_world(s, d, s_dot, d_dot, accel_lon if s_dot > 0.0 else 0.0, d_ddot)
         flat += (t, point.x, point.y, point.yaw, point.speed, s, d, point.curvature)
     t, x, y, yaw, v, s, d, curvature = np.array(flat, dtype=float).reshape(-1, 8).T

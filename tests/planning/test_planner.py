@@ -44,6 +44,15 @@ def test_braking_plan_stops_without_reversing() -> None:
     assert trajectory.s[-1] == pytest.approx(10.0 + 1.0 / (2 * 3.2))
 
 
+@pytest.mark.parametrize("speed, accel_lon", [(1.0, -3.2), (0.0, 0.0), (0.0, -1.0)])
+def test_a_stop_holds_the_offset_so_the_plan_asks_no_speed(speed: float, accel_lon: float) -> None:
+    trajectory = plan_trajectory(STRAIGHT, ego(y=1.0, speed=speed), accel_lon, -1.0)
+    stopped = trajectory.t >= speed / -accel_lon if accel_lon else np.ones(len(trajectory), bool)
+    assert stopped.sum() >= 7
+    np.testing.assert_allclose(trajectory.v[stopped], 0.0, atol=1e-12)
+    np.testing.assert_allclose(trajectory.d[stopped], trajectory.d[stopped][0], atol=1e-12)
+
+
 def test_kf_limits_a_long_lateral_command_and_off_goes_all_the_way() -> None:
     on = plan_trajectory(STRAIGHT, ego(), 0.0, 3.5, PlannerConfig(feasibility=True))
     off = plan_trajectory(STRAIGHT, ego(), 0.0, 3.5, PlannerConfig(feasibility=False))
