@@ -299,7 +299,9 @@ class World:
             first_lane, _ = self._data.graph.locate(self.route.points[0], ego.yaw, self.config.routes.max_snap_distance)
         pedestrian = self.config.traffic.pedestrian_type
         self._person_size = (libsumo.vehicletype.getLength(pedestrian), libsumo.vehicletype.getWidth(pedestrian))
-        libsumo.route.add("ego_route", [self._data.graph.edge_of[first_lane]])
+        edges = self._ego_edges()
+        libsumo.route.add("ego_route", edges if edges else [self._data.graph.edge_of[first_lane]])
+        self._ego_route_stale = False
         libsumo.vehicle.add(_EGO, "ego_route", typeID="ego_type", departLane=str(self._data.lane_index[first_lane]),
                             departPos="0", departSpeed="0")
         libsumo.vehicle.setSpeedMode(_EGO, 0)
@@ -310,6 +312,30 @@ class World:
         libsumo.simulationStep()
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.config.perception_radius, _VEHICLE_VARS)
         libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_PERSON_VARIABLE, self.config.perception_radius, _PERSON_VARS)
+
+    def _ego_edges(self) -> list[str]:
+        """The SUMO edges of the ego's route. SUMO must know where the ego goes next: only then does it
+        register the ego as approaching its next junction, so NPCs with lower priority yield to it there
+        instead of turning into it (with a one-edge route the ego was a foe only once inside)."""
+        edges: list[str] = []
+        for lane in self.route.lanes:
+            edge = self._data.graph.edge_of.get(lane)
+            if edge is not None and not lane.startswith(":") and (not edges or edges[-1] != edge):
+                edges.append(edge)
+        return edges
+
+    def _extend_ego_route(self) -> bool:
+        """Give SUMO the extended route; False while the ego is inside a junction or off its route,
+        where SUMO takes no new route (it must start on the vehicle's edge)."""
+        edges = self._ego_edges()
+        current = libsumo.vehicle.getRoadID(_EGO)
+        if current not in edges:
+            return False
+        try:
+            libsumo.vehicle.setRoute(_EGO, edges[edges.index(current):])
+        except libsumo.TraCIException:
+            return False
+        return True
 
     def _front(self, ego) -> tuple[float, float]:
         """The ego's front bumper centre: where SUMO places it, and the centre of the perception radius."""
@@ -416,6 +442,9 @@ class World:
         if self._pieces is not None and self._tracker.arc[-1] - progress.distance_along < self.config.route_extend_remaining:
             self.route, self._pieces = extend_route(data.graph, self.route, self._pieces, self._rng, self.config.routes)
             self._tracker.replace(self.route)
+            self._ego_route_stale = True
+        if self._ego_route_stale:
+            self._ego_route_stale = not self._extend_ego_route()
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
 
     def _agents(self, ego) -> tuple[Boxes, Boxes]:

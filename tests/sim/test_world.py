@@ -241,6 +241,26 @@ def test_random_route_is_extended_as_it_runs_out(town_cache, follower):
         assert not fired(seen, "route_deviation") and not fired(seen, "route_completed")
 
 
+def sumo_edges(world) -> list[str]:
+    edges: list[str] = []
+    for lane in world.route.lanes:
+        edge = world.lane_graph.edge_of.get(lane)
+        if edge and not lane.startswith(":") and (not edges or edges[-1] != edge):
+            edges.append(edge)
+    return edges
+
+
+def test_sumo_knows_where_the_ego_goes_next_as_its_route_grows(town_cache, follower):
+    # NPCs yield to the ego at a junction only if SUMO knows the ego's next edge there.
+    config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
+    with World(config) as world:
+        snapshot = world.reset(TOWN, seed=4)
+        assert list(libsumo.vehicle.getRoute("ego")) == sumo_edges(world) and len(sumo_edges(world)) >= 2
+        drive(world, snapshot, follower, 8.0, 150)
+        ahead = list(libsumo.vehicle.getRoute("ego"))[libsumo.vehicle.getRouteIndex("ego"):]
+        assert len(sumo_edges(world)) > 2 and ahead[-1] == sumo_edges(world)[-1]
+
+
 def test_blocked_and_timeout_fire_at_their_thresholds(town_cache):
     config = WorldConfig(cache_dir=town_cache, rules=RulesConfig(blocked_time=2.0, max_time=3.0))
     with World(config) as world:
