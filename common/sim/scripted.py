@@ -126,11 +126,15 @@ class ScriptedDriver:
         window = RouteWindow(self._route, self._arc, along, cfg.hazards.lookahead)
         walkers = self._walker_motion(snapshot)
         self._update_accel(snapshot)
-        # Once its front is inside a junction the expert clears it rather than wait there for traffic that
-        # might come: it still stops for what is in its way.
-        predict = not self._in_junction(along + self.geometry.length / 2)
-        obstacles = (vehicle_obstacles(snapshot, window, self.geometry, cfg.hazards, self._accel, predict)
-                     + walker_obstacles(walkers, window, self.geometry, cfg.hazards)
+        junctions = self._junctions_ahead(along, cfg.hazards.lookahead)
+        vehicles = vehicle_obstacles(snapshot, window, self.geometry, cfg.hazards, self._accel, True, junctions)
+        if self._in_junction(along + self.geometry.length / 2):
+            # Inside a junction the expert clears it rather than brake hard there for traffic that might
+            # come; it still waits for traffic it can stop comfortably before (it stood at the entry).
+            stopping = speed * speed / (2 * cfg.comfort_decel) + cfg.vehicle_standstill
+            vehicles = [obstacle for obstacle in vehicles
+                        if obstacle.kind not in ("crossing", "junction") or obstacle.gap > stopping]
+        obstacles = (vehicles + walker_obstacles(walkers, window, self.geometry, cfg.hazards)
                      + signal_obstacles(snapshot, self.geometry, cfg.hazards))
         # stop with the centre just past the route's end, where the route counts as completed
         remaining = self._arc[-1] + 1.0 - along
@@ -189,6 +193,17 @@ class ScriptedDriver:
             return False
         k = bisect.bisect_left(ends, arc)
         return k < len(ends) and self._route.lanes[k].startswith(":")
+
+    def _junctions_ahead(self, along: float, lookahead: float) -> list[tuple[float, float]]:
+        """(start, end) arc lengths of the route's junction lanes within ``lookahead`` ahead."""
+        ends, spans = self._route.lane_ends, []
+        for k in range(bisect.bisect_left(ends, along), len(ends)):
+            start = ends[k - 1] if k else 0.0
+            if start > along + lookahead:
+                break
+            if self._route.lanes[k].startswith(":"):
+                spans.append((start, ends[k]))
+        return spans
 
     def _standstill(self, obstacle: Obstacle) -> float:
         cfg = self.config

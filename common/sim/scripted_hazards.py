@@ -10,6 +10,8 @@ speed with plan mode's −3.2 m/s² (``HazardConfig.lookahead``):
 - vehicles crossing the route (heading away from the route's by more than ``crossing_angle``), predicted
   on a straight line at their speed for ``prediction_time``, when they would reach the corridor before
   the ego has driven past that point (Roach's "challenge" hazards, a time window instead of a radius);
+- in the junctions ahead, oncoming vehicles too, and all of them further ahead in time: a left turn
+  yields to the traffic it crosses, which has the right of way;
 - walkers in a wider corridor now, and walkers predicted to walk into it, with the same time window;
 - red lights, yellow lights the ego can still stop for, and stop signs still owed, at their stop lines.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -46,6 +49,10 @@ class HazardConfig:
     cross the route and are extrapolated; the others follow or oncome in their lanes [rad]."""
     pass_margin: float = 1.5
     """The ego must have driven past a predicted conflict this long before the other arrives [s]."""
+    junction_prediction_time: float = 5.0
+    """How far ahead in time vehicles are extrapolated where they would meet the route inside a junction
+    [s]: a left turn must wait for oncoming traffic still 40 m off at urban speed, as it crosses the whole
+    junction before the turn is done."""
     moving_speed: float = 0.5
     """Agents slower than this are not extrapolated [m/s]."""
     yellow_decel: float = 3.0
@@ -61,7 +68,7 @@ class Obstacle:
     speed: float
     """The obstacle's speed along the route (negative: towards the ego) [m/s]."""
     kind: str
-    """"vehicle", "crossing", "walker", "light" or "stop_sign" (for tracing)."""
+    """"vehicle", "crossing", "junction", "walker", "light" or "stop_sign" (for tracing)."""
 
 
 class RouteWindow:
@@ -125,9 +132,10 @@ def _box_extent(window: RouteWindow, boxes: Boxes, xy: np.ndarray, half_width: f
 
 def vehicle_obstacles(snapshot: Snapshot, window: RouteWindow, geometry: VehicleGeometry,
                       config: HazardConfig, accel: dict[str, float] | None = None,
-                      predict: bool = True) -> list[Obstacle]:
+                      predict: bool = True, junctions: Sequence[tuple[float, float]] = ()) -> list[Obstacle]:
     """Vehicles in the corridor now and (``predict``) crossing vehicles that will be; ``accel``: each
-    vehicle's acceleration by id [m/s²], so one braking for its own stop line is seen to stop short."""
+    vehicle's acceleration by id [m/s²], so one braking for its own stop line is seen to stop short;
+    ``junctions``: (start, end) arc lengths of the route's junction lanes, where oncoming vehicles count."""
     boxes, ego = snapshot.vehicles, snapshot.ego
     if len(boxes) == 0:
         return []
@@ -151,6 +159,12 @@ def vehicle_obstacles(snapshot: Snapshot, window: RouteWindow, geometry: Vehicle
                 & (np.abs(relative) < math.pi - config.crossing_angle) & (s_centre > along))
     obstacles += _predicted(snapshot, window, _select(boxes, crossing), half_width, geometry, config, "crossing",
                             accel or {})
+    if junctions:
+        # Through a junction the route turns, so a vehicle's heading against the route where it is now says
+        # little about whether its path crosses ours there: every moving vehicle is predicted, further ahead.
+        moving = ~inside & (boxes.speed > config.moving_speed) & (np.abs(relative) > config.crossing_angle) & (s_centre > along)
+        obstacles += _predicted(snapshot, window, _select(boxes, moving), half_width, geometry, config, "junction",
+                                accel or {}, config.junction_prediction_time, junctions)
     return obstacles
 
 
@@ -183,17 +197,19 @@ def walker_obstacles(snapshot: Snapshot, window: RouteWindow, geometry: VehicleG
 
 
 def _predicted(snapshot: Snapshot, window: RouteWindow, boxes: Boxes, half_width: float,
-               geometry: VehicleGeometry, config: HazardConfig, kind: str, accel: dict[str, float]
-               ) -> list[Obstacle]:
-    """Agents extrapolated on a straight line that reach the corridor before the ego has passed there; a
-    braking one (``accel`` by id) only as far as it gets before it stands."""
+               geometry: VehicleGeometry, config: HazardConfig, kind: str, accel: dict[str, float],
+               horizon: float | None = None, spans: Sequence[tuple[float, float]] = ()) -> list[Obstacle]:
+    """Agents extrapolated on a straight line for ``horizon`` seconds (default ``prediction_time``) that
+    reach the corridor before the ego has passed there, only within the arc ``spans`` if any are given;
+    a braking one (``accel`` by id) only as far as it gets before it stands."""
     if len(boxes) == 0:
         return []
     along = snapshot.progress.distance_along
     front, rear = along + geometry.length / 2, along - geometry.length / 2
     speed = max(snapshot.ego.speed, 0.5)
     direction = np.stack([np.cos(boxes.yaw), np.sin(boxes.yaw)], axis=1)
-    times = np.arange(config.prediction_step, config.prediction_time + 1e-9, config.prediction_step)
+    horizon = config.prediction_time if horizon is None else horizon
+    times = np.arange(config.prediction_step, horizon + 1e-9, config.prediction_step)
     braking = np.array([min(accel.get(agent, 0.0), 0.0) for agent in boxes.ids])
     travelled = boxes.speed[None] * times[:, None] + 0.5 * braking[None] * times[:, None] ** 2
     stop = np.where(braking < -0.1, boxes.speed ** 2 / (2 * np.maximum(-braking, 0.1)), np.inf)
@@ -203,6 +219,8 @@ def _predicted(snapshot: Snapshot, window: RouteWindow, boxes: Boxes, half_width
     ego_clear = (s_far - rear) / speed  # when the ego's rear would be past the conflict
     conflict = (inside & (s_near <= along + config.lookahead) & (s_far >= front)
                 & (ego_clear + config.pass_margin >= times[:, None]))
+    if spans:
+        conflict &= np.any([(s_far >= start) & (s_near <= end) for start, end in spans], axis=0)
     first_hit: dict[int, Obstacle] = {}
     for t, i in zip(*np.nonzero(conflict)):  # time-major: the first hit of each agent comes first
         if i not in first_hit:

@@ -18,10 +18,11 @@ from common.control import TrajectoryTracker
 from common.planning import PlannerConfig, ReferencePath, plan_trajectory
 from common.sim.routes import LanePiece
 from common.sim.scripted import ScriptedDriver
-from common.sim.scripted_hazards import HazardConfig, Obstacle, RouteWindow, signal_obstacles
+from common.sim.scripted_hazards import HazardConfig, Obstacle, RouteWindow, signal_obstacles, vehicle_obstacles
+from common.sim.state import Route
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl, VehicleGeometry
-from tests.sim.staged import ego_state, light, snapshot as staged_snapshot, straight_route
+from tests.sim.staged import boxes, ego_state, light, snapshot as staged_snapshot, straight_route
 
 TOWN = "grid_two_lane"
 MODES = ["plan", "control"]
@@ -189,6 +190,33 @@ def test_a_yellow_light_is_a_stop_only_while_the_ego_can_stop_comfortably():
     assert signal_obstacles(near, geometry, config) == []
     red = staged_snapshot(ego_state(speed=6.0), signals=(light(5.0, "red"),))
     assert signal_obstacles(red, geometry, config)[0].kind == "light"
+
+
+def left_turn_route() -> Route:
+    """East along y = 0 to x = 10, a junction lane turning left on a radius of 8 m, then north at x = 18."""
+    east = np.stack([np.arange(-50.0, 10.0, 1.0), np.zeros(60)], axis=1)
+    angles = np.linspace(0.0, math.pi / 2, 13)
+    turn = np.stack([10.0 + 8.0 * np.sin(angles), 8.0 - 8.0 * np.cos(angles)], axis=1)
+    north = np.stack([np.full(52, 18.0), np.arange(9.0, 61.0, 1.0)], axis=1)
+    points = np.concatenate([east, turn, north])
+    arc = Route(points, ("approach_0",)).arc_length
+    return Route(points, ("approach_0", ":junction_0_0", "exit_0"), (60.0, 60.0 + 4 * math.pi, float(arc[-1])))
+
+
+def test_a_left_turn_waits_for_oncoming_traffic_that_has_the_right_of_way():
+    # Oncoming at 9 m/s, 33 m from where it crosses the turn: 3.7 s away, beyond a crossing car's 3 s.
+    route, geometry, config = left_turn_route(), VehicleGeometry(), HazardConfig()
+    scene = staged_snapshot(ego_state(x=0.0, speed=5.0), vehicles=boxes((50.0, 3.5, math.pi, 4.5, 1.8, 9.0)),
+                            distance_along=50.0)
+    window = RouteWindow(route, route.arc_length, 50.0, config.lookahead)
+    assert vehicle_obstacles(scene, window, geometry, config) == []
+    (obstacle,) = vehicle_obstacles(scene, window, geometry, config, junctions=[(60.0, 60.0 + 4 * math.pi)])
+    assert obstacle.kind == "junction" and 10.0 < obstacle.gap < 20.0
+    # Driving straight on, the same oncoming car passes in its own lane.
+    straight = straight_route()
+    window = RouteWindow(straight, straight.arc_length, 200.0, config.lookahead)
+    scene = dataclasses.replace(scene, progress=dataclasses.replace(scene.progress, distance_along=200.0))
+    assert vehicle_obstacles(scene, window, geometry, config, junctions=[(210.0, 222.0)]) == []
 
 
 def test_rejects_an_unknown_action_mode():
