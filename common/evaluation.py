@@ -121,13 +121,14 @@ def evaluate(
 def evaluate_suite(
     driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
     routes: Sequence[int] | None = None, in_process: bool = False,
-    on_record: Callable[[dict], None] | None = None,
+    on_record: Callable[[dict], None] | None = None, sample: bool = False,
 ) -> tuple[dict[str, float], list[dict]]:
     """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
     name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
     processes (or this process with ``in_process``), route r reset with seed ``seed + r``.
 
-    ``driver``: a ``common.policy.Policy`` (acting deterministically), "scripted" or a DriverSpec.
+    ``driver``: a ``common.policy.Policy`` (acting by its distribution's mode, or ``sample``-ing it),
+    "scripted" or a DriverSpec.
     ``on_record(record)`` is called as each route finishes (progress displays). Records are flat (wire
     safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
     """
@@ -142,7 +143,7 @@ def evaluate_suite(
                              f"0..{len(entries) - 1})")
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
-    spec = DriverSpec.of(driver)
+    spec = DriverSpec.of(driver, sample)
     kwargs = {**env_kwargs, "mode": "eval"}
     found = (drive_routes_here(spec, env_id, kwargs, routes, seed) if in_process
              else drive_routes(spec, env_id, kwargs, routes, num_envs, seed))

@@ -36,12 +36,14 @@ class DriverSpec:
     """"scripted" or "policy"."""
     policy: bytes = b""
     """kind "policy": ``torch.save`` of {"config": PolicyConfig as a dict, "state": state_dict}."""
+    sample: bool = False
+    """kind "policy": act by sampling the action distribution (seeded per route), not its mode."""
 
     @staticmethod
-    def of(driver: Any) -> DriverSpec:
+    def of(driver: Any, sample: bool = False) -> DriverSpec:
         """A spec from "scripted", a DriverSpec or a ``common.policy.Policy``."""
         if isinstance(driver, DriverSpec):
-            return driver
+            return dataclasses.replace(driver, sample=sample) if sample else driver
         if driver == SCRIPTED:
             return DriverSpec()
         import torch
@@ -50,7 +52,7 @@ class DriverSpec:
 
         buffer = io.BytesIO()
         torch.save({"config": to_dict(driver.config), "state": driver.state_dict()}, buffer)
-        return DriverSpec("policy", buffer.getvalue())
+        return DriverSpec("policy", buffer.getvalue(), sample)
 
 
 def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
@@ -64,15 +66,19 @@ def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
     return gym.make(env_id, disable_env_checker=True, **dict(env_kwargs))
 
 
-def _make_actor(spec: DriverSpec, env: Any) -> Callable[[dict[str, np.ndarray]], np.ndarray]:
-    """observation -> action for ``env`` (a gymnasium env around PlanRLEnv)."""
+Actor = tuple[Callable[[dict[str, np.ndarray]], np.ndarray], Callable[[int], None]]
+"""(observation -> action, start of a route with its seed)."""
+
+
+def _make_actor(spec: DriverSpec, env: Any) -> Actor:
+    """The driver of ``env`` (a gymnasium env around PlanRLEnv)."""
     plan_env = env.unwrapped
     if spec.kind == SCRIPTED:
         from common.sim.scripted import ScriptedDriver
 
         driver = ScriptedDriver(geometry=plan_env.world.config.ego.geometry)
         mode = plan_env.config.action_mode
-        return lambda _: driver.act(plan_env.snapshot, plan_env.route, mode)
+        return (lambda _: driver.act(plan_env.snapshot, plan_env.route, mode)), (lambda _: None)
     import torch
 
     from common.config import from_dict
@@ -86,9 +92,9 @@ def _make_actor(spec: DriverSpec, env: Any) -> Callable[[dict[str, np.ndarray]],
 
     def act(observation: dict[str, np.ndarray]) -> np.ndarray:
         batch = {key: np.asarray(value)[None] for key, value in observation.items()}
-        return policy.act(batch, deterministic=True).action[0]
+        return policy.act(batch, deterministic=not spec.sample).action[0]
 
-    return act
+    return act, torch.manual_seed  # sampled actions repeat for a route's seed, whichever worker drives it
 
 
 def failed_record(index: int, reason: str) -> dict[str, Any]:
@@ -104,8 +110,10 @@ def failed_record(index: int, reason: str) -> dict[str, Any]:
     }
 
 
-def drive_route(env: Any, act: Callable, index: int, seed: int) -> dict[str, Any]:
+def drive_route(env: Any, actor: Actor, index: int, seed: int) -> dict[str, Any]:
     """Drive route ``index`` of the env's suite to its end; its leaderboard record plus return and length."""
+    act, start = actor
+    start(seed)
     from common.sim.routes import RouteError
     from common.sim.towns import TownError
     from common.sim.world import WorldError
@@ -133,10 +141,10 @@ def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any], 
     env = None
     try:
         env = make_env(env_id, env_kwargs)
-        act = _make_actor(spec, env)
+        actor = _make_actor(spec, env)
         while (job := connection.recv()) is not None:
             index, seed = job
-            connection.send(("record", drive_route(env, act, index, seed)))
+            connection.send(("record", drive_route(env, actor, index, seed)))
     except EOFError:
         pass  # the caller went away
     except BaseException:  # noqa: BLE001 - reported to the caller, who raises it
@@ -208,8 +216,8 @@ def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, An
     """``drive_routes`` in this process, one route after another (debugging, fast tests)."""
     env = make_env(env_id, env_kwargs)
     try:
-        act = _make_actor(spec, env)
+        actor = _make_actor(spec, env)
         for index in routes:
-            yield drive_route(env, act, index, seed + index)
+            yield drive_route(env, actor, index, seed + index)
     finally:
         env.close()

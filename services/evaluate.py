@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="scripted driver: plan (planner + PID, default) or control (direct control)")
     parser.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
     parser.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
+    parser.add_argument("--sample", action="store_true",
+                        help="a checkpoint acts by sampling its Beta distribution (seeded per route) instead of "
+                        "taking its mode; how the policy drives while it trains")
     parser.add_argument("--out", type=Path, help="JSON file for the summary and one record per route")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -61,6 +64,8 @@ def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, st
     if args.no_feasibility:
         overrides["feasibility_check"] = False
     if args.policy == "scripted":
+        if args.sample:
+            raise DriverError("--sample is for a checkpoint; the scripted driver has no distribution to sample")
         env = {**base_env, "action_mode": args.action_mode or "plan", **overrides}
         return "scripted", DEFAULT_ENV_ID, env, f"scripted driver, {_env_line(env)}"
     from services.drivers import load_checkpoint_policy, read_checkpoint
@@ -84,7 +89,8 @@ def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, st
         policy = load_checkpoint_policy(checkpoint, probe.observation_space, probe.action_space)
     finally:
         probe.close()
-    return policy, DEFAULT_ENV_ID, env, f"checkpoint {args.policy}, {_env_line(env)}"
+    acting = "sampled actions" if args.sample else "the distribution's mode"
+    return policy, DEFAULT_ENV_ID, env, f"checkpoint {args.policy} ({acting}), {_env_line(env)}"
 
 
 def _env_line(env: dict[str, Any]) -> str:
@@ -187,7 +193,8 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
             bar.set_postfix_str(f"DS {sum(scores) / len(scores):.1f}", refresh=False)
             bar.update(1)
 
-        summary, records = evaluate_suite(driver, env_id, env, args.envs, args.seed, routes, on_record=done)
+        summary, records = evaluate_suite(driver, env_id, env, args.envs, args.seed, routes, on_record=done,
+                                          sample=args.sample)
     return summary, records, time.monotonic() - started
 
 

@@ -100,6 +100,14 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
                              "suite": str(suite)}
     (record,) = report["routes"]
     assert record["route_id"] == "short" and record["length"] > 0 and record["ended_by"] == "blocked"
+    # Sampled actions are the policy's training behaviour: seeded per route, so they repeat, and not the mode's.
+    sampled = []
+    for name in ("sampled_1.json", "sampled_2.json"):
+        status, printed, _ = run(capsys, "--policy", str(checkpoint), "--suite", str(suite), "--sample",
+                                 "--out", str(tmp_path / name))
+        assert status == 0 and "sampled actions" in printed
+        sampled.append(json.loads((tmp_path / name).read_text())["routes"][0]["return"])
+    assert sampled[0] == sampled[1] != record["return"]
 
 
 @pytest.mark.slow
@@ -125,6 +133,7 @@ def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
         (["--suite", "procedural_smoke", "--envs", "0"], "--envs must be at least 1"),
         (["--suite", "procedural_smoke", "--policy", str(tmp_path / "none.pt")], "not found"),
         (["--suite", "procedural_smoke", "--policy", str(garbage)], "cannot read checkpoint"),
+        (["--suite", "procedural_smoke", "--sample"], "--sample is for a checkpoint"),
         ([], "give --suite"),
     ]
     for argv, message in cases:
