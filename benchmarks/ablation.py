@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import ablation_report
+from common.presets import PRESETS
 
 VARIANTS: dict[str, tuple[str, ...]] = {
     "plan": ("action_mode=plan", "feasibility_check=true"),
@@ -81,11 +82,12 @@ def cadence(args: argparse.Namespace) -> tuple[str, int, int, int]:
     same configuration ``planrl train`` builds, so the cadence lands on the updates it really runs."""
     from common.config import ConfigError
     from common.ppo.update import resolve_device
+    from common.presets import default_preset
     from services.train import build_config
 
     preset = args.preset
     if preset == "auto":
-        preset = "paper" if resolve_device("auto").type == "cuda" else "small"
+        preset = default_preset(resolve_device("auto").type == "cuda")
     overrides = list(args.set) + ([f"num_envs={args.num_envs}"] if args.num_envs else [])
     try:
         config = build_config(preset, None, overrides, None)
@@ -226,8 +228,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="an extra variant given by its env settings, e.g. rule:action_mode=plan,rule_brake=true")
     parser.add_argument("--out", type=Path, default=Path("docs/results/ablation"), help="where the table, JSON and PNGs go")
     parser.add_argument("--runs", type=Path, default=Path("runs/ablation"), help="where the training runs go")
-    parser.add_argument("--preset", default="auto", choices=("auto", "paper", "small"),
-                        help="PPO preset of every run; auto: paper on a GPU, small otherwise (resolved once here)")
+    parser.add_argument("--preset", default="auto", choices=("auto", *PRESETS),
+                        help="preset of every run; auto: paper on a GPU, compact otherwise (resolved once here)")
     parser.add_argument("--num-envs", type=int, help="env processes per run (planrl train's default otherwise)")
     parser.add_argument("--env-id", help=f"env of the runs (default {TOWN_ENV_ID}); others cannot be scored")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
