@@ -188,21 +188,29 @@ def evaluate_run(run: Run, args: argparse.Namespace, every: int) -> tuple[list[d
         update, steps = checkpoint_steps(path)
         if update % every and path != checkpoints[-1]:
             continue  # written by a Ctrl-C between cadence points
-        out = folder / f"{path.stem}.json"
-        command = [sys.executable, "-m", "services.cli", "evaluate", "--policy", str(path), "--suite", args.suite,
-                   "--envs", str(args.eval_envs), "--out", str(out), "--no-progress"]
-        command += ["--routes", args.routes] if args.routes else []
-        if not out.exists():
-            print(f"[{run.variant} s{run.seed}] scoring {path.name} ({steps} env steps)", file=sys.stderr, flush=True)
-            status = subprocess.run(command, stdout=subprocess.DEVNULL).returncode
-            if status == 130:
-                raise KeyboardInterrupt
-            if status != 0 or not out.exists():
-                failures.append(f"{run.variant} s{run.seed} {path.name}: planrl evaluate exited {status}")
-                continue
-        summary = json.loads(out.read_text())["summary"]
-        scores.append({"checkpoint": path.name, "update": update, "env_steps": steps, "results": str(out),
-                       "command": shlex.join(command), **summary})
+        score: dict[str, Any] = {"checkpoint": path.name, "update": update, "env_steps": steps}
+        # The mode of the policy's distributions is what "best" is judged by; sampled actions are how it
+        # drove while it trained, and early on the two can differ completely.
+        for prefix, sample in (("", False), *((("sampled_", True),) if args.sampled else ())):
+            out = folder / f"{path.stem}{'_sampled' if sample else ''}.json"
+            command = [sys.executable, "-m", "services.cli", "evaluate", "--policy", str(path), "--suite",
+                       args.suite, "--envs", str(args.eval_envs), "--out", str(out), "--no-progress"]
+            command += ["--routes", args.routes] if args.routes else []
+            command += ["--sample"] if sample else []
+            if not out.exists():
+                print(f"[{run.variant} s{run.seed}] scoring {path.name} ({steps} env steps"
+                      f"{', sampled actions' if sample else ''})", file=sys.stderr, flush=True)
+                status = subprocess.run(command, stdout=subprocess.DEVNULL).returncode
+                if status == 130:
+                    raise KeyboardInterrupt
+                if status != 0 or not out.exists():
+                    failures.append(f"{run.variant} s{run.seed} {path.name}: planrl evaluate exited {status}")
+                    continue
+            summary = json.loads(out.read_text())["summary"]
+            score.update({f"{prefix}results": str(out), f"{prefix}command": shlex.join(command),
+                          **{f"{prefix}{key}": value for key, value in summary.items()}})
+        if "results" in score:
+            scores.append(score)
     return scores, failures
 
 
@@ -238,6 +246,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--suite", default="procedural_eval", help="route suite to score on (default procedural_eval)")
     parser.add_argument("--routes", help="route indices of the suite, e.g. 0,3 or 0-4 (default all)")
     parser.add_argument("--eval-envs", type=int, default=1, help="env processes of each planrl evaluate (default 1)")
+    parser.add_argument("--sampled", action="store_true",
+                        help="also score every checkpoint by sampled actions (planrl evaluate --sample); twice the time")
     parser.add_argument("--no-eval", action="store_true", help="train and write the training curves only")
     parser.add_argument("--dry-run", action="store_true", help="print the training commands and stop")
     return parser
@@ -281,7 +291,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "steps": args.steps, "seeds": args.seeds, "preset": preset, "env_id": args.env_id or TOWN_ENV_ID,
         "overrides": args.set, "variants": {name: list(settings) for name, settings in variants.items()},
         "env_steps_per_update": per_update, "checkpoint_every_updates": every,
-        "evaluation": None if skipped else {"suite": args.suite, "routes": args.routes, "envs": args.eval_envs},
+        "evaluation": None if skipped else {"suite": args.suite, "routes": args.routes, "envs": args.eval_envs,
+                                            "sampled": args.sampled},
         "evaluation_skipped": skipped, "failures": failures,
     }
     written = ablation_report.write(args.out, setup, [

@@ -24,6 +24,8 @@ EVALUATION_COLUMNS = (  # (summary key, header, format): the paper's Table I col
     ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
     ("success_rate", "SR %", "{:.1f}"), ("infraction_penalty", "IP", "{:.3f}"),
 )
+SAMPLED_COLUMNS = (("sampled_driving_score", "DS % sampled", "{:.1f}"), ("sampled_route_completion", "RC % sampled", "{:.1f}"))
+"""The same scores with sampled actions (``--sampled``)."""
 
 
 def read_progress(path: Path) -> dict[str, np.ndarray]:
@@ -80,7 +82,7 @@ def variant_rows(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         row["seeds"].append(run["seed"])
         row["env_steps"].append(run["steps"])
         final = max(run["evaluations"], key=lambda score: score["env_steps"], default={})
-        for key, _, _ in EVALUATION_COLUMNS:
+        for key, _, _ in EVALUATION_COLUMNS + SAMPLED_COLUMNS:
             row.setdefault(key, []).append(final.get(key))
         for key in ("final_return", "best_return", "final_route_completion"):
             row.setdefault(f"train_{key}", []).append(run["training"][key])
@@ -88,12 +90,15 @@ def variant_rows(runs: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 
 def table(rows: dict[str, dict[str, Any]]) -> str:
-    headers = ["Variant", "Seeds", "Env steps", *(header for _, header, _ in EVALUATION_COLUMNS),
+    sampled = [column for column in SAMPLED_COLUMNS
+               if any(value is not None for row in rows.values() for value in row.get(column[0], []))]
+    columns = (*EVALUATION_COLUMNS, *sampled)
+    headers = ["Variant", "Seeds", "Env steps", *(header for _, header, _ in columns),
                "Train return (final)", "Train return (best)", "Train RC % (final)"]
     lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
     for variant, row in rows.items():
         cells = [variant, " ".join(map(str, row["seeds"])), mean_std(row["env_steps"], "{:.0f}")]
-        cells += [mean_std(row[key], fmt) for key, _, fmt in EVALUATION_COLUMNS]
+        cells += [mean_std(row[key], fmt) for key, _, fmt in columns]
         cells += [mean_std(row["train_final_return"], "{:.2f}"), mean_std(row["train_best_return"], "{:.2f}"),
                   mean_std(row["train_final_route_completion"], "{:.1f}")]
         lines.append("| " + " | ".join(cells) + " |")
@@ -134,6 +139,13 @@ def plot(path: Path, title: str, ylabel: str, curves: dict[str, list[tuple[np.nd
     return True
 
 
+def evaluation_curve(run: dict[str, Any], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(env steps, score) of the run's scored checkpoints that have ``key``."""
+    scored = [score for score in run["evaluations"] if key in score]
+    return (np.array([score["env_steps"] for score in scored], float),
+            np.array([score[key] for score in scored], float))
+
+
 def write(out: Path, setup: dict[str, Any], runs: list[dict[str, Any]]) -> list[Path]:
     """ablation.json, ablation.md and the PNGs that have data, in ``out``; returns the paths written."""
     out.mkdir(parents=True, exist_ok=True)
@@ -144,6 +156,7 @@ def write(out: Path, setup: dict[str, Any], runs: list[dict[str, Any]]) -> list[
         run["directory"] = str(run["directory"])
     rows = variant_rows(runs)
     written = []
+    suite = (setup.get("evaluation") or {}).get("suite", "-")
     figures = {
         "training_return.png": ("Training return", "episode return (mean of 5 updates)",
                                 lambda run: smoothed_curve(progress[run["variant"], run["seed"]], RETURN)),
@@ -156,9 +169,11 @@ def write(out: Path, setup: dict[str, Any], runs: list[dict[str, Any]]) -> list[
             "Training distance driven per episode", "metres (mean of 5 updates)",
             lambda run: smoothed_curve(progress[run["variant"], run["seed"]], DISTANCE)),
         "evaluation_driving_score.png": (
-            f"Driving score on {(setup.get('evaluation') or {}).get('suite', '-')}", "driving score %",
-            lambda run: (np.array([s["env_steps"] for s in run["evaluations"] if "driving_score" in s], float),
-                         np.array([s["driving_score"] for s in run["evaluations"] if "driving_score" in s], float))),
+            f"Driving score on {suite} (the distributions' mode)", "driving score %",
+            lambda run: evaluation_curve(run, "driving_score")),
+        "evaluation_driving_score_sampled.png": (
+            f"Driving score on {suite} (sampled actions)", "driving score %",
+            lambda run: evaluation_curve(run, "sampled_driving_score")),
     }
     for name, (title, ylabel, curve) in figures.items():
         by_variant: dict[str, list] = {}

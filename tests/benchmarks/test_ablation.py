@@ -93,6 +93,7 @@ def test_ablation_scores_checkpoints_with_planrl_evaluate_once(tmp_path):
     assert first.returncode == 0, first.stderr
     [run] = json.loads((tmp_path / "out" / "ablation.json").read_text())["runs"]
     [score] = run["evaluations"]
+    first_score = score["driving_score"]
     assert score["env_steps"] == 64 and score["checkpoint"] == "checkpoint_000000001.pt"
     assert 0.0 <= score["driving_score"] <= 100.0 and 0.0 <= score["route_completion"] <= 100.0
     assert "--suite procedural_smoke" in score["command"] and "--routes 0" in score["command"]
@@ -101,6 +102,12 @@ def test_ablation_scores_checkpoints_with_planrl_evaluate_once(tmp_path):
     assert f"| plan | 0 | 64 | {score['driving_score']:.1f} |" in table
     again = ablation(tmp_path, "--steps", "64", "--variants", "plan", env=town)
     assert again.returncode == 0 and "scoring" not in again.stderr, again.stderr  # cached beside the run
+    sampled = ablation(tmp_path, "--steps", "64", "--variants", "plan", "--sampled", env=town)
+    assert sampled.returncode == 0 and sampled.stderr.count("scoring") == 1, sampled.stderr  # only the new mode
+    [run] = json.loads((tmp_path / "out" / "ablation.json").read_text())["runs"]
+    [score] = run["evaluations"]
+    assert score["driving_score"] == first_score and 0.0 <= score["sampled_driving_score"] <= 100.0
+    assert "--sample" in score["sampled_command"] and "DS % sampled" in (tmp_path / "out" / "ablation.md").read_text()
 
 
 def test_variant_choice_and_bad_input():
