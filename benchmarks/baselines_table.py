@@ -1,0 +1,74 @@
+"""The README's baselines table from the JSON files ``planrl evaluate --out`` wrote.
+
+    python -m benchmarks.baselines_table docs/results/baselines
+
+Reads ``<suite>_<mode>.json`` for the NoCrash-dense and Leaderboard suites and prints one markdown row
+per file found, plus the 76 Leaderboard routes pooled (means over routes, counts per km over all
+kilometres), with each row's failure categories: the infractions that failed a route, or how it ended.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+from common.evaluation import summarize_suite
+
+ROWS = (
+    ("NoCrash dense Town01", ("nocrash_dense_Town01",)),
+    ("NoCrash dense Town02", ("nocrash_dense_Town02",)),
+    ("Leaderboard testing (26)", ("leaderboard_testing",)),
+    ("Leaderboard training (50)", ("leaderboard_training",)),
+    ("Leaderboard all (76)", ("leaderboard_testing", "leaderboard_training")),
+)
+MODES = ("control", "plan")
+CAUSES = {"collisions_vehicle": "vehicle collision", "collisions_pedestrian": "pedestrian collision",
+          "collisions_static": "off-road", "red_lights": "red light", "stop_signs": "stop sign"}
+COLUMNS = (("success_rate", "SR %", "{:.0f}"), ("driving_score", "DS %", "{:.1f}"),
+           ("route_completion", "RC %", "{:.1f}"), ("infraction_penalty", "IP", "{:.2f}"),
+           ("collisions_others_per_km", "coll. others/km", "{:.2f}"),
+           ("collisions_pedestrian_per_km", "coll. ped./km", "{:.2f}"),
+           ("collisions_vehicle_per_km", "coll. veh./km", "{:.2f}"),
+           ("red_lights_per_km", "red light/km", "{:.2f}"), ("agent_blocked_per_km", "blocked/km", "{:.2f}"))
+
+
+def failure_categories(records: list[dict]) -> str:
+    """'vehicle collision 4, timeout 1': per failed route, what failed it, most frequent first."""
+    causes: Counter[str] = Counter()
+    for record in records:
+        if not record["success"]:
+            causes.update([CAUSES[kind] for kind in CAUSES if record[kind]] or [record["ended_by"] or "incomplete"])
+    return ", ".join(f"{cause} {count}" for cause, count in causes.most_common())
+
+
+def table(folder: Path) -> str:
+    lines = ["| suite | mode | " + " | ".join(header for _, header, _ in COLUMNS) + " | failure categories |",
+             "|---|---|" + "---|" * (len(COLUMNS) + 1)]
+    for label, suites in ROWS:
+        for mode in MODES:
+            paths = [folder / f"{suite}_{mode}.json" for suite in suites]
+            if not all(path.is_file() for path in paths):
+                continue
+            records = [record for path in paths for record in json.loads(path.read_text())["routes"]]
+            summary = summarize_suite(records)
+            cells = [fmt.format(summary[key]) for key, _, fmt in COLUMNS]
+            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.baselines_table", description=__doc__.split("\n")[0])
+    parser.add_argument("folder", type=Path, help="where the planrl evaluate JSON files are")
+    args = parser.parse_args(argv)
+    if not args.folder.is_dir():
+        print(f"baselines_table: no folder {args.folder}", file=sys.stderr)
+        return 2
+    print(table(args.folder))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
