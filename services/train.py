@@ -22,6 +22,7 @@ import collections
 import dataclasses
 import math
 import random
+import signal
 import sys
 import time
 from pathlib import Path
@@ -203,7 +204,13 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"planrl train: {error}", file=sys.stderr)
         return 2
+    signal.signal(signal.SIGTERM, _stop_as_interrupt)
     return train(config, args.run_dir, resume=not args.fresh, progress=not args.no_progress, in_process=args.in_process)
+
+
+def _stop_as_interrupt(signum: int, frame: Any) -> None:
+    """SIGTERM (a scheduler, ``kill``) stops a run as Ctrl-C does: it saves a checkpoint first."""
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

@@ -1,8 +1,10 @@
 """``planrl train --local`` end to end on the toy env: spawned env processes, checkpoints, CSV, resume."""
 
 import csv
+import signal
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -55,6 +57,24 @@ def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
     assert "resumed" not in third.stderr
     assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == ["checkpoint_000000001.pt"]
     assert [int(r["step"]) for r in read_csv(run_dir / "progress.csv")] == [256]
+
+
+def test_sigterm_saves_a_checkpoint_before_the_run_stops(tmp_path):
+    run_dir = tmp_path / "run"
+    process = subprocess.Popen([sys.executable, "-m", "services.cli", "train", *TINY, "--run-dir", str(run_dir),
+                                "--steps", "1000000", "--set", "checkpoint_every=1000"],
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / "progress.csv").exists() or len(read_csv(run_dir / "progress.csv")) < 2:
+            assert time.monotonic() < deadline and process.poll() is None, "no update logged"
+            time.sleep(0.2)
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 130 and "interrupted; saved" in stderr, stderr
+    assert list((run_dir / "checkpoints").iterdir())  # none was due before update 1000
 
 
 def test_train_without_local_explains_itself(capsys):
