@@ -21,6 +21,7 @@ import json
 import math
 import re
 import shlex
+import signal
 import subprocess
 import sys
 import time
@@ -39,6 +40,8 @@ VARIANTS: dict[str, tuple[str, ...]] = {
 """Built-in variants: env settings (``--set env.KEY=VALUE``) of each training run."""
 TOWN_ENV_ID = "PlanRL/Town-v0"
 SESSIONS_NAME = "ablation_sessions.json"
+SAVE_EVERY_UPDATES = 10
+"""Most updates between saved checkpoints (compact: about 20k env steps, a few minutes on 2 cores)."""
 _NAME = re.compile(r"^[A-Za-z0-9_-]+$")
 
 
@@ -77,9 +80,10 @@ def choose_variants(names: Sequence[str] | None, custom: Sequence[str]) -> dict[
     return chosen
 
 
-def cadence(args: argparse.Namespace) -> tuple[str, int, int, int]:
-    """(preset, env steps per update, updates between kept checkpoints, checkpoints to keep), from the
-    same configuration ``planrl train`` builds, so the cadence lands on the updates it really runs."""
+def cadence(args: argparse.Namespace) -> tuple[str, int, int, int, int]:
+    """(preset, env steps per update, updates between scored checkpoints, updates between saved ones,
+    checkpoints to keep), from the same configuration ``planrl train`` builds, so the cadence lands on
+    the updates it really runs."""
     from common.config import ConfigError
     from common.ppo.update import resolve_device
     from common.presets import default_preset
@@ -95,12 +99,15 @@ def cadence(args: argparse.Namespace) -> tuple[str, int, int, int]:
         raise AblationError(f"--set: {error}") from None
     per_update = config.segment_length * config.num_envs
     every = max(1, round(args.eval_every / per_update))
+    # Saved more often than scored, so that a run killed outright loses little; scored ones are multiples.
+    save_every = min(every, SAVE_EVERY_UPDATES)
+    every = max(1, round(every / save_every)) * save_every
     updates = math.ceil(args.steps / per_update)
-    # All cadence checkpoints stay; the margin covers the extra ones a Ctrl-C writes.
-    return preset, per_update, every, math.ceil(updates / every) + 20
+    # Every checkpoint stays; the margin covers the extra ones a Ctrl-C writes.
+    return preset, per_update, every, save_every, math.ceil(updates / save_every) + 20
 
 
-def plan_runs(args: argparse.Namespace, variants: dict[str, tuple[str, ...]], preset: str, every: int,
+def plan_runs(args: argparse.Namespace, variants: dict[str, tuple[str, ...]], preset: str, save_every: int,
               keep: int) -> list[Run]:
     runs = []
     for variant, settings in variants.items():
@@ -111,7 +118,7 @@ def plan_runs(args: argparse.Namespace, variants: dict[str, tuple[str, ...]], pr
             command += ["--env-id", args.env_id] if args.env_id else []
             command += ["--num-envs", str(args.num_envs)] if args.num_envs else []
             command += [] if sys.stderr.isatty() else ["--no-progress"]
-            for override in (f"checkpoint_every={every}", f"keep_checkpoints={keep}", *args.set,
+            for override in (f"checkpoint_every={save_every}", f"keep_checkpoints={keep}", *args.set,
                              *(f"env.{setting}" for setting in settings)):
                 command += ["--set", override]
             runs.append(Run(variant, seed, directory, command))
@@ -153,6 +160,16 @@ def _record_session(run: Run, git: dict[str, Any]) -> None:
     path.write_text(json.dumps(sessions, indent=1) + "\n")
 
 
+def _run_training(command: list[str]) -> int:
+    """Run ``planrl train`` to its end; a SIGTERM to the ablation reaches it as Ctrl-C, so it saves first."""
+    process = subprocess.Popen(command)
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: process.send_signal(signal.SIGINT))
+    try:
+        return process.wait()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def train_runs(runs: list[Run], steps: int, git: dict[str, Any]) -> list[str]:
     """Train every unfinished run; returns the failures. Ctrl-C stops the ablation (the run saves first)."""
     failures = []
@@ -164,7 +181,7 @@ def train_runs(runs: list[Run], steps: int, git: dict[str, Any]) -> list[str]:
         print(f"[{run.variant} s{run.seed}] training {done} -> {steps} env steps: {shlex.join(run.command)}",
               file=sys.stderr, flush=True)
         _record_session(run, git)
-        status = subprocess.run(run.command).returncode
+        status = _run_training(run.command)
         if status == 130:
             raise KeyboardInterrupt
         if status != 0:
@@ -264,11 +281,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if len(set(args.seeds)) != len(args.seeds):
             raise AblationError(f"--seeds repeats a seed: {args.seeds}")
         variants = choose_variants(args.variants, args.variant)
-        preset, per_update, every, keep = cadence(args)
+        preset, per_update, every, save_every, keep = cadence(args)
     except AblationError as error:
         print(f"ablation: {error}", file=sys.stderr)
         return 2
-    runs = plan_runs(args, variants, preset, every, keep)
+    runs = plan_runs(args, variants, preset, save_every, keep)
     if args.dry_run:
         print("\n".join(shlex.join(run.command) for run in runs))
         return 0
@@ -290,7 +307,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "command": shlex.join([sys.executable, "-m", "benchmarks.ablation", *argv]), "git": git,
         "steps": args.steps, "seeds": args.seeds, "preset": preset, "env_id": args.env_id or TOWN_ENV_ID,
         "overrides": args.set, "variants": {name: list(settings) for name, settings in variants.items()},
-        "env_steps_per_update": per_update, "checkpoint_every_updates": every,
+        "env_steps_per_update": per_update, "checkpoint_every_updates": save_every, "scored_every_updates": every,
         "evaluation": None if skipped else {"suite": args.suite, "routes": args.routes, "envs": args.eval_envs,
                                             "sampled": args.sampled},
         "evaluation_skipped": skipped, "failures": failures,
