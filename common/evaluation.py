@@ -24,13 +24,18 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from common.policy import Policy
 from common.ppo.segment import EVENTS
 
 
-def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed: int) -> list[dict]:
-    """``episodes`` deterministic episodes on ``envs`` (autoreset disabled); one record per episode, by index."""
+def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed: int,
+                 sample: bool = False) -> list[dict]:
+    """``episodes`` episodes on ``envs`` (autoreset disabled), acting by the distributions' mode or, with
+    ``sample``, by sampled actions (torch seeded with ``seed``); one record per episode, by index."""
+    if sample:
+        torch.manual_seed(seed)
     count = envs.num_envs
     next_episode = 0
     running: list[int | None] = [None] * count  # episode index each env is driving, None when idle
@@ -44,7 +49,7 @@ def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed
     lengths = np.zeros(count, np.int64)
     records: dict[int, dict] = {}
     while len(records) < episodes:
-        actions = policy.act(observations, deterministic=True).action
+        actions = policy.act(observations, deterministic=not sample).action
         observations, rewards, terminated, truncated, infos = envs.step(actions)
         returns += rewards
         lengths += 1
@@ -107,12 +112,13 @@ def summarize(records: list[dict]) -> dict[str, float]:
 
 
 def evaluate(
-    policy: Policy, make_envs: Callable[[], gym.vector.VectorEnv], suite: str, episodes: int, seed: int
+    policy: Policy, make_envs: Callable[[], gym.vector.VectorEnv], suite: str, episodes: int, seed: int,
+    sample: bool = False,
 ) -> tuple[dict[str, float], list[dict]]:
     """(summary metrics, per-episode records) of ``policy``: ``episodes`` seeded episodes on ``make_envs()``."""
     envs = make_envs()
     try:
-        records = run_episodes(policy, envs, episodes, seed)
+        records = run_episodes(policy, envs, episodes, seed, sample)
     finally:
         envs.close()
     return summarize(records), records

@@ -58,6 +58,8 @@ def format_table(results: list[EvaluationResult], best_step: int | None = None) 
         return "no results yet"
     present = {name for result in results for name in result.metrics}
     columns = [c for c in PAPER_COLUMNS if c[0] in present] or [c for c in TOY_COLUMNS if c[0] in present]
+    # The evaluator's sampled-action scores (EvaluatorConfig.sampled) of the headline columns, beside them.
+    columns += [(f"sampled/{name}", f"{title}(sampled)") for name, title in columns[:2] if f"sampled/{name}" in present]
     header = ["step", "version", *[title for _, title in columns], "suite", ""]
     rows = [
         [

@@ -4,8 +4,9 @@
 
 It learns about checkpoints from the learner's announcements (``planrl/<run>/checkpoint/<step>``) and,
 at start and every ``rescan_seconds``, from the learner's ``checkpoints`` queryable, so nothing written
-while it was down is missed. Each checkpoint not yet in the results file is scored (common/evaluation.py)
-and its result appended durably; a restart re-evaluates nothing. The best checkpoint within
+while it was down is missed. Checkpoints not yet in the results file are scored (common/evaluation.py) on a
+schedule, not in order: the newest first whenever it is ``eval_every`` env steps past the newest scored
+one, then the widest gaps; each result is appended durably, and a restart re-evaluates nothing. The best checkpoint within
 ``step_budget`` env steps is written to ``<results_dir>/best.pt``. Queries on ``planrl/<run>/results``:
 no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the best one, naming best.pt
 (the learner prunes its own file a few versions later).
@@ -17,6 +18,7 @@ symlink out of the folder is refused too); anything else is rejected and counted
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import logging
 import sys
@@ -67,6 +69,13 @@ class EvaluatorConfig:
     """Episodes per checkpoint; with a route suite (env mode "eval"), every route of the suite instead."""
     num_envs: int = 2
     """Evaluation envs stepping in parallel."""
+    eval_every: int = 0
+    """Env steps between scored checkpoints. Behind the learner, the evaluator scores the newest checkpoint
+    first, then fills the widest gaps; one closer than this to a scored checkpoint is skipped. 0: every
+    checkpoint, newest first."""
+    sampled: bool = False
+    """Also score each checkpoint by sampled actions (metrics ``sampled/<name>``), beside the mode's
+    score that "best" is judged by: early in training the mode can stand still where samples drive."""
     seed: int = 100_000
     """Episode k of every checkpoint is seeded seed + k (apart from the training seeds)."""
     in_process: bool = False
@@ -87,6 +96,8 @@ class EvaluatorConfig:
         for name in ("episodes", "num_envs", "step_budget", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.eval_every < 0:
+            raise ConfigError(f"eval_every must be 0 or more env steps, got {self.eval_every}")
         if self.rescan_seconds <= 0:
             raise ConfigError(f"rescan_seconds must be positive, got {self.rescan_seconds}")
         check_folder("results_dir", self.results_dir)
@@ -105,8 +116,8 @@ def checkpoint_inside(announced: str, folder: Path) -> Path:
 
 
 class Pending:
-    """Announced checkpoints not yet evaluated, oldest first (from broadcasts and from queries), each
-    inside ``folder``."""
+    """Announced checkpoints not yet evaluated (from broadcasts and from queries), each inside ``folder``,
+    handed out by the evaluation schedule (``next``)."""
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
@@ -124,13 +135,34 @@ class Pending:
         with self._lock:
             self._by_step.setdefault(announcement.step, announcement)
 
-    def pop_oldest(self, done: ResultStore) -> CheckpointAnnouncement | None:
+    def next(self, done: ResultStore, every: int) -> CheckpointAnnouncement | None:
+        """The checkpoint to score next, or None when none is due.
+
+        The newest, when it lies at least ``every`` env steps past the newest scored one (the evaluator
+        starts, or has fallen behind the learner); otherwise the one farthest from every scored checkpoint,
+        if that is at least ``every`` (filling the gaps left while behind). Checkpoints closer than
+        ``every`` to a scored one are never due and are dropped. ``every`` 0: all, newest first.
+        """
+        least = max(every, 1)
         with self._lock:
-            for step in sorted(self._by_step):
-                announcement = self._by_step.pop(step)
-                if step not in done:
-                    return announcement
-        return None
+            for step in [step for step in self._by_step if step in done]:
+                del self._by_step[step]
+            if not self._by_step:
+                return None
+            scored = sorted(result.step for result in done.all())
+            newest = max(self._by_step)
+            if not scored or newest - scored[-1] >= least:
+                return self._by_step.pop(newest)
+
+            def distance(step: int) -> int:
+                k = bisect.bisect_left(scored, step)
+                return min(abs(step - scored[j]) for j in (k - 1, k) if 0 <= j < len(scored))
+
+            for step in [step for step in self._by_step if distance(step) < least]:
+                del self._by_step[step]
+            if not self._by_step:
+                return None
+            return self._by_step.pop(max(self._by_step, key=lambda step: (distance(step), step)))
 
 
 def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
@@ -158,6 +190,12 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
         return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
                                          worker=env_worker)
+
+    def score(policy: Any, sample: bool) -> tuple[dict[str, float], list[dict]]:
+        if route_count:
+            return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
+                                  in_process=config.in_process, sample=sample)
+        return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
 
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters
@@ -199,7 +237,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     with timer.phase("rescan"):
                         rescan(session)
                     last_scan = time.monotonic()
-                announcement = pending.pop_oldest(store)
+                announcement = pending.next(store, config.eval_every)
                 if announcement is None:
                     best = store.best()
                     heartbeats.beat({"idle": 1, "evaluated": len(store), "failures": failures,
@@ -220,11 +258,10 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                         checkpoint = path.read_bytes()
                         policy = load_policy(checkpoint, *spaces)
                     with timer.phase("evaluate"):
-                        if route_count:
-                            metrics, records = evaluate_suite(policy, config.env_id, config.env, config.num_envs,
-                                                              config.seed, in_process=config.in_process)
-                        else:
-                            metrics, records = evaluate(policy, make_envs, suite, config.episodes, config.seed)
+                        metrics, records = score(policy, sample=False)
+                        if config.sampled:
+                            sampled, _ = score(policy, sample=True)
+                            metrics.update({f"sampled/{name}": value for name, value in sampled.items()})
                 except Exception as error:  # noqa: BLE001 - a broken file or a crashed env must not stop us
                     failures += 1
                     log.warning("checkpoint of step %d not evaluated (%s: %s)", announcement.step,

@@ -54,3 +54,56 @@ def test_scoring_is_deterministic_and_counts_every_episode():
     assert again == records, "the same policy and seeds must score the same"
     assert abs(metrics["mean_return"] - sum(r["return"] for r in records) / 7) < 1e-9
     assert all(1 <= r["length"] <= 25 for r in records)
+
+
+def test_sampled_scoring_repeats_for_a_seed_and_differs_from_the_mode():
+    torch.manual_seed(0)
+    probe = EnvFactory(TOY_ENV)()
+    policy = Policy.build(PolicyConfig(), probe.observation_space, probe.action_space)
+    probe.close()
+
+    def make_envs():
+        return gym.vector.SyncVectorEnv([EnvFactory(TOY_ENV)] * 2, autoreset_mode=AutoresetMode.DISABLED)
+
+    _, mode = evaluate(policy, make_envs, "toy", episodes=4, seed=50)
+    _, sampled = evaluate(policy, make_envs, "toy", episodes=4, seed=50, sample=True)
+    _, again = evaluate(policy, make_envs, "toy", episodes=4, seed=50, sample=True)
+    assert sampled == again and [r["return"] for r in sampled] != [r["return"] for r in mode]
+
+
+def test_the_results_table_shows_sampled_scores_beside_the_modes():
+    from services.results import format_table
+
+    scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
+                              {"driving_score": 12.0, "route_completion": 30.0, "sampled/driving_score": 41.5}, (), 1.0)
+    header, row = format_table([scored], best_step=100).splitlines()[:2]
+    assert "DS(sampled)" in header and "RC(sampled)" not in header and "41.500" in row
+
+
+def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_path):
+    from common.wire.codec import encode
+    from common.wire.schema import CheckpointAnnouncement
+    from services.evaluator.main import Pending
+
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    pending, store = Pending(folder), ResultStore(tmp_path / "evaluation", step_budget=10_000)
+
+    def announce(*steps: int) -> None:
+        for step in steps:
+            pending.offer("test", encode(CheckpointAnnouncement(step, step // 100, str(folder / f"checkpoint_{step:09d}.pt"), 1.0)))
+
+    def scored_in_order(every: int) -> list[int]:
+        order = []
+        while (announcement := pending.next(store, every)) is not None:
+            store.add(result(announcement.step, 1.0))
+            order.append(announcement.step)
+        return order
+
+    announce(*range(100, 1100, 100))
+    # the newest first; then the farthest from every scored one (ties: the later); the rest lie within 300
+    assert scored_in_order(300) == [1000, 100, 600]
+    announce(1100, 1200, 1500)  # the learner went on: 1100 and 1200 are too close to 1000 or 1500
+    assert scored_in_order(300) == [1500]
+    announce(1600)
+    assert scored_in_order(0) == [1600]
