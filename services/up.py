@@ -54,9 +54,15 @@ class UpConfig:
     Roach's CNN and schedule), "small" (earlier CPU preset); "auto": paper where a GPU is, else compact."""
     evaluation_episodes: int = 4
     """Episodes per checkpoint in the evaluator (envs without route suites)."""
-    evaluation_suite: str = "procedural_smoke"
-    """Route suite of a PlanRL/... env's evaluator (common.sim.suites); the smoke suite's three short
-    routes keep up with training on a laptop, "procedural_eval" (24 routes) is the real benchmark."""
+    evaluation_suite: str = "procedural_eval"
+    """Route suite of a PlanRL/... env's evaluator (common.sim.suites): the 24 routes of varied difficulty
+    of "procedural_eval" by default; three scored routes (0 or 93 each, as "procedural_smoke" gave) say
+    nothing about which checkpoint is best."""
+    evaluation_every: int = 100_000
+    """Env steps between scored checkpoints (EvaluatorConfig.eval_every): on 2 cores one procedural_eval
+    score takes minutes, a compact checkpoint comes every ~10k steps."""
+    evaluation_sampled: bool = True
+    """Score each checkpoint by sampled actions too, beside the distributions' mode that picks the best."""
     port: int = 7447
     """Loopback port of the zenoh router."""
     in_process_envs: bool = False
@@ -81,6 +87,8 @@ class UpConfig:
         for name in ("actors", "envs_per_actor", "total_steps", "evaluation_episodes"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.evaluation_every < 0:
+            raise ConfigError(f"evaluation_every must be 0 or more env steps, got {self.evaluation_every}")
         if not 0 < self.port < 65536:
             raise ConfigError(f"port must be a TCP port, got {self.port}")
         keys.check_name("run name", self.run)
@@ -133,7 +141,8 @@ def service_commands(config: UpConfig, extra: dict[str, list[str]]) -> dict[str,
         commands[f"actor-{index}"] = [*base, "actor", *wire,
                                       *settings(actor, "actor", preset_overrides(config.preset, "actor", config.env_id))]
     evaluator = {"env_id": config.env_id, "results_dir": str(run_dir / "evaluation"),
-                 "episodes": config.evaluation_episodes, "in_process": config.in_process_envs}
+                 "episodes": config.evaluation_episodes, "in_process": config.in_process_envs,
+                 "eval_every": config.evaluation_every, "sampled": config.evaluation_sampled}
     if config.env_id.startswith("PlanRL/"):
         evaluator.update({"env.mode": "eval", "env.suite": config.evaluation_suite})
     commands["evaluator"] = [*base, "evaluator", *wire,
@@ -239,6 +248,11 @@ def main(argv: list[str] | None = None) -> int:
                         help="evaluation episodes per checkpoint (default: %(default)s)")
     parser.add_argument("--suite", default=defaults.evaluation_suite,
                         help="evaluation route suite of a PlanRL env (default: %(default)s)")
+    parser.add_argument("--eval-every", type=int, default=defaults.evaluation_every,
+                        help="env steps between scored checkpoints; behind the learner the evaluator scores the "
+                             "newest first, then fills gaps (default: %(default)s; 0: every checkpoint)")
+    parser.add_argument("--no-sampled", action="store_true",
+                        help="score checkpoints by the distributions' mode only, not by sampled actions too")
     parser.add_argument("--port", type=int, default=defaults.port, help="loopback port of the router (default: %(default)s)")
     parser.add_argument("--max-restarts", type=int, default=defaults.max_restarts,
                         help="restarts of a crashed service within --restart-window (default: %(default)s)")
@@ -256,7 +270,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config = UpConfig(run=args.run, run_dir=args.run_dir, env_id=args.env_id, actors=args.actors,
                           envs_per_actor=args.envs_per_actor, total_steps=args.steps, preset=args.preset,
-                          evaluation_episodes=args.episodes, evaluation_suite=args.suite, port=args.port, in_process_envs=args.in_process_envs,
+                          evaluation_episodes=args.episodes, evaluation_suite=args.suite,
+                          evaluation_every=args.eval_every, evaluation_sampled=not args.no_sampled,
+                          port=args.port, in_process_envs=args.in_process_envs,
                           max_restarts=args.max_restarts, restart_window_s=args.restart_window)
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)
