@@ -127,7 +127,7 @@ def evaluate(
 def evaluate_suite(
     driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
     routes: Sequence[int] | None = None, in_process: bool = False,
-    on_record: Callable[[dict], None] | None = None, sample: bool = False,
+    on_record: Callable[[dict], None] | None = None, sample: bool = False, pool: Any = None,
 ) -> tuple[dict[str, float], list[dict]]:
     """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
     name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
@@ -135,6 +135,8 @@ def evaluate_suite(
 
     ``driver``: a ``common.policy.Policy`` (acting by its distribution's mode, or ``sample``-ing it),
     "scripted" or a DriverSpec.
+    ``pool``: a ``common.route_workers.RoutePool`` built with the same env to drive in (its workers then
+    stay for the next call) instead of ``num_envs`` new processes.
     ``on_record(record)`` is called as each route finishes (progress displays). Records are flat (wire
     safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
     """
@@ -151,8 +153,12 @@ def evaluate_suite(
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
     spec = DriverSpec.of(driver, sample)
     kwargs = {**env_kwargs, "mode": "eval"}
-    found = (drive_routes_here(spec, env_id, kwargs, routes, seed) if in_process
-             else drive_routes(spec, env_id, kwargs, routes, num_envs, seed))
+    if pool is not None:
+        found = pool.drive(spec, routes, seed)
+    elif in_process:
+        found = drive_routes_here(spec, env_id, kwargs, routes, seed)
+    else:
+        found = drive_routes(spec, env_id, kwargs, routes, num_envs, seed)
     by_index: dict[int, dict] = {}
     for record in found:
         entry = entries[record["route_index"]]

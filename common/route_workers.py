@@ -8,7 +8,8 @@ record; whichever worker is free takes the next route, so slow routes do not hol
 A route that cannot be planned, or whose simulation fails (RouteError, WorldError, TownError), becomes a
 failed record (completion 0, driving score 0, ``failure`` the reason) and the suite goes on; so does a
 worker that dies (a crashed simulator), which is replaced. Any other exception is a bug and is raised in
-the caller with the worker's traceback.
+the caller with the worker's traceback. A ``RoutePool`` keeps its workers, their envs and loaded towns,
+from one suite to the next; a new driver is sent to a worker only when it changes.
 """
 
 from __future__ import annotations
@@ -136,15 +137,20 @@ def drive_route(env: Any, actor: Actor, index: int, seed: int) -> dict[str, Any]
     return {"route_index": index, **record, "failure": "", "return": total, "length": steps}
 
 
-def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any], spec: DriverSpec) -> None:
+def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any]) -> None:
+    """Messages: ("driver", DriverSpec) sets who drives; ("route", (index, seed)) drives one; None ends."""
     die_with_parent()
     env = None
     try:
         env = make_env(env_id, env_kwargs)
-        actor = _make_actor(spec, env)
-        while (job := connection.recv()) is not None:
-            index, seed = job
-            connection.send(("record", drive_route(env, actor, index, seed)))
+        actor = None
+        while (message := connection.recv()) is not None:
+            kind, payload = message
+            if kind == "driver":
+                actor = _make_actor(payload, env)
+            else:
+                index, seed = payload
+                connection.send(("record", drive_route(env, actor, index, seed)))
     except EOFError:
         pass  # the caller went away
     except BaseException:  # noqa: BLE001 - reported to the caller, who raises it
@@ -161,6 +167,14 @@ class _Worker:
         self.process.start()
         child.close()
         self.job: tuple[int, int] | None = None
+        self.driver: DriverSpec | None = None
+
+    def drive(self, spec: DriverSpec, job: tuple[int, int]) -> None:
+        if self.driver != spec:
+            self.connection.send(("driver", spec))
+            self.driver = spec
+        self.job = job
+        self.connection.send(("route", job))
 
     def stop(self) -> None:
         if self.job is not None:  # interrupted mid-route (the caller failed or was stopped): no need to wait
@@ -176,39 +190,73 @@ class _Worker:
         self.connection.close()
 
 
+class RoutePool:
+    """Env worker processes that outlive one suite: each keeps its env, and the towns it has loaded, from
+    one ``drive`` to the next, so an evaluator scoring checkpoint after checkpoint spawns and loads once.
+
+        with RoutePool("PlanRL/Town-v0", {"mode": "eval", "suite": "procedural_eval"}, 2) as pool:
+            records = list(pool.drive(DriverSpec.of(policy), range(24), seed=0))
+    """
+
+    def __init__(self, env_id: str, env_kwargs: Mapping[str, Any], num_workers: int) -> None:
+        if num_workers < 1:
+            raise ValueError(f"num_workers must be at least 1, got {num_workers}")
+        self._context = multiprocessing.get_context("spawn")
+        self._target_args = (env_id, dict(env_kwargs))
+        self._workers = [_Worker(self._context, self._target_args) for _ in range(num_workers)]
+
+    def drive(self, spec: DriverSpec, routes: Sequence[int], seed: int) -> Iterator[dict[str, Any]]:
+        """Records of ``routes`` as they finish (in any order); route r is reset with seed ``seed + r``. A
+        worker that dies fails its route and is replaced; one that raises stops the pool."""
+        if not self._workers:
+            raise RuntimeError("this RoutePool is closed")
+        queue = [(index, seed + index) for index in routes][::-1]
+        workers = self._workers
+        try:
+            for worker in workers[:len(queue)]:
+                worker.drive(spec, queue.pop())
+            while any(worker.job is not None for worker in workers):
+                busy = {worker.connection: worker for worker in workers if worker.job is not None}
+                for connection in wait(list(busy)):
+                    worker = busy[connection]
+                    try:
+                        kind, payload = connection.recv()
+                    except (EOFError, OSError):
+                        worker.process.join(timeout=5)
+                        index = worker.job[0]
+                        yield failed_record(index, f"the env process died (exit code {worker.process.exitcode})")
+                        workers[workers.index(worker)] = worker = _Worker(self._context, self._target_args)
+                    else:
+                        if kind == "error":
+                            raise RuntimeError(f"an evaluation worker failed:\n{payload}")
+                        yield payload
+                    worker.job = None
+                    if queue:
+                        worker.drive(spec, queue.pop())
+        except BaseException:
+            self.close()  # a worker mid-route cannot take the next suite
+            raise
+
+    def close(self) -> None:
+        for worker in self._workers:
+            worker.stop()
+        self._workers = []
+
+    def __enter__(self) -> RoutePool:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+
 def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
                  num_workers: int, seed: int) -> Iterator[dict[str, Any]]:
-    """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` processes; route r
-    is reset with seed ``seed + r``."""
-    context = multiprocessing.get_context("spawn")
-    target_args = (env_id, dict(env_kwargs), spec)
-    queue = [(index, seed + index) for index in routes][::-1]
-    workers = [_Worker(context, target_args) for _ in range(min(num_workers, len(routes)))]
-    try:
-        for worker in workers:
-            worker.job = queue.pop()
-            worker.connection.send(worker.job)
-        while any(worker.job is not None for worker in workers):
-            busy = {worker.connection: worker for worker in workers if worker.job is not None}
-            for connection in wait(list(busy)):
-                worker = busy[connection]
-                try:
-                    kind, payload = connection.recv()
-                except (EOFError, OSError):
-                    worker.process.join(timeout=5)
-                    index = worker.job[0]
-                    yield failed_record(index, f"the env process died (exit code {worker.process.exitcode})")
-                    workers[workers.index(worker)] = worker = _Worker(context, target_args)
-                else:
-                    if kind == "error":
-                        raise RuntimeError(f"an evaluation worker failed:\n{payload}")
-                    yield payload
-                worker.job = queue.pop() if queue else None
-                if worker.job is not None:
-                    worker.connection.send(worker.job)
-    finally:
-        for worker in workers:
-            worker.stop()
+    """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` new processes; route
+    r is reset with seed ``seed + r``."""
+    if not routes:
+        return
+    with RoutePool(env_id, env_kwargs, min(num_workers, len(routes))) as pool:
+        yield from pool.drive(spec, routes, seed)
 
 
 def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],

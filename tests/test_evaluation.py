@@ -37,3 +37,21 @@ def test_a_standing_policy_is_scored_blocked_on_the_full_route_length():
 def test_route_indices_outside_the_suite_are_refused():
     with pytest.raises(ValueError, match="outside suite"):
         evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[3], in_process=True)
+
+
+def test_a_pool_keeps_its_env_processes_from_one_suite_to_the_next():
+    from common.route_workers import RoutePool
+
+    env = EnvFactory("PlanRL/Town-v0", ENV)()
+    spaces = env.observation_space, env.action_space
+    env.close()
+    policy = Policy.build(PolicyConfig(), *spaces).eval()
+    fresh = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0])
+    with RoutePool("PlanRL/Town-v0", ENV, 1) as pool:
+        first = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
+        processes = [worker.process.pid for worker in pool._workers]
+        scripted = evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
+        again = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
+        assert [worker.process.pid for worker in pool._workers] == processes
+    assert first == fresh == again  # a reused env drives a route exactly as a new one does
+    assert scripted[1][0]["route_completion"] > first[1][0]["route_completion"]  # the driver did change

@@ -33,13 +33,14 @@ import zenoh
 from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError
+from common.evaluation import evaluate, evaluate_suite
 from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
+from common.route_workers import RoutePool
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
-from common.evaluation import evaluate, evaluate_suite
 from services.evaluator.envs import worker as env_worker
 from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
@@ -191,11 +192,24 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
                                          worker=env_worker)
 
+    # Route suites are driven by one pool of env processes for the whole run: no spawn and no town load
+    # per checkpoint. A pool that failed is rebuilt for the next checkpoint.
+    pool: list[RoutePool] = []
+
     def score(policy: Any, sample: bool) -> tuple[dict[str, float], list[dict]]:
-        if route_count:
+        if not route_count:
+            return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
+        if config.in_process:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                                  in_process=config.in_process, sample=sample)
-        return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
+                                  in_process=True, sample=sample)
+        if not pool:
+            pool.append(RoutePool(config.env_id, {**config.env, "mode": "eval"}, config.num_envs))
+        try:
+            return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
+                                  sample=sample, pool=pool[0])
+        except BaseException:
+            pool.pop().close()
+            raise
 
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters
@@ -285,6 +299,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         finally:
             for declared in (subscriber, queryable, token):
                 declared.undeclare()
+            for workers in pool:
+                workers.close()
     log.info("evaluator stopped (%s) with %d results", stop.reason or "done", len(store))
     return 0
 
