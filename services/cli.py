@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "evaluator": ("services.evaluator.main", "the evaluator service: scores checkpoints, answers queries"),
     "results": ("services.results", "print a run's evaluation results, asked over zenoh"),
     "router": ("services.router", "a zenoh router for runs across machines"),
+    "export": ("services.export", "write a trained policy as a small file to share (no optimizer state)"),
     "collect": ("services.collect", "record a driving data set (HDF5) with a checkpoint or the scripted expert"),
     "serial": ("services.serial", "actor, learner and evaluator parts in one process, no zenoh (debugging)"),
 }

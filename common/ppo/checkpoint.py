@@ -129,10 +129,36 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     payload = torch.load(Path(path), map_location="cpu", weights_only=True)
     if payload.get("format") != FORMAT_VERSION:
         raise ValueError(f"{path}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+    if "optimizer" not in payload["learner"]:
+        raise ValueError(f"{path}: an exported policy (planrl export) holds no optimizer state; training "
+                         "resumes only from a training checkpoint")
     learner.load_state_dict(payload["learner"])
     if restore_rng:
         _restore_rng(payload["rng"])
     return payload["extra"]
+
+
+POLICY_ONLY = ("policy", "update_count", "env_steps", "config")
+"""What an exported checkpoint keeps of the learner's state: enough to act, evaluate and say its budget."""
+
+
+def export_policy(source: str | Path, out: str | Path, note: str = "") -> Path:
+    """Write ``source``'s policy to ``out`` without what only resuming needs (optimizer, RNG states):
+    about a third of the file, and read by everything that drives (``load_policy``, evaluate, render,
+    collect). ``note`` (e.g. where it came from and how it scored) is kept in the file's extra."""
+    name, payload = _read(source)
+    learner = payload["learner"]
+    missing = [key for key in POLICY_ONLY if key not in learner]
+    if missing:
+        raise ValueError(f"{name}: no {', '.join(missing)} in its learner state; not a PlanRL training checkpoint")
+    exported = {**payload, "learner": {key: learner[key] for key in POLICY_ONLY}, "rng": {},
+                "extra": {**payload.get("extra", {}), "exported_from": str(source), "note": note}}
+    buffer = io.BytesIO()
+    torch.save(exported, buffer)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_atomically(out, lambda stream: stream.write(buffer.getbuffer()))
+    return out
 
 
 def _read(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:

@@ -10,7 +10,7 @@ from common.ppo.batch import batch_from_segments
 from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
 from common.ppo.update import Learner, PpoConfig
 from tests.ppo.segment_factory import make_segment
-from tests.ppo.test_ppo_learner import small_policy
+from tests.ppo.test_ppo_learner import ACTIONS, OBSERVATIONS, small_policy
 
 CONFIG = PpoConfig(epochs=3, minibatch_size=32, learning_rate=1e-3)
 
@@ -105,3 +105,25 @@ def test_other_ppo_settings_are_refused_on_resume(tmp_path):
     other = Learner(small_policy(), PpoConfig(epochs=4), "cpu")
     with pytest.raises(ValueError, match="other PPO settings"):
         load_checkpoint(latest_checkpoint(tmp_path), other)
+
+
+def test_an_exported_policy_acts_the_same_is_smaller_and_cannot_resume(tmp_path):
+    from common.ppo.checkpoint import export_policy, load_policy
+    from services import export
+
+    learner = Learner(small_policy(seed=0), CONFIG, "cpu", seed=7)
+    learner.update(batch(1))
+    saved = save_checkpoint(tmp_path / "run", learner, extra={"train_config": {"env_id": "toy"}})
+    assert export.main([str(saved), str(tmp_path / "policy.pt"), "--note", "one update"]) == 0
+    exported = tmp_path / "policy.pt"
+    assert exported.stat().st_size < 0.6 * saved.stat().st_size
+    spaces = OBSERVATIONS, ACTIONS
+    original, shared = load_policy(saved, *spaces), load_policy(exported, *spaces)
+    for name, value in original.state_dict().items():
+        torch.testing.assert_close(shared.state_dict()[name], value, rtol=0, atol=0)
+    payload = torch.load(exported, weights_only=True)
+    assert payload["extra"]["note"] == "one update" and payload["extra"]["train_config"] == {"env_id": "toy"}
+    with pytest.raises(ValueError, match="exported policy"):
+        load_checkpoint(exported, Learner(small_policy(seed=1), CONFIG, "cpu", seed=7))
+    assert export.main([str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
+    assert export_policy(saved, tmp_path / "again.pt").exists()
