@@ -19,7 +19,7 @@ import zenoh
 from common.config import ConfigError
 from common.wire import keys
 from common.wire.codec import decode
-from common.wire.schema import EvaluationResult, WireError
+from common.wire.schema import EvaluationResult, Heartbeat, WireError
 from common.wire.session import WireConfig, open_session, query
 from services.evaluator.store import result_to_json, score_of
 
@@ -84,6 +84,35 @@ def wait_for_evaluator(session: zenoh.Session, run: str, timeout: float) -> bool
     return False
 
 
+def scoring_lines(session: zenoh.Session, run: str, listen_s: float = 2.5) -> list[str]:
+    """What each evaluator is scoring now, from its heartbeats: 'evaluator X: step S (mode), 12 of 24
+    routes'. Evaluators beat every second while they score."""
+    beats: dict[str, Heartbeat] = {}
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        try:
+            beat = decode(sample.payload.to_bytes(), Heartbeat)
+        except WireError:
+            return
+        beats[beat.instance] = beat
+
+    subscriber = session.declare_subscriber(keys.service_heartbeats(run, "evaluator"), on_sample)
+    try:
+        time.sleep(listen_s)
+    finally:
+        subscriber.undeclare()
+    lines = []
+    for instance, beat in sorted(beats.items()):
+        status = beat.status
+        if status.get("idle") or "scoring_step" not in status:
+            lines.append(f"evaluator {instance}: idle, {status.get('evaluated', 0)} checkpoints scored")
+            continue
+        total = int(status.get("routes_total", 0))
+        done = f", {status.get('routes_done', 0)} of {total} routes" if total else ""
+        lines.append(f"evaluator {instance}: scoring step {status['scoring_step']} ({status.get('acting', 'mode')}){done}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl results", description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", default="default", help="run name (default: default)")
@@ -115,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
         selector = "best" if args.best else (f"step={args.step}" if args.step is not None else "")
         results = query_results(session, args.run, selector, args.timeout)
         best = query_results(session, args.run, "best", args.timeout)
+        scoring = [] if args.json else scoring_lines(session, args.run)
     if args.json:
         for result in results:
             print(json.dumps(result_to_json(result)))
@@ -122,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         print(format_table(results, best[0].step if best else None))
         if best:
             print(f"\nbest within the budget: step {best[0].step} (score {score_of(best[0]):.3f}), {best[0].checkpoint}")
+        if scoring:
+            print("\n" + "\n".join(scoring))
     return 0
 
 

@@ -82,6 +82,11 @@ def heartbeats(run: str) -> str:
     return f"{_run(run)}/heartbeat/**"
 
 
+def service_heartbeats(run: str, service: str) -> str:
+    """Every instance's heartbeat of one service."""
+    return f"{_run(run)}/heartbeat/{check_name('service', service)}/*"
+
+
 def alive(run: str, service: str, instance: str) -> str:
     return f"{_run(run)}/alive/{check_name('service', service)}/{check_name('instance id', instance)}"
 

@@ -196,17 +196,24 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     # per checkpoint. A pool that failed is rebuilt for the next checkpoint.
     pool: list[RoutePool] = []
 
+    # What is being scored, for heartbeats and planrl results: routes done of the suite, per checkpoint.
+    scoring: dict[str, float | int | str] = {}
+
+    def route_done(record: dict) -> None:
+        scoring["routes_done"] = int(scoring.get("routes_done", 0)) + 1
+
     def score(policy: Any, sample: bool) -> tuple[dict[str, float], list[dict]]:
+        scoring.update(acting="sampled" if sample else "mode", routes_done=0)
         if not route_count:
             return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
         if config.in_process:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                                  in_process=True, sample=sample)
+                                  in_process=True, sample=sample, on_record=route_done)
         if not pool:
             pool.append(RoutePool(config.env_id, {**config.env, "mode": "eval"}, config.num_envs))
         try:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                                  sample=sample, pool=pool[0])
+                                  sample=sample, pool=pool[0], on_record=route_done)
         except BaseException:
             pool.pop().close()
             raise
@@ -271,7 +278,10 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     with timer.phase("load"):
                         checkpoint = path.read_bytes()
                         policy = load_policy(checkpoint, *spaces)
-                    with timer.phase("evaluate"):
+                    scoring.clear()
+                    scoring.update(scoring_step=announcement.step, routes_total=route_count)
+                    beats = heartbeats.in_background(lambda: {"idle": 0, "evaluated": len(store), **scoring})
+                    with timer.phase("evaluate"), beats:
                         metrics, records = score(policy, sample=False)
                         if config.sampled:
                             sampled, _ = score(policy, sample=True)

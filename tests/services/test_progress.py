@@ -66,3 +66,33 @@ def test_the_display_shows_only_sane_heartbeats_of_live_services(services, endpo
     rate = float(re.search(r"([\d.]+)step/s", shown).group(1))
     assert 5 < rate < 40, shown
     assert "waiting for weights=1" in shown, shown
+
+
+def test_results_name_what_each_evaluator_is_scoring(services, endpoint):
+    import threading
+
+    from services.results import scoring_lines
+
+    services.start("router", ["router", "--listen", endpoint])
+    wire = WireConfig(run=RUN, mode="client", connect=(endpoint,), client_wait_s=30.0)
+    with open_session(wire) as asker, open_session(wire) as evaluators:
+        beating = threading.Event()
+
+        def beat() -> None:  # two evaluators, one mid-checkpoint, as the evaluator's heartbeats say it
+            while not beating.wait(0.2):
+                for instance, status in (("eval-a", {"idle": 0, "evaluated": 3, "scoring_step": 40960,
+                                                     "routes_total": 24, "routes_done": 7, "acting": "sampled"}),
+                                         ("eval-b", {"idle": 1, "evaluated": 5})):
+                    evaluators.put(keys.heartbeat(RUN, "evaluator", instance),
+                                   encode(Heartbeat("evaluator", instance, time.time(), status)))
+
+        thread = threading.Thread(target=beat, daemon=True)
+        thread.start()
+        try:
+            lines = wait_until(lambda: (found := scoring_lines(asker, RUN, 1.0)) and len(found) == 2 and found, 20,
+                               "both evaluators' heartbeats")
+        finally:
+            beating.set()
+            thread.join()
+    assert lines == ["evaluator eval-a: scoring step 40960 (sampled), 7 of 24 routes",
+                     "evaluator eval-b: idle, 5 checkpoints scored"]
