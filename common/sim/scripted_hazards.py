@@ -135,7 +135,8 @@ def vehicle_obstacles(snapshot: Snapshot, window: RouteWindow, geometry: Vehicle
                       predict: bool = True, junctions: Sequence[tuple[float, float]] = ()) -> list[Obstacle]:
     """Vehicles in the corridor now and (``predict``) crossing vehicles that will be; ``accel``: each
     vehicle's acceleration by id [m/s²], so one braking for its own stop line is seen to stop short;
-    ``junctions``: (start, end) arc lengths of the route's junction lanes, where oncoming vehicles count."""
+    ``junctions``: (start, end) arc lengths of the route's junction lanes, where every moving vehicle,
+    oncoming ones too, is predicted ``junction_prediction_time`` ahead."""
     boxes, ego = snapshot.vehicles, snapshot.ego
     if len(boxes) == 0:
         return []
@@ -162,7 +163,8 @@ def vehicle_obstacles(snapshot: Snapshot, window: RouteWindow, geometry: Vehicle
     if junctions:
         # Through a junction the route turns, so a vehicle's heading against the route where it is now says
         # little about whether its path crosses ours there: every moving vehicle is predicted, further ahead.
-        moving = ~inside & (boxes.speed > config.moving_speed) & (np.abs(relative) > config.crossing_angle) & (s_centre > along)
+        moving = (~inside & (boxes.speed > config.moving_speed) & (np.abs(relative) > config.crossing_angle)
+                  & (s_centre > along))
         obstacles += _predicted(snapshot, window, _select(boxes, moving), half_width, geometry, config, "junction",
                                 accel or {}, config.junction_prediction_time, junctions)
     return obstacles
