@@ -25,8 +25,9 @@ from pathlib import Path
 import numpy as np
 
 from common.wire import keys
-from common.wire.codec import decode, encode
 from common.ppo.segment import Segment
+from common.wire.codec import decode, encode
+from common.wire.schema import Rollout
 from common.wire.session import WireConfig, declare_publisher, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,7 +39,6 @@ import gymnasium as gym, numpy as np, torch
 from common.policy import Policy, PolicyConfig
 from common.wire import keys
 from common.wire.codec import decode
-from common.ppo.segment import Segment
 from common.wire.schema import Weights
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
@@ -115,13 +115,13 @@ def main(argv: list[str] | None = None) -> int:
     encode_ms = []
     for segment in segments * 3:
         started = time.perf_counter()
-        payload = encode(segment)
+        payload = encode(Rollout.of(segment))  # what the actor does, as does the decode below for the learner
         encode_ms.append(1000 * (time.perf_counter() - started))
-    payloads = [encode(s) for s in segments]
+    payloads = [encode(Rollout.of(s)) for s in segments]
     decode_ms = []
     for payload in payloads * 3:
         started = time.perf_counter()
-        decode(payload, Segment)
+        Segment(**decode(payload, Rollout).to_dict())
         decode_ms.append(1000 * (time.perf_counter() - started))
     raw = segments[0].observations["bev"].nbytes / args.steps
     print(f"segment of {args.steps} steps: {len(payloads[0]) / args.steps:.0f} B/step on the wire "

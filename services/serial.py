@@ -27,7 +27,7 @@ from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import PRESETS, Learner
 from common.wire.codec import decode, encode
-from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Weights
+from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
 from common.evaluation import evaluate
 from services.evaluator.store import ResultStore, score_of
@@ -75,7 +75,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
         checkpoint_and_evaluate()
         while learner.env_steps < total_steps:
             for segment in collector.collect():  # actor -> learner
-                intake.offer("serial", encode(segment))
+                intake.offer("serial", encode(Rollout.of(segment)))
             segments = intake.take(learner.update_count, ppo.samples_per_update, timeout=0.0)
             if segments is None:
                 continue

@@ -1,7 +1,8 @@
-"""The library's layers point one way: planning, control, policy, ppo and wire never load the simulator.
+"""The library's layers point one way: planning, control, policy, ppo and wire never load the simulator,
+and the wire's messages are its own, not PPO's.
 
-Each package is imported in a fresh interpreter, so what it pulls in is what it needs, not what an
-earlier test happened to import.
+Each package and all its modules are imported in a fresh interpreter, so what it pulls in is what it
+needs, not what an earlier test happened to import (a package's __init__ alone may import nothing).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ SIMULATOR = ("common.sim", "libsumo", "sumolib", "traci")
 LOWER_LAYERS = {
     "common.planning": SIMULATOR + ("gymnasium", "torch"),
     "common.control": SIMULATOR + ("gymnasium", "torch"),
-    "common.wire": SIMULATOR + ("gymnasium",),
+    "common.wire": SIMULATOR + ("gymnasium", "common.ppo"),
     "common.policy": SIMULATOR,  # gymnasium's spaces describe its inputs; the sim stays out
     "common.ppo": SIMULATOR,
     "common.events": SIMULATOR + ("gymnasium", "torch", "numpy"),
@@ -24,7 +25,12 @@ LOWER_LAYERS = {
 
 
 def modules_loaded_by(package: str) -> list[str]:
-    probe = f"import sys, json, {package}; print(json.dumps(sorted(sys.modules)))"
+    probe = (
+        f"import importlib, json, pkgutil, sys, {package} as package\n"
+        "for module in pkgutil.walk_packages(getattr(package, '__path__', []), package.__name__ + '.'):\n"
+        "    importlib.import_module(module.name)\n"
+        "print(json.dumps(sorted(sys.modules)))"
+    )
     result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     return json.loads(result.stdout)
 

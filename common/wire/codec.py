@@ -1,9 +1,11 @@
 """msgpack encoding of the schema's messages: arrays as raw bytes with dtype and shape, no pickle.
 
-The envelope is ``{"schema": SCHEMA_VERSION, "kind": <name>, "body": {...}}``. Decoding is strict: any
-malformed, truncated, oversized or other-version payload, an array whose bytes do not match its dtype and
-shape, a NaN, or an inconsistent shape raises ``WireError`` with the reason, and nothing else escapes.
-Services catch it, count it in ``Rejections`` and carry on.
+The envelope is ``{"schema": ENVELOPE_VERSION, "kind": <name>, "version": <the kind's VERSION>, "body":
+{...}}``; the envelope format's version keeps the key "schema" it had before kinds had their own, so an
+older build refuses these messages by their version too. Decoding is strict: any malformed, truncated,
+oversized or other-version payload, an array whose bytes do not match its dtype and shape, a NaN, or an
+inconsistent shape raises ``WireError`` with the reason, and nothing else escapes. Services catch it,
+count it in ``Rejections`` and carry on.
 
 Observation arrays (the 15x192x192 BEV) are compressed with zstd level 1: ~0.13 ms and ~300x per frame on
 this machine (../shared/notes/zenoh_torch.md §6).
@@ -24,17 +26,16 @@ import msgpack
 import numpy as np
 import zstandard
 
-from common.ppo.segment import Segment
 from common.wire.schema import (
-    SCHEMA_VERSION,
+    ENVELOPE_VERSION,
     WIRE_DTYPES,
     CheckpointAnnouncement,
     EvaluationResult,
     Heartbeat,
     Message,
+    Rollout,
     Weights,
     WireError,
-    check_rollout,
 )
 
 log = logging.getLogger(__name__)
@@ -154,26 +155,19 @@ _ROLLOUT_ARRAYS = (
 _ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence", "event_counts")
 
 
-def _rollout_body(message: Segment) -> dict[str, Any]:
-    check_rollout(vars(message))
+def _rollout_body(message: Rollout) -> dict[str, Any]:
     body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in _ROLLOUT_ARRAYS}
     body["observations"] = _pack_arrays(message.observations, compress=True)
-    body["event_counts"] = {name: int(count) for name, count in message.event_counts.items()}
     body.update({name: getattr(message, name) for name in _ROLLOUT_SCALARS})
-    body["bootstrap_value"] = float(message.bootstrap_value)
-    for name in ("policy_version", "env_index", "sequence"):
-        body[name] = int(body[name])
     return body
 
 
-def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Segment:
+def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Rollout:
     _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations"})
     fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in _ROLLOUT_ARRAYS}
     fields["observations"] = _unpack_arrays(body["observations"], "observations", limits)
     fields.update({name: body[name] for name in _ROLLOUT_SCALARS})
-    check_rollout(fields)
-    fields["bootstrap_value"] = float(fields["bootstrap_value"])
-    return Segment(**fields)
+    return Rollout(**fields)
 
 
 def _weights_body(message: Weights) -> dict[str, Any]:
@@ -210,7 +204,7 @@ def _plain_from(cls: type) -> Callable[[dict[str, Any], DecodeLimits], Any]:
 
 
 _KINDS: dict[str, tuple[type, Callable[[Any], dict[str, Any]], Callable[[dict[str, Any], DecodeLimits], Any]]] = {
-    "rollout": (Segment, _rollout_body, _rollout_from),
+    "rollout": (Rollout, _rollout_body, _rollout_from),
     "weights": (Weights, _weights_body, _weights_from),
     "checkpoint": (CheckpointAnnouncement, _plain_body, _plain_from(CheckpointAnnouncement)),
     "evaluation": (EvaluationResult, _plain_body, _plain_from(EvaluationResult)),
@@ -230,8 +224,8 @@ def encode(message: Message) -> bytes:
     kind = _KIND_OF.get(type(message))
     if kind is None:
         raise TypeError(f"not a wire message: {type(message).__name__}")
-    body = _KINDS[kind][1](message)
-    return msgpack.packb({"schema": SCHEMA_VERSION, "kind": kind, "body": body}, use_bin_type=True)
+    envelope = {"schema": ENVELOPE_VERSION, "kind": kind, "version": message.VERSION, "body": _KINDS[kind][1](message)}
+    return msgpack.packb(envelope, use_bin_type=True)
 
 
 def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMITS) -> M:
@@ -245,14 +239,17 @@ def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMIT
         envelope = msgpack.unpackb(payload, raw=False, use_list=True, strict_map_key=True)
     except (msgpack.exceptions.ExtraData, msgpack.exceptions.UnpackException, ValueError, TypeError) as error:
         raise WireError(f"not a msgpack message: {type(error).__name__}: {error}") from None
-    if not isinstance(envelope, dict) or set(envelope) != {"schema", "kind", "body"}:
-        raise WireError("not a PlanRL envelope (expected schema, kind, body)")
-    if envelope["schema"] != SCHEMA_VERSION:
-        raise WireError(f"schema version {envelope['schema']!r}, this build reads {SCHEMA_VERSION}")
+    # The format version first: an envelope of another format may lack or misplace the other fields.
+    if isinstance(envelope, dict) and "schema" in envelope and envelope["schema"] != ENVELOPE_VERSION:
+        raise WireError(f"schema version {envelope['schema']!r}, this build reads {ENVELOPE_VERSION}")
+    if not isinstance(envelope, dict) or set(envelope) != {"schema", "kind", "version", "body"}:
+        raise WireError("not a PlanRL envelope (expected schema, kind, version, body)")
     kind = envelope["kind"]
     expected_kind = _KIND_OF[expect]
     if kind != expected_kind:
         raise WireError(f"kind {kind!r}, expected {expected_kind!r}")
+    if envelope["version"] != expect.VERSION:
+        raise WireError(f"{kind} version {envelope['version']!r}, this build reads {kind} version {expect.VERSION}")
     if not isinstance(envelope["body"], dict):
         raise WireError("body is not a map")
     try:

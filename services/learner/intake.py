@@ -29,7 +29,7 @@ from collections.abc import Mapping
 
 from common.ppo.segment import Segment
 from common.wire.codec import Rejections, decode
-from common.wire.schema import WireError, check_spec
+from common.wire.schema import Rollout, WireError, check_spec
 
 
 MIB = 1024 * 1024
@@ -159,8 +159,9 @@ class SegmentIntake:
     def _keep(self, source: str, payload: bytes, policy_version: int) -> Segment | None:
         """The payload's segment if it is valid and fresh; otherwise None, with the reason counted."""
         try:
-            segment = decode(payload, Segment)
-            check_spec(segment, self.observation_spec, self.action_dim)
+            rollout = decode(payload, Rollout)
+            check_spec(rollout, self.observation_spec, self.action_dim)
+            segment = Segment(**rollout.to_dict())
         except (WireError, ValueError) as error:
             self.rejections.record(source, error)
             return None

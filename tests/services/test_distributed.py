@@ -20,7 +20,7 @@ from common.ppo.checkpoint import latest_checkpoint
 from common.wire import keys
 from common.wire.codec import encode, pack_array
 from common.ppo.segment import Segment
-from common.wire.schema import SCHEMA_VERSION
+from common.wire.schema import Rollout
 from common.wire.session import declare_publisher
 from services.results import query_results
 from tests.services.conftest import CRASHING_ENV, TINY_PPO, TOY_ENV, Watcher, wait_until
@@ -33,7 +33,7 @@ def sets(*pairs: str) -> list[str]:
 
 
 def bad_payloads() -> list[bytes]:
-    """Garbage, another schema version, a NaN reward, and observations of the wrong shape."""
+    """Garbage, another rollout version, a NaN reward, and observations of the wrong shape."""
     steps = 4
     good = Segment(
         observations={"obs": np.zeros((steps, 4), np.float32)},
@@ -43,11 +43,11 @@ def bad_payloads() -> list[bytes]:
         events=np.zeros(steps, np.int8), truncation_values=np.zeros(steps, np.float32),
         bootstrap_value=0.0, policy_version=0, actor_id="intruder", env_index=0, sequence=0,
     )
-    envelope = msgpack.unpackb(encode(good))
-    other_version = {**envelope, "schema": SCHEMA_VERSION + 1}
+    envelope = msgpack.unpackb(encode(Rollout.of(good)))
+    other_version = {**envelope, "version": Rollout.VERSION + 1}
     nan_reward = {**envelope, "body": {**envelope["body"], "rewards": pack_array(np.full(steps, np.nan, np.float32))}}
     wrong_shape = dataclasses.replace(good, observations={"obs": np.zeros((steps, 5), np.float32)})
-    return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(wrong_shape)]
+    return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(Rollout.of(wrong_shape))]
 
 
 @pytest.mark.slow

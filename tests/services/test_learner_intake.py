@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import dataclasses
 
+import msgpack
 import numpy as np
 import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
+from common.ppo.segment import Segment
 from common.ppo.vector_env import make_vector_env
 from common.wire.codec import encode
+from common.wire.schema import Rollout
 from services.learner.intake import IntakeLimits, SegmentIntake
 from services.learner.main import observation_spec
 from tests.services.conftest import TOY_ENV
@@ -31,7 +34,7 @@ def toy():
 
 
 def payload(segment, **changes) -> bytes:
-    return encode(dataclasses.replace(segment, **changes))
+    return encode(Rollout.of(dataclasses.replace(segment, **changes)))
 
 
 def test_batch_waits_for_enough_fresh_steps(toy):
@@ -45,6 +48,7 @@ def test_batch_waits_for_enough_fresh_steps(toy):
     intake.offer("actor-a", payload(segments[2]))
     batch = intake.take(policy_version=0, samples=48, timeout=0.01)
     assert [s.sequence for s in batch] == [0, 0, 1] and sum(s.length for s in batch) == 48
+    assert all(type(s) is Segment for s in batch)  # PPO's own record, built from the wire's Rollout
     assert np.array_equal(batch[0].observations["obs"], segments[0].observations["obs"])
     assert intake.accepted_steps == 48 and intake.steps_by_actor["actor-a"] == 48
 
@@ -69,11 +73,12 @@ def test_broken_and_misshaped_payloads_are_rejected_per_source(toy):
     segments, spec = toy
     intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
     intake.offer("actor-x", b"\x92\x01")
-    wide = dataclasses.replace(segments[0], observations={"obs": np.zeros((16, 5), np.float32)})
-    intake.offer("actor-y", encode(wide))
+    intake.offer("actor-y", payload(segments[0], observations={"obs": np.zeros((16, 5), np.float32)}))
     intake.offer("actor-z", payload(segments[0], unit_actions=np.full((16, 3), 0.5, np.float32)))
+    older = msgpack.unpackb(payload(segments[0]))
+    intake.offer("actor-w", msgpack.packb({**older, "version": Rollout.VERSION - 1}))  # an actor not yet upgraded
     assert intake.take(policy_version=0, samples=1, timeout=0.01) is None
-    assert intake.rejections.counts == {"actor-x": 1, "actor-y": 1, "actor-z": 1}
+    assert intake.rejections.counts == {"actor-x": 1, "actor-y": 1, "actor-z": 1, "actor-w": 1}
 
 
 def test_a_slow_learner_keeps_only_the_newest_batch_of_a_flood(toy):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from common.ppo.segment import Segment
+from common.wire.schema import Rollout
 
 
 @pytest.fixture(scope="session")
@@ -13,7 +13,7 @@ def make_rollout():
     return build_rollout
 
 
-def build_rollout(steps: int = 8, **changes) -> Segment:
+def build_rollout(steps: int = 8, **changes) -> Rollout:
     rng = np.random.default_rng(0)
     bev = np.zeros((steps, 15, 192, 192), np.uint8)
     bev[:, 0, 60:130, :] = 255  # a road band: sparse like the real raster
@@ -38,6 +38,6 @@ def build_rollout(steps: int = 8, **changes) -> Segment:
         event_counts={"red_light": 1},
     )
     fields.update(changes)
-    return Segment(**fields)
+    return Rollout(**fields)
 
 

@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from common.ppo.segment import Segment
 from common.wire import codec
 from common.wire.codec import DecodeLimits, Rejections, decode, encode
 from common.wire.schema import (
-    SCHEMA_VERSION,
+    ENVELOPE_VERSION,
     CheckpointAnnouncement,
     EvaluationResult,
     Heartbeat,
+    Rollout,
     Weights,
     WireError,
     check_spec,
@@ -26,8 +26,8 @@ from common.wire.schema import (
 T = 8
 
 
-def assert_rollouts_equal(a: Segment, b: Segment) -> None:
-    for field in dataclasses.fields(Segment):
+def assert_rollouts_equal(a: Rollout, b: Rollout) -> None:
+    for field in dataclasses.fields(Rollout):
         x, y = getattr(a, field.name), getattr(b, field.name)
         if isinstance(x, np.ndarray):
             assert x.dtype == y.dtype and np.array_equal(x, y), field.name
@@ -43,7 +43,7 @@ def assert_rollouts_equal(a: Segment, b: Segment) -> None:
 def test_rollout_round_trip_is_exact_and_compresses_the_bev(make_rollout):
     rollout = make_rollout()
     payload = encode(rollout)
-    back = decode(payload, Segment)
+    back = decode(payload, Rollout)
     assert_rollouts_equal(rollout, back)
     raw = rollout.observations["bev"].nbytes
     assert len(payload) < raw / 50, f"{len(payload)} bytes for a {raw} byte BEV: observations not compressed"
@@ -84,18 +84,42 @@ def test_plain_messages_round_trip(message):
     assert decode(encode(message), type(message)) == message
 
 
-def test_a_segment_the_wire_would_refuse_is_not_sent(make_rollout):
+def test_a_rollout_the_wire_would_refuse_cannot_be_built(make_rollout):
     with pytest.raises(WireError, match="NaN"):
-        encode(make_rollout(rewards=np.full(T, np.nan, np.float32)))
+        make_rollout(rewards=np.full(T, np.nan, np.float32))
     with pytest.raises(WireError, match=r"\[0, 1\]"):
-        encode(make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32)))
+        make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32))
 
 
-def test_wrong_schema_version_is_refused(make_rollout):
+def test_wrong_envelope_version_is_refused(make_rollout):
     envelope = msgpack.unpackb(encode(make_rollout()))
-    envelope["schema"] = SCHEMA_VERSION + 1
+    envelope["schema"] = ENVELOPE_VERSION + 1
     with pytest.raises(WireError, match="schema version"):
-        decode(msgpack.packb(envelope), Segment)
+        decode(msgpack.packb(envelope), Rollout)
+
+
+def test_an_envelope_from_before_per_kind_versions_is_refused_by_its_version(make_rollout):
+    envelope = msgpack.unpackb(encode(make_rollout()))
+    old = {"schema": 1, "kind": "rollout", "body": envelope["body"]}
+    with pytest.raises(WireError, match=f"schema version 1, this build reads {ENVELOPE_VERSION}"):
+        decode(msgpack.packb(old), Rollout)
+
+
+def test_another_version_of_a_kind_is_refused_naming_both_versions(make_rollout):
+    messages = [
+        make_rollout(),
+        Weights(version=1, arrays={"w": np.zeros(2, np.float32)}),
+        CheckpointAnnouncement(step=1, version=1, path="/ckpt/a.pt", created=1.7e9),
+        Heartbeat(service="actor", instance="actor-0", time=1.7e9),
+    ]
+    for message in messages:
+        envelope = msgpack.unpackb(encode(message))
+        assert envelope["version"] == message.VERSION
+        envelope["version"] = message.VERSION + 1
+        kind = envelope["kind"]
+        expected = f"{kind} version {message.VERSION + 1}, this build reads {kind} version {message.VERSION}"
+        with pytest.raises(WireError, match=expected):
+            decode(msgpack.packb(envelope), type(message))
 
 
 def test_wrong_kind_is_refused(make_rollout):
@@ -107,17 +131,17 @@ def test_every_truncation_is_refused(make_rollout):
     payload = encode(make_rollout(steps=2))
     for cut in range(0, len(payload), max(1, len(payload) // 300)):
         with pytest.raises(WireError):
-            decode(payload[:cut], Segment)
+            decode(payload[:cut], Rollout)
     with pytest.raises(WireError, match="msgpack"):
-        decode(payload + b"\x00", Segment)
+        decode(payload + b"\x00", Rollout)
 
 
 def test_oversized_message_and_array_are_refused_before_decoding(make_rollout):
     payload = encode(make_rollout())
     with pytest.raises(WireError, match="message limit"):
-        decode(payload, Segment, DecodeLimits(max_message_bytes=len(payload) - 1))
+        decode(payload, Rollout, DecodeLimits(max_message_bytes=len(payload) - 1))
     with pytest.raises(WireError, match="byte limit"):
-        decode(payload, Segment, DecodeLimits(max_array_bytes=1024))
+        decode(payload, Rollout, DecodeLimits(max_array_bytes=1024))
 
 
 def _tamper(payload: bytes, edit) -> bytes:
@@ -146,7 +170,7 @@ def _tamper(payload: bytes, edit) -> bytes:
 )
 def test_inconsistent_rollouts_are_refused_with_the_reason(edit, reason, make_rollout):
     with pytest.raises(WireError, match=reason):
-        decode(_tamper(encode(make_rollout()), edit), Segment)
+        decode(_tamper(encode(make_rollout()), edit), Rollout)
 
 
 def test_spec_check_refuses_other_observation_shapes_and_action_sizes(make_rollout):
@@ -162,7 +186,7 @@ def test_spec_check_refuses_other_observation_shapes_and_action_sizes(make_rollo
 def test_nan_weights_are_refused():
     arrays = {"w": np.array([1.0, np.nan], np.float32)}
     payload = msgpack.packb(
-        {"schema": SCHEMA_VERSION, "kind": "weights",
+        {"schema": ENVELOPE_VERSION, "kind": "weights", "version": Weights.VERSION,
          "body": {"version": 1, "env_steps": 0, "arrays": {"w": codec.pack_array(arrays["w"])}}}
     )
     with pytest.raises(WireError, match="NaN"):
@@ -172,7 +196,7 @@ def test_nan_weights_are_refused():
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=512))
 def test_random_bytes_raise_only_wire_errors(payload):
-    for kind in (Segment, Weights, CheckpointAnnouncement, EvaluationResult, Heartbeat):
+    for kind in (Rollout, Weights, CheckpointAnnouncement, EvaluationResult, Heartbeat):
         with pytest.raises(WireError):
             decode(payload, kind)
 
@@ -185,7 +209,7 @@ def test_flipped_bytes_never_escape_as_other_errors(make_rollout, data):
         index = data.draw(st.integers(0, len(payload) - 1))
         payload[index] = data.draw(st.integers(0, 255))
     try:
-        decode(bytes(payload), Segment)
+        decode(bytes(payload), Rollout)
     except WireError:
         pass
 

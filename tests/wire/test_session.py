@@ -24,14 +24,13 @@ LEARNER_SIDE = r"""
 import sys, threading, numpy as np
 from common.wire import keys
 from common.wire.codec import decode, encode
-from common.ppo.segment import Segment
-from common.wire.schema import Weights, WireError
+from common.wire.schema import Rollout, Weights, WireError
 from common.wire.session import WireConfig, open_session
 config = WireConfig(run="t", listen=(sys.argv[1],))
 got, bad, done = [], [], threading.Event()
 def on_rollout(sample):
     try:
-        got.append(decode(sample.payload.to_bytes(), Segment).sequence)
+        got.append(decode(sample.payload.to_bytes(), Rollout).sequence)
     except WireError:
         bad.append(1)
     if len(got) + len(bad) >= int(sys.argv[2]):
