@@ -35,6 +35,36 @@ def wait_until(condition: Callable[[], object], timeout: float, what: str, logs:
     raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{logs()}")
 
 
+class UpProcess:
+    """``planrl up`` started by a test: its service logs for failure messages, and Ctrl-C to end it.
+
+        with UpProcess(argv, run_dir) as up:
+            wait_until(..., up.logs)
+            out = up.interrupt()
+    """
+
+    def __init__(self, argv: list[str], run_dir: Path) -> None:
+        self.run_dir = run_dir
+        self.process = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+    def logs(self) -> str:
+        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((self.run_dir / "logs").glob("*.log")))
+
+    def interrupt(self, timeout: float = 60) -> str:
+        """Ctrl-C, as a user stops a run; its whole output once every process has stopped."""
+        self.process.send_signal(signal.SIGINT)
+        out, _ = self.process.communicate(timeout=timeout)
+        return out
+
+    def __enter__(self) -> UpProcess:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+
+
 class Services:
     """Service processes of one test, each in its own process group; all killed at teardown."""
 

@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.services.conftest import REPO, TOY_ENV, wait_until
+from tests.services.conftest import TOY_ENV, UpProcess, wait_until
 
 
 def descendants(pid: int) -> set[int]:
@@ -47,25 +45,15 @@ def test_up_trains_and_ctrl_c_leaves_no_orphans(tmp_path, endpoint):
             "--actors", "1", "--envs-per-actor", "2", "--port", port, "--steps", "1000000",
             "--learner", "ppo.samples_per_update=256", "--learner", "ppo.epochs=1", "--actor", "segment_length=32",
             "--evaluator", "num_envs=1", "--episodes", "2"]
-    up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     learner_log = run_dir / "logs" / "learner.log"
-
-    def logs() -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((run_dir / "logs").glob("*.log")))
-
-    try:
+    with UpProcess(argv, run_dir) as up:
         wait_until(lambda: learner_log.exists() and "version 2 " in learner_log.read_text(), 120,
-                   "two updates inside planrl up", logs)
+                   "two updates inside planrl up", up.logs)
         # Env worker processes (spawned by the actor and the evaluator) are there too.
-        processes = wait_until(lambda: (found := descendants(up.pid)) and len(found) >= 7 and found, 60,
-                               "router, learner, actor, evaluator and their env processes", logs)
-        up.send_signal(signal.SIGINT)
-        out, _ = up.communicate(timeout=60)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.wait()
-    assert up.returncode == 130, out
+        processes = wait_until(lambda: (found := descendants(up.process.pid)) and len(found) >= 7 and found, 60,
+                               "router, learner, actor, evaluator and their env processes", up.logs)
+        out = up.interrupt()
+    assert up.process.returncode == 130, out
     left = [pid for pid in processes if alive(pid)]
     assert not left, f"processes left behind: {left}"
     assert (run_dir / "checkpoints").is_dir() and (run_dir / "progress.csv").exists()

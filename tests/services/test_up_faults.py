@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.services.conftest import REPO, TOY_ENV, wait_until
+from tests.services.conftest import REPO, TOY_ENV, UpProcess, wait_until
 from tests.services.test_up import descendants
 
 
@@ -66,29 +66,19 @@ def service_pid(up: subprocess.Popen, service: str) -> int | None:
 def test_a_killed_learner_is_restarted_and_resumes(tmp_path, endpoint):
     run_dir = tmp_path / "run"
     learner_log = run_dir / "logs" / "learner.log"
-    up = subprocess.Popen(up_argv(run_dir, endpoint), cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                          text=True)
-
-    def logs() -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((run_dir / "logs").glob("*.log")))
-
-    try:
-        wait_until(lambda: learner_log.exists() and "version 3 " in learner_log.read_text(), 120, "three updates", logs)
-        os.kill(service_pid(up, "learner"), signal.SIGKILL)
+    with UpProcess(up_argv(run_dir, endpoint), run_dir) as up:
+        wait_until(lambda: learner_log.exists() and "version 3 " in learner_log.read_text(), 120, "three updates",
+                   up.logs)
+        os.kill(service_pid(up.process, "learner"), signal.SIGKILL)
         killed = time.monotonic()
-        wait_until(lambda: "resumed from" in learner_log.read_text(), 60, "the learner to resume", logs)
+        wait_until(lambda: "resumed from" in learner_log.read_text(), 60, "the learner to resume", up.logs)
         resumed = learner_log.read_text().split("resumed from")[1]
         version = int(resumed.split("version ")[1].split(",")[0])
         wait_until(lambda: f"version {version + 1} " in learner_log.read_text().split("resumed from")[1], 60,
-                   "an update after the resume", logs)
+                   "an update after the resume", up.logs)
         print(f"learner killed: next update {time.monotonic() - killed:.1f} s later, resumed at version {version}")
-        up.send_signal(signal.SIGINT)
-        out, _ = up.communicate(timeout=60)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.wait()
-    assert up.returncode == 130, out
+        out = up.interrupt()
+    assert up.process.returncode == 130, out
     assert "learner was killed by SIGKILL" in out and "restarting in 1 s" in out, out
 
 
@@ -97,28 +87,18 @@ def test_a_killed_evaluator_leaves_no_env_workers_behind(tmp_path, endpoint):
     run_dir = tmp_path / "run"
     argv = [a for a in up_argv(run_dir, endpoint, "--episodes", "200") if a != "--in-process-envs"]
     argv = [a if a != "num_envs=1" else "num_envs=2" for a in argv]
-    up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     evaluator_log = run_dir / "logs" / "evaluator.log"
-
-    def logs() -> str:
-        return "\n".join(f"--- {p.name}\n{p.read_text()[-2000:]}" for p in sorted((run_dir / "logs").glob("*.log")))
-
-    try:
-        evaluator = wait_until(lambda: service_pid(up, "evaluator"), 60, "the evaluator", logs)
-        workers = wait_until(lambda: len(found := descendants(evaluator)) >= 2 and found, 120,
-                             "the evaluator's env workers", logs)
+    with UpProcess(argv, run_dir) as up:
+        evaluator = wait_until(lambda: service_pid(up.process, "evaluator"), 60, "the evaluator", up.logs)
+        wait_until(lambda: len(descendants(evaluator)) >= 2, 120, "the evaluator's env workers", up.logs)
         time.sleep(8.0)  # workers up and stepping (a worker still starting dies on its own EOF)
         workers = descendants(evaluator)
         os.kill(evaluator, signal.SIGKILL)  # the service alone: its env workers are orphaned
-        wait_until(lambda: evaluator_log.read_text().count("evaluator up:") >= 2, 60, "the restarted evaluator", logs)
+        wait_until(lambda: evaluator_log.read_text().count("evaluator up:") >= 2, 60, "the restarted evaluator",
+                   up.logs)
         time.sleep(3.0)
         left = [pid for pid in workers if Path(f"/proc/{pid}").exists()]
-        up.send_signal(signal.SIGINT)
-        out, _ = up.communicate(timeout=60)
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.wait()
+        out = up.interrupt()
     assert not left, f"env workers of the killed evaluator still run: {left}"
     assert "BrokenPipe" not in evaluator_log.read_text() and "Traceback" not in evaluator_log.read_text()
     assert "evaluator was killed by SIGKILL" in out, out
