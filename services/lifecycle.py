@@ -1,5 +1,5 @@
-"""The process shell every service shares: stop on a signal or when the parent dies, named phase
-timings, alive peers by liveliness, and periodic heartbeats. No algorithm here."""
+"""The process shell every service shares: stop on a signal or when the parent dies (StopSignal, from
+common/stop.py), named phase timings, alive peers by liveliness, and periodic heartbeats. No algorithm here."""
 
 from __future__ import annotations
 
@@ -8,8 +8,6 @@ import collections
 import contextlib
 import dataclasses
 import logging
-import os
-import signal
 import threading
 import time
 import sys
@@ -20,6 +18,7 @@ from typing import Any, TypeVar
 import zenoh
 
 from common.config import ConfigError, apply_overrides, from_dict, read_file
+from common.stop import StopSignal
 from common.wire import keys
 from common.wire.codec import encode
 from common.wire.schema import Heartbeat
@@ -32,10 +31,6 @@ EXIT_FATAL = 3
 """Exit status of a service that stopped on a fault a restart would meet again (it said which)."""
 
 
-class Interrupted(BaseException):
-    """Raised by ``StopSignal.interrupting`` when a stop signal arrives inside a long step (a PPO update)."""
-
-
 def check_folder(kind: str, path: str | Path) -> None:
     """ConfigError unless ``path`` is a folder or can become one (no file in the way, on it or above it)."""
     for part in (Path(path), *Path(path).parents):
@@ -44,54 +39,6 @@ def check_folder(kind: str, path: str | Path) -> None:
                 what = "is a file" if part == Path(path) else f"is inside {part}, which is a file"
                 raise ConfigError(f"{kind} {path}: {what}, not a folder")
             return
-
-
-class StopSignal:
-    """Set by SIGTERM or SIGINT (the first one; a second SIGINT raises KeyboardInterrupt as usual), or
-    when the parent that started us with ``--exit-with-parent`` is gone, so no service outlives ``planrl up``."""
-
-    def __init__(self, exit_with_parent: bool = False) -> None:
-        self.event = threading.Event()
-        self.parent = os.getppid() if exit_with_parent else None
-        self.reason = ""
-        self._interruptible = False
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, self._on_signal)
-            signal.signal(signal.SIGINT, self._on_signal)
-
-    def _on_signal(self, number: int, frame: object) -> None:
-        if self.event.is_set() and number == signal.SIGINT:
-            raise KeyboardInterrupt
-        self.set(signal.Signals(number).name)
-        if self._interruptible:
-            self._interruptible = False
-            raise Interrupted(self.reason)
-
-    @contextlib.contextmanager
-    def interrupting(self) -> Iterator[None]:
-        """Inside the block a stop signal raises ``Interrupted`` (in the main thread, between two Python
-        steps, e.g. between minibatches) instead of waiting for the block to end: SIGTERM then stops a
-        minutes-long update within seconds, before ``planrl up``'s grace period ends in SIGKILL."""
-        if self.is_set():
-            raise Interrupted(self.reason)
-        self._interruptible = True
-        try:
-            yield
-        finally:
-            self._interruptible = False
-
-    def set(self, reason: str) -> None:
-        self.reason = self.reason or reason
-        self.event.set()
-
-    def is_set(self) -> bool:
-        if self.parent is not None and os.getppid() != self.parent:
-            self.set("parent exited")
-        return self.event.is_set()
-
-    def wait(self, seconds: float) -> bool:
-        """Sleep up to ``seconds`` unless stopped; True when stopped."""
-        return self.event.wait(seconds) or self.is_set()
 
 
 class PhaseTimer:

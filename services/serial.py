@@ -12,18 +12,19 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import sys
 import time
 from pathlib import Path
 
 import gymnasium as gym
-import torch
 from gymnasium.vector import AutoresetMode
 
 from common.policy import Policy, PolicyConfig
-from common.ppo.batch import batch_from_segments
-from common.ppo.checkpoint import load_policy, save_checkpoint
+from common.ppo.checkpoint import load_policy
 from common.ppo.rollout import RolloutCollector
+from common.ppo.segment import Segment
+from common.ppo.training import Checkpoints, Hooks, Training, seed_everything
 from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import PRESETS, Learner
 from common.wire.codec import decode, encode
@@ -40,7 +41,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
                preset: str = "small", samples_per_update: int | None = None, episodes: int = 4,
                seed: int = 0) -> ResultStore:
     """Train until ``total_steps``, evaluating every checkpoint; returns the evaluator's store."""
-    torch.manual_seed(seed)
+    seed_everything(seed)
     ppo = PRESETS[preset]
     if samples_per_update is not None:
         ppo = dataclasses.replace(ppo, samples_per_update=samples_per_update)
@@ -52,38 +53,36 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
     store = ResultStore(run_dir / "evaluation", step_budget=total_steps)
     collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
 
+    make_eval_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id)] * num_envs,
+                                       autoreset_mode=AutoresetMode.DISABLED)
     def broadcast() -> None:  # learner -> actor
         weights = decode(encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count)), Weights)
         acting.load_state_dict(state_dict_from_weights(weights))
         collector.policy_version = weights.version
 
-    def make_eval_envs() -> gym.vector.VectorEnv:
-        return gym.vector.SyncVectorEnv([EnvFactory(env_id)] * num_envs, autoreset_mode=AutoresetMode.DISABLED)
+    def take(version: int) -> list[Segment] | None:  # actor -> learner
+        for segment in collector.collect():
+            intake.offer("serial", encode(segment))
+        return intake.take(version, ppo.samples_per_update, timeout=0.0)
 
-    def checkpoint_and_evaluate() -> None:  # learner -> evaluator
-        path = save_checkpoint(run_dir / "checkpoints", learner)
-        announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
-                                                            time.time())), CheckpointAnnouncement)
-        checkpoint = path.read_bytes()
-        metrics, records = evaluate(load_policy(checkpoint, *spaces), make_eval_envs, env_id, episodes,
-                                    seed + 100_000)
-        store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
-                                   tuple(records), time.time()), checkpoint)
+    class Wiring(Hooks):
+        def checkpointed(self, path: Path) -> None:  # learner -> evaluator
+            announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
+                                                                time.time())), CheckpointAnnouncement)
+            checkpoint = path.read_bytes()
+            metrics, records = evaluate(load_policy(checkpoint, *spaces), make_eval_envs, env_id, episodes,
+                                        seed + 100_000)
+            store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
+                                       tuple(records), time.time()), checkpoint)
+
+        def updated(self, segments: list[Segment], metrics: dict[str, float]) -> None:
+            broadcast()
+            print(f"version {learner.update_count}  env steps {learner.env_steps}  "
+                  f"score {score_of(store.all()[-1]):.3f}  approx kl {metrics['approx_kl']:.4f}", file=sys.stderr)
 
     try:
         broadcast()
-        checkpoint_and_evaluate()
-        while learner.env_steps < total_steps:
-            for segment in collector.collect():  # actor -> learner
-                intake.offer("serial", encode(segment))
-            segments = intake.take(learner.update_count, ppo.samples_per_update, timeout=0.0)
-            if segments is None:
-                continue
-            metrics = learner.update(batch_from_segments(segments, ppo))
-            broadcast()
-            checkpoint_and_evaluate()
-            print(f"version {learner.update_count}  env steps {learner.env_steps}  "
-                  f"score {score_of(store.all()[-1]):.3f}  approx kl {metrics['approx_kl']:.4f}", file=sys.stderr)
+        Training(learner, Checkpoints(run_dir / "checkpoints"), total_steps).run(take, Wiring(), save_first=True)
     finally:
         envs.close()
     return store

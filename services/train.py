@@ -11,36 +11,32 @@ env steps, steps/s, the mean return of recent episodes and the time left. Metric
 restarted on resume, so episodes in flight at the checkpoint are not continued (their envs are reset
 with fresh seeds); weights, optimiser, schedule, counters and RNGs continue exactly.
 
-The quick way to try an idea; the distributed services (actor, learner, evaluator over zenoh) reuse the
-same library parts: common.ppo.rollout, batch, update and checkpoint.
+The quick way to try an idea; the loop is common.ppo.training's, the same the learner service and
+``planrl serial`` run, with a local RolloutCollector as the source of experience.
 """
 
 from __future__ import annotations
 
 import argparse
-import collections
 import dataclasses
 import math
-import random
-import signal
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
 from tqdm import tqdm
 
 from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
 from common.policy import Policy, PolicyConfig
-from common.ppo.batch import batch_from_segments, episode_statistics
-from common.ppo.checkpoint import checkpoint_path, latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
 from common.ppo.rollout import RolloutCollector
+from common.ppo.segment import Segment
+from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeError, Stop, Training, env_seed,
+                                 seed_everything)
 from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
 from common.presets import PRESETS, default_preset, get_preset, merged
 from common.ppo.vector_env import make_vector_env
+from common.stop import StopSignal
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
@@ -101,11 +97,10 @@ def build_config(preset: str, path: Path | None, overrides: list[str], device: s
     return from_dict(TrainConfig, data)
 
 
-def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False) -> int:
-    """Run until ``config.total_steps`` env steps have been learned from; returns the exit status."""
-    torch.manual_seed(config.seed)
-    np.random.seed(config.seed)
-    random.seed(config.seed)
+def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False,
+          stop: Stop | None = None) -> int:
+    """Run until ``config.total_steps`` env steps have been learned from, or ``stop``; returns the exit status."""
+    seed_everything(config.seed)
     try:
         envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not in_process)
     except ValueError as error:
@@ -114,57 +109,44 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
     try:
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         learner = Learner(policy, config.ppo, config.device, seed=config.seed)
-        checkpoints = run_dir / "checkpoints"
+        checkpoints = Checkpoints(run_dir / "checkpoints", config.checkpoint_every, config.keep_checkpoints,
+                                  {"train_config": to_dict(config)}, config.preset, config.env)
         if not resume:
-            for old in list_checkpoints(checkpoints):
-                old.unlink()
+            checkpoints.clear()
             (run_dir / CSV_NAME).unlink(missing_ok=True)
-        last = latest_checkpoint(checkpoints)
-        if last is not None:
-            try:
-                load_checkpoint(last, learner)
-            except ValueError as error:
-                print(f"planrl train: cannot resume from {last}: {error}; or start over with --fresh", file=sys.stderr)
-                return 2
-            print(f"resumed from {last} at {learner.env_steps} env steps", file=sys.stderr)
-        # Fresh env seeds per resume point, so a resumed run does not replay the episodes it already saw.
-        collector = RolloutCollector(
-            envs, policy, config.segment_length, seed=config.seed + learner.update_count * config.num_envs
-        )
-        recent_returns: collections.deque[float] = collections.deque(maxlen=100)
-        extra = {"train_config": to_dict(config)}
-        recorded = {"preset": config.preset, "env": config.env}
+        training = Training(learner, checkpoints, config.total_steps)
+        try:
+            resumed = training.resume()
+        except ResumeError as error:
+            print(f"planrl train: {error}; or start over with --fresh", file=sys.stderr)
+            return 2
+        if resumed is not None:
+            print(f"resumed from {resumed} at {learner.env_steps} env steps", file=sys.stderr)
+        collector = RolloutCollector(envs, policy, config.segment_length,
+                                     seed=env_seed(config.seed, learner.update_count, config.num_envs))
         bar = tqdm(total=config.total_steps, initial=learner.env_steps, unit="step", disable=not progress, dynamic_ncols=True)
         with TrainingLog(run_dir) as log, bar:
-            try:
-                while learner.env_steps < config.total_steps:
-                    collector.policy_version = learner.update_count
-                    started = time.perf_counter()
-                    segments = collector.collect()
-                    collect_seconds = time.perf_counter() - started
-                    batch = batch_from_segments(segments, config.ppo)
-                    metrics = learner.update(batch)
-                    stats = episode_statistics(segments)
-                    stats.update({f"episode_{key}": value for key, value in collector.pop_episode_info().items()})
-                    for segment in segments:
-                        recent_returns.extend(segment.episode_returns.tolist())
-                    samples = len(batch.log_probs)
-                    metrics.update(stats, collect_seconds=collect_seconds, collect_steps_per_second=samples / collect_seconds)
-                    log.write(learner.env_steps, metrics)
-                    if recent_returns:
-                        bar.set_postfix(ret=f"{np.mean(recent_returns):.2f}", upd=learner.update_count, refresh=False)
-                    bar.update(samples)
-                    if learner.update_count % config.checkpoint_every == 0:
-                        save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
-            except KeyboardInterrupt:
-                path = save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
-                print(f"\ninterrupted; saved {path}", file=sys.stderr)
-                return 130
-            if latest_checkpoint(checkpoints) != checkpoint_path(checkpoints, learner.update_count):
-                save_checkpoint(checkpoints, learner, extra, keep=config.keep_checkpoints, **recorded)
+            stopped = training.run(LocalCollection(collector), _Progress(training, log, bar), stop)
+        if stopped:
+            print(f"\ninterrupted; saved {checkpoints.newest()}", file=sys.stderr)
+            return 130
     finally:
         envs.close()
     return 0
+
+
+class _Progress(Hooks):
+    """Each update's metrics to progress.csv and TensorBoard, and the progress bar moved on."""
+
+    def __init__(self, training: Training, log: TrainingLog, bar: tqdm) -> None:
+        self.training, self.log, self.bar = training, log, bar
+
+    def updated(self, segments: list[Segment], metrics: dict[str, float]) -> None:
+        learner = self.training.learner
+        self.log.write(learner.env_steps, metrics)
+        if self.training.mean_return is not None:
+            self.bar.set_postfix(ret=f"{self.training.mean_return:.2f}", upd=learner.update_count, refresh=False)
+        self.bar.update(sum(segment.length for segment in segments))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -204,13 +186,10 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as error:
         print(f"planrl train: {error}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, _stop_as_interrupt)
-    return train(config, args.run_dir, resume=not args.fresh, progress=not args.no_progress, in_process=args.in_process)
-
-
-def _stop_as_interrupt(signum: int, frame: Any) -> None:
-    """SIGTERM (a scheduler, ``kill``) stops a run as Ctrl-C does: it saves a checkpoint first."""
-    raise KeyboardInterrupt
+    # SIGTERM (a scheduler, ``kill``) stops a run as Ctrl-C does: the update under way is dropped, a
+    # checkpoint of the last finished one saved, and the exit status is 130.
+    return train(config, args.run_dir, resume=not args.fresh, progress=not args.no_progress, in_process=args.in_process,
+                 stop=StopSignal())
 
 
 if __name__ == "__main__":
