@@ -3,9 +3,10 @@
     planrl serial --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 8192 --run-dir runs/serial
 
 For debugging and tests. The same parts the services build (RolloutCollector, the wire codec, the
-learner's SegmentIntake, Learner, checkpoints, scoring, ResultStore), run in the services' order, with
-every message encoded and decoded as on the wire but handed over by a function call: the acting policy
-is a separate network that only ever sees decoded Weights messages, as an actor's does.
+learner's SegmentIntake, the training loop of common.ppo.training, checkpoints, scoring, ResultStore), run
+in the services' order, with every message encoded and decoded as on the wire but handed over by a
+function call: the acting policy is a separate network that only ever sees decoded Weights messages, as
+an actor's does.
 """
 
 from __future__ import annotations
@@ -53,8 +54,6 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
     store = ResultStore(run_dir / "evaluation", step_budget=total_steps)
     collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
 
-    make_eval_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id)] * num_envs,
-                                       autoreset_mode=AutoresetMode.DISABLED)
     def broadcast() -> None:  # learner -> actor
         weights = decode(encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count)), Weights)
         acting.load_state_dict(state_dict_from_weights(weights))
@@ -70,8 +69,9 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
             announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
                                                                 time.time())), CheckpointAnnouncement)
             checkpoint = path.read_bytes()
-            metrics, records = evaluate(load_policy(checkpoint, *spaces), make_eval_envs, env_id, episodes,
-                                        seed + 100_000)
+            make_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id)] * num_envs,
+                                          autoreset_mode=AutoresetMode.DISABLED)
+            metrics, records = evaluate(load_policy(checkpoint, *spaces), make_envs, env_id, episodes, seed + 100_000)
             store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
                                        tuple(records), time.time()), checkpoint)
 

@@ -63,7 +63,7 @@ class Experience:
     """The source's own figures for the training log (e.g. collection time), after the episode statistics."""
 
 
-ExperienceSource = Callable[[int], "list[Segment] | Experience | None"]
+ExperienceSource = Callable[[int], list[Segment] | Experience | None]
 """Called with the current weights' version: the segments of the next update (an Experience when the
 source has figures of its own to log), or None when too few arrived yet."""
 
