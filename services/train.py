@@ -188,8 +188,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # SIGTERM (a scheduler, ``kill``) stops a run as Ctrl-C does: the update under way is dropped, a
     # checkpoint of the last finished one saved, and the exit status is 130.
-    return train(config, args.run_dir, resume=not args.fresh, progress=not args.no_progress, in_process=args.in_process,
-                 stop=StopSignal())
+    try:
+        return train(config, args.run_dir, resume=not args.fresh, progress=not args.no_progress,
+                     in_process=args.in_process, stop=StopSignal())
+    except KeyboardInterrupt:  # a second Ctrl-C: out at once, the newest checkpoint on disk is what is kept
+        print("\ninterrupted again; stopped without a last checkpoint", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
