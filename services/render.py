@@ -44,6 +44,8 @@ def _parser() -> argparse.ArgumentParser:
                         help="who drives: scripted (the route-following script), random, a checkpoint file, or "
                              "'checkpoint' with --checkpoint")
     parser.add_argument("--checkpoint", type=Path, help="checkpoint file for --policy checkpoint")
+    parser.add_argument("--sample", action="store_true",
+                        help="a checkpoint acts by sampling its Beta distribution (as it trained), not by its mode")
     parser.add_argument("--steps", type=int, default=300, help="most steps to record (10 per second)")
     parser.add_argument("--vehicles", type=int, default=30, help="NPC vehicles")
     parser.add_argument("--pedestrians", type=int, default=30, help="pedestrians")
@@ -52,12 +54,12 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _checkpoint_policy(network: Any) -> Policy:
-    """The checkpoint's policy, acting deterministically (the Beta mode) on one observation at a time."""
+def _checkpoint_policy(network: Any, sample: bool) -> Policy:
+    """The checkpoint's policy on one observation at a time, acting by the Beta mode or by samples."""
 
     def act(observation: dict[str, np.ndarray]) -> np.ndarray:
         batch = {key: value[None] for key, value in observation.items()}
-        return np.asarray(network.act(batch, deterministic=True).action, np.float32)[0]
+        return np.asarray(network.act(batch, deterministic=not sample).action, np.float32)[0]
 
     return act
 
@@ -121,10 +123,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             observation, _ = env.reset(seed=args.seed)
             env.action_space.seed(args.seed)
             if checkpoint is not None:
+                import torch
+
                 from services.drivers import load_checkpoint_policy
 
+                torch.manual_seed(args.seed)
                 policy = _checkpoint_policy(load_checkpoint_policy(checkpoint, env.observation_space,
-                                                                   env.action_space))
+                                                                   env.action_space), args.sample)
         except (WorldError, RouteError, TownError, ValueError, OSError) as error:
             print(f"planrl render: {error}", file=sys.stderr)
             return 2

@@ -125,6 +125,32 @@ def test_planrl_render_drives_a_checkpoint_on_the_bev_it_was_trained_on(tmp_path
         assert gif.n_frames == 4 and gif.size[1] == 2 * chosen.bev.size_px
 
 
+def test_planrl_render_samples_a_checkpoint_reproducibly_when_asked(tmp_path, capsys):
+    import gymnasium as gym
+
+    from common.policy import Policy
+    from common.ppo.checkpoint import save_checkpoint
+    from common.ppo.update import Learner
+    from common.presets import get_preset
+    import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
+    from services import render as command
+
+    chosen = get_preset("compact")
+    settings = chosen.env_settings("PlanRL/Town-v0")
+    env = gym.make("PlanRL/Town-v0", **settings)
+    spaces = env.observation_space, env.action_space
+    env.close()
+    checkpoint = save_checkpoint(tmp_path, Learner(Policy.build(chosen.policy, *spaces), chosen.ppo, "cpu", seed=0),
+                                 preset="compact", env=settings)
+    printed = []
+    for extra in ([], ["--sample"], ["--sample"]):
+        argv = ["--policy", str(checkpoint), "--steps", "30", "--out", str(tmp_path / "x.gif"), *extra]
+        assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
+        printed.append(capsys.readouterr().out.split("return ")[1].split(",")[0])
+    mode, sampled, again = printed
+    assert sampled == again != mode
+
+
 def test_planrl_render_honours_scale_and_drives_a_suite_route(tmp_path, capsys):
     from services import render as command
 
