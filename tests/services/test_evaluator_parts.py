@@ -36,15 +36,21 @@ def test_store_keeps_the_best_within_the_budget_and_survives_restarts(tmp_path):
     assert score_of(reopened.best()) == 3.0
 
 
-def test_scoring_is_deterministic_and_counts_every_episode():
+def toy_policy_and_envs(count: int):
+    """A seeded untrained policy of the toy env, and a maker of ``count`` of its envs in this process."""
     torch.manual_seed(0)
     probe = EnvFactory(TOY_ENV)()
     policy = Policy.build(PolicyConfig(), probe.observation_space, probe.action_space)
     probe.close()
 
     def make_envs():
-        return gym.vector.SyncVectorEnv([EnvFactory(TOY_ENV)] * 3, autoreset_mode=AutoresetMode.DISABLED)
+        return gym.vector.SyncVectorEnv([EnvFactory(TOY_ENV)] * count, autoreset_mode=AutoresetMode.DISABLED)
 
+    return policy, make_envs
+
+
+def test_scoring_is_deterministic_and_counts_every_episode():
+    policy, make_envs = toy_policy_and_envs(3)
     metrics, records = evaluate(policy, make_envs, "toy", episodes=7, seed=50)
     assert [r["episode"] for r in records] == list(range(7)) and metrics["episodes"] == 7
     assert [r["seed"] for r in records] == list(range(50, 57))
@@ -57,14 +63,7 @@ def test_scoring_is_deterministic_and_counts_every_episode():
 
 
 def test_sampled_scoring_repeats_for_a_seed_and_differs_from_the_mode():
-    torch.manual_seed(0)
-    probe = EnvFactory(TOY_ENV)()
-    policy = Policy.build(PolicyConfig(), probe.observation_space, probe.action_space)
-    probe.close()
-
-    def make_envs():
-        return gym.vector.SyncVectorEnv([EnvFactory(TOY_ENV)] * 2, autoreset_mode=AutoresetMode.DISABLED)
-
+    policy, make_envs = toy_policy_and_envs(2)
     _, mode = evaluate(policy, make_envs, "toy", episodes=4, seed=50)
     _, sampled = evaluate(policy, make_envs, "toy", episodes=4, seed=50, sample=True)
     _, again = evaluate(policy, make_envs, "toy", episodes=4, seed=50, sample=True)
