@@ -1,4 +1,4 @@
-"""``planrl evaluator``: scores every announced checkpoint, stores the results, answers queries.
+"""``planrl evaluator``: scores announced checkpoints on a schedule, stores the results, answers queries.
 
     planrl evaluator --connect tcp/127.0.0.1:7447 --set results_dir=runs/try1/evaluation --set episodes=20
 
