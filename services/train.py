@@ -131,7 +131,9 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
             print(f"\ninterrupted; saved {checkpoints.newest()}", file=sys.stderr)
             return 130
     finally:
-        envs.close()
+        # A stop can land inside a vector step with its replies half read; closing would then wait for the
+        # rest for ever (seen: Ctrl-C of a 6-env run hung in close). Past 5 s the env processes are ended.
+        envs.close(timeout=5)
     return 0
 
 
