@@ -4,7 +4,8 @@
     planrl results --connect tcp/router-host:7447 --best
 
 Columns are the paper's (driving score, route completion, infraction penalty, collisions and infractions
-per km) where the evaluation suite reports them, else the toy envs' mean return and episode length.
+per km) where the evaluation suite reports them, else the toy envs' mean return and episode length
+(``common.results.format_table``, which ``planrl up`` and ``planrl serial`` print too).
 """
 
 from __future__ import annotations
@@ -17,24 +18,11 @@ import time
 import zenoh
 
 from common.config import ConfigError
+from common.results import format_table, result_to_json, score_of
 from common.wire import keys
 from common.wire.codec import decode
 from common.wire.schema import EvaluationResult, Heartbeat, WireError
 from common.wire.session import WireConfig, open_session, query
-from services.evaluator.store import result_to_json, score_of
-
-PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummary fields
-    ("driving_score", "DS"),
-    ("route_completion", "RC"),
-    ("infraction_penalty", "IP"),
-    ("success_rate", "SR"),
-    ("collisions_others_per_km", "Col.others/km"),
-    ("collisions_pedestrian_per_km", "Col.ped/km"),
-    ("collisions_vehicle_per_km", "Col.veh/km"),
-    ("red_lights_per_km", "Red/km"),
-    ("agent_blocked_per_km", "Blocked/km"),
-)
-TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
 
 
 def query_results(session: zenoh.Session, run: str, selector: str = "", timeout: float = 10.0) -> list[EvaluationResult]:
@@ -50,29 +38,6 @@ def query_results(session: zenoh.Session, run: str, selector: str = "", timeout:
         except WireError as error:
             print(f"planrl results: skipped a reply: {error}", file=sys.stderr)
     return sorted(results, key=lambda r: r.step)
-
-
-def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
-    """A fixed-width table: step, version, suite, then the paper's columns present (or the toy ones)."""
-    if not results:
-        return "no results yet"
-    present = {name for result in results for name in result.metrics}
-    columns = [c for c in PAPER_COLUMNS if c[0] in present] or [c for c in TOY_COLUMNS if c[0] in present]
-    # The evaluator's sampled-action scores (EvaluatorConfig.sampled) of the headline columns, beside them.
-    columns += [(f"sampled/{name}", f"{title}(sampled)") for name, title in columns[:2] if f"sampled/{name}" in present]
-    header = ["step", "version", *[title for _, title in columns], "suite", ""]
-    rows = [
-        [
-            str(r.step),
-            str(r.version),
-            *[f"{r.metrics[name]:.3f}" if name in r.metrics else "-" for name, _ in columns],
-            r.suite,
-            "best" if r.step == best_step else "",
-        ]
-        for r in results
-    ]
-    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
-    return "\n".join("  ".join(cell.rjust(width) for cell, width in zip(row, widths)).rstrip() for row in [header, *rows])
 
 
 def wait_for_evaluator(session: zenoh.Session, run: str, timeout: float) -> bool:

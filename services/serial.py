@@ -3,10 +3,10 @@
     planrl serial --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 8192 --run-dir runs/serial
 
 For debugging and tests. The same parts the services build (RolloutCollector, the wire codec, the
-learner's SegmentIntake, the training loop of common.ppo.training, checkpoints, scoring, ResultStore), run
-in the services' order, with every message encoded and decoded as on the wire but handed over by a
-function call: the acting policy is a separate network that only ever sees decoded Weights messages, as
-an actor's does.
+learner's SegmentIntake of common.ppo.intake, the training loop of common.ppo.training, checkpoints,
+scoring, common.results' ResultStore), run in the services' order, with every message encoded and
+decoded as on the wire but handed over by a function call: the acting policy is a separate network that
+only ever sees decoded Weights messages, as an actor's does.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from gymnasium.vector import AutoresetMode
 
 from common.policy import Policy, PolicyConfig
 from common.ppo.checkpoint import load_policy
+from common.ppo.intake import SegmentIntake, observation_spec
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
 from common.ppo.training import Checkpoints, Hooks, Training, seed_everything
@@ -32,10 +33,7 @@ from common.wire.codec import decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
 from common.evaluation import evaluate
-from services.evaluator.store import ResultStore, score_of
-from services.learner.intake import SegmentIntake
-from services.learner.main import observation_spec
-from services.results import format_table
+from common.results import ResultStore, format_table, score_of
 
 
 def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, segment_length: int = 64,

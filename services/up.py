@@ -25,11 +25,12 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError
+from common.results import format_table
 from common.wire import keys
 from common.wire.session import WireConfig, open_session
 from services.lifecycle import DEFAULT_ENV_ID, EXIT_CONFIG, StopSignal, check_folder
 from services.progress import Progress
-from services.results import format_table, query_results
+from services.results import query_results
 from services.supervisor import Exit, RestartPolicy, Services
 
 

@@ -36,13 +36,13 @@ from common.config import ConfigError
 from common.evaluation import evaluate, evaluate_suite
 from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
+from common.results import ResultStore, score_of
 from common.route_workers import RoutePool
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
 from services.evaluator.envs import worker as env_worker
-from services.evaluator.store import ResultStore, score_of
 from services.lifecycle import (
     DEFAULT_ENV_ID,
     Heartbeats,

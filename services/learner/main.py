@@ -2,13 +2,13 @@
 
     planrl learner --listen tcp/127.0.0.1:7447 --set run_dir=runs/try1 --set ppo.samples_per_update=4096
 
-Loop (common.ppo.training's, the one ``planrl train --local`` runs too): take segments until one batch of
-``ppo.samples_per_update`` fresh env steps is in (stale ones, older than ``max_policy_lag`` versions, are
-dropped and counted), build the batch (GAE, exploration tags), update, write a checkpoint atomically and
-announce it (services/learner/checkpoints.py), publish the new weights (DROP: a frozen actor never stalls
-the learner) and keep them for the ``weights/latest`` queryable. A restarted learner
-resumes from its newest checkpoint (weights, optimiser, counters and the recent episode returns). Alive
-actors are tracked by liveliness and reported.
+Loop (common.ppo.training's, the one ``planrl train --local`` runs too): take segments from the intake
+(common/ppo/intake.py) until one batch of ``ppo.samples_per_update`` fresh env steps is in (stale ones,
+older than ``max_policy_lag`` versions, are dropped and counted), build the batch (GAE, exploration tags),
+update, write a checkpoint atomically and announce it (services/learner/checkpoints.py), publish the new
+weights (DROP: a frozen actor never stalls the learner) and keep them for the ``weights/latest``
+queryable. A restarted learner resumes from its newest checkpoint (weights, optimiser, counters and the
+recent episode returns). Alive actors are tracked by liveliness and reported.
 
 Faults: SIGTERM or Ctrl-C during an update stops it within a minibatch; that update is dropped (its
 state was never published) and the newest checkpoint holds the last finished one. A checkpoint that
@@ -29,13 +29,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
-import numpy as np
 import torch
 import zenoh
 
 from common.config import ConfigError
-from common.policy import FLAT_OBSERVATION_KEY, Policy, PolicyConfig
+from common.policy import Policy, PolicyConfig
+from common.ppo.intake import MIB, IntakeLimits, SegmentIntake, observation_spec
 from common.ppo.segment import Segment
 from common.ppo.training import Hooks, ResumeError, Training, seed_everything
 from common.ppo.training_log import TrainingLog
@@ -46,7 +45,6 @@ from common.wire.codec import encode
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import weights_from_state_dict
 from services.learner.checkpoints import AnnouncedCheckpoints, CheckpointsFailing
-from services.learner.intake import MIB, IntakeLimits, SegmentIntake
 from services.lifecycle import (
     AlivePeers,
     DEFAULT_ENV_ID,
@@ -114,13 +112,6 @@ class LearnerConfig:
     @property
     def checkpoint_dir(self) -> Path:
         return Path(self.run_dir) / "checkpoints"
-
-
-def observation_spec(space: gym.Space) -> dict[str, tuple[tuple[int, ...], str]]:
-    """{segment observation key: (per-step shape, dtype)} of the env's observation space."""
-    if isinstance(space, gym.spaces.Dict):
-        return {name: (tuple(sub.shape), np.dtype(sub.dtype).name) for name, sub in space.spaces.items()}
-    return {FLAT_OBSERVATION_KEY: (tuple(space.shape), np.dtype(space.dtype).name)}
 
 
 class LatestWeights:

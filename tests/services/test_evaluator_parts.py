@@ -11,7 +11,7 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.wire.schema import EvaluationResult
 from common.evaluation import evaluate, run_episodes
-from services.evaluator.store import ResultStore, score_of
+from common.results import ResultStore, format_table, score_of
 from tests.services.conftest import TOY_ENV
 
 
@@ -71,7 +71,6 @@ def test_sampled_scoring_repeats_for_a_seed_and_differs_from_the_mode():
 
 
 def test_the_results_table_shows_sampled_scores_beside_the_modes():
-    from services.results import format_table
 
     scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
                               {"driving_score": 12.0, "route_completion": 30.0, "sampled/driving_score": 41.5}, (), 1.0)

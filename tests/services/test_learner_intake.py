@@ -11,13 +11,12 @@ import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
+from common.ppo.intake import IntakeLimits, SegmentIntake, observation_spec
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
 from common.ppo.vector_env import make_vector_env
 from common.wire.codec import encode
 from common.wire.schema import Rollout
-from services.learner.intake import IntakeLimits, SegmentIntake
-from services.learner.main import observation_spec
 from tests.services.conftest import TOY_ENV
 
 

@@ -4,6 +4,9 @@ A restarted evaluator reads the file back and does not evaluate a checkpoint aga
 (the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
 score among those within the env-step budget (paper: the best within 10M steps); its file is copied
 beside the results as ``best.pt`` so it survives the learner's pruning of old checkpoints.
+
+The evaluator service writes the store; ``planrl serial`` keeps one too, and ``planrl results``,
+``planrl up`` and serial print results with ``format_table``.
 """
 
 from __future__ import annotations
@@ -101,3 +104,40 @@ class ResultStore:
             del self._results[result.step]
             raise
         return became_best
+
+
+PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummary fields
+    ("driving_score", "DS"),
+    ("route_completion", "RC"),
+    ("infraction_penalty", "IP"),
+    ("success_rate", "SR"),
+    ("collisions_others_per_km", "Col.others/km"),
+    ("collisions_pedestrian_per_km", "Col.ped/km"),
+    ("collisions_vehicle_per_km", "Col.veh/km"),
+    ("red_lights_per_km", "Red/km"),
+    ("agent_blocked_per_km", "Blocked/km"),
+)
+TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
+
+
+def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
+    """A fixed-width table: step, version, suite, then the paper's columns present (or the toy ones)."""
+    if not results:
+        return "no results yet"
+    present = {name for result in results for name in result.metrics}
+    columns = [c for c in PAPER_COLUMNS if c[0] in present] or [c for c in TOY_COLUMNS if c[0] in present]
+    # The evaluator's sampled-action scores (EvaluatorConfig.sampled) of the headline columns, beside them.
+    columns += [(f"sampled/{name}", f"{title}(sampled)") for name, title in columns[:2] if f"sampled/{name}" in present]
+    header = ["step", "version", *[title for _, title in columns], "suite", ""]
+    rows = [
+        [
+            str(r.step),
+            str(r.version),
+            *[f"{r.metrics[name]:.3f}" if name in r.metrics else "-" for name, _ in columns],
+            r.suite,
+            "best" if r.step == best_step else "",
+        ]
+        for r in results
+    ]
+    widths = [max(len(row[i]) for row in [header, *rows]) for i in range(len(header))]
+    return "\n".join("  ".join(cell.rjust(width) for cell, width in zip(row, widths)).rstrip() for row in [header, *rows])

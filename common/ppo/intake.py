@@ -1,4 +1,6 @@
-"""The learner's inbox: rollout payloads from any actors, turned into the segments of the next PPO batch.
+"""A learner's inbox: rollout payloads from any actors, turned into the segments of the next PPO batch.
+
+Used by the learner service and by ``planrl serial``.
 
 Payloads are kept as they arrived (compressed: ~2-5 KB per step with a BEV instead of ~550 KB) and
 decoded only when a batch is assembled, so the zenoh callback stays cheap and experience that arrives
@@ -27,12 +29,24 @@ import threading
 import time
 from collections.abc import Mapping
 
+import gymnasium as gym
+import numpy as np
+
+from common.policy import FLAT_OBSERVATION_KEY
 from common.ppo.segment import Segment
 from common.wire.codec import Rejections, decode
 from common.wire.schema import Rollout, WireError, check_spec
 
 
 MIB = 1024 * 1024
+
+
+def observation_spec(space: gym.Space) -> dict[str, tuple[tuple[int, ...], str]]:
+    """{segment observation key: (per-step shape, dtype)} of the env's observation space: what an
+    intake checks each decoded rollout against."""
+    if isinstance(space, gym.spaces.Dict):
+        return {name: (tuple(sub.shape), np.dtype(sub.dtype).name) for name, sub in space.spaces.items()}
+    return {FLAT_OBSERVATION_KEY: (tuple(space.shape), np.dtype(space.dtype).name)}
 
 
 @dataclasses.dataclass(frozen=True)
