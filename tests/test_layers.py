@@ -1,5 +1,5 @@
 """The library's layers point one way: planning, control, policy, ppo and wire never load the simulator,
-and the wire's messages are its own, not PPO's.
+and the wire's messages are its own, not PPO's. Services build on common/ and never on each other.
 
 Each package and all its modules are imported in a fresh interpreter, so what it pulls in is what it
 needs, not what an earlier test happened to import (a package's __init__ alone may import nothing).
@@ -7,9 +7,11 @@ needs, not what an earlier test happened to import (a package's __init__ alone m
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -40,3 +42,36 @@ def test_lower_layer_does_not_import_upper_ones(package):
     forbidden = LOWER_LAYERS[package]
     loaded = [name for name in modules_loaded_by(package) if name.split(".")[0] in forbidden or name.startswith(forbidden)]
     assert loaded == [], f"{package} loads {loaded[:8]}"
+
+
+SERVICES = Path(__file__).resolve().parents[1] / "services"
+SERVICE_HELPERS = {"lifecycle", "drivers", "progress", "supervisor"}
+"""Shared by the services (startup, heartbeats, checkpoint reading, process restarts): any may import them."""
+DISPATCHERS = {"cli", "up"}
+"""cli dispatches to every command; up launches the services and prints the results table."""
+
+
+def services_imported_by(path: Path) -> set[str]:
+    """The first name under ``services.`` of each absolute import in the file, nested ones included."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            modules = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            # ``from services import results`` names the service in the alias.
+            modules = [f"{node.module}.{alias.name}" for alias in node.names] if node.module == "services" else [node.module]
+        else:
+            continue
+        names.update(m.split(".")[1] for m in modules if m.startswith("services."))
+    return names
+
+
+def test_services_import_common_and_shared_helpers_only():
+    crossings = []
+    for path in sorted(SERVICES.rglob("*.py")):
+        own = path.relative_to(SERVICES).parts[0].removesuffix(".py")
+        if own in DISPATCHERS:
+            continue
+        others = services_imported_by(path) - SERVICE_HELPERS - {own}
+        crossings += [f"{path.relative_to(SERVICES.parent)} imports services.{name}" for name in sorted(others)]
+    assert crossings == [], "domain logic shared by services belongs in common/: " + "; ".join(crossings)
