@@ -278,7 +278,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as error:
         print(f"planrl up: {error}", file=sys.stderr)
         return 2
-    return up(config, service_settings(args.env, learner=args.learner, actor=args.actor, evaluator=args.evaluator))
+    try:
+        return up(config, service_settings(args.env, learner=args.learner, actor=args.actor, evaluator=args.evaluator))
+    except KeyboardInterrupt:  # a second Ctrl-C while stopping; the services die with this process
+        print("\nplanrl up: interrupted again; stopped at once (the newest checkpoint is kept)", file=sys.stderr)
+        return 130
 
 
 def service_settings(env: list[str], **own: list[str]) -> dict[str, list[str]]:

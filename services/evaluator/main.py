@@ -38,6 +38,7 @@ from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
 from common.results import ResultStore, score_of
 from common.route_workers import RoutePool
+from common.stop import Interrupted
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
@@ -201,6 +202,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
 
     def route_done(record: dict) -> None:
         scoring["routes_done"] = int(scoring.get("routes_done", 0)) + 1
+        if stop.is_set():  # a parent gone (no signal to interrupt with): stop at the next route, not the suite's end
+            raise Interrupted(stop.reason)
 
     def score(policy: Any, sample: bool) -> tuple[dict[str, float], list[dict]]:
         scoring.update(acting="sampled" if sample else "mode", routes_done=0)
@@ -281,7 +284,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                     scoring.clear()
                     scoring.update(scoring_step=announcement.step, routes_total=route_count)
                     beats = heartbeats.in_background(lambda: {"idle": 0, "evaluated": len(store), **scoring})
-                    with timer.phase("evaluate"), beats:
+                    # A suite takes minutes: a stop signal ends it at once instead of after planrl up's grace
+                    # period, when SIGKILL would leave env processes to die on their own.
+                    with timer.phase("evaluate"), beats, stop.interrupting():
                         metrics, records = score(policy, sample=False)
                         if config.sampled:
                             sampled, _ = score(policy, sample=True)
@@ -306,6 +311,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                                 force=True)
                 log.info("step %d (version %d): score %.3f%s", result.step, result.version, score_of(result),
                          "  best so far" if became_best else "")
+        except Interrupted:
+            log.info("scoring of step %s stopped part-way (%s); it is scored again on restart",
+                     scoring.get("scoring_step", "?"), stop.reason)
         finally:
             for declared in (subscriber, queryable, token):
                 declared.undeclare()
