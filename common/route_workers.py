@@ -91,11 +91,7 @@ def _make_actor(spec: DriverSpec, env: Any) -> Actor:
     policy.load_state_dict(saved["state"])
     policy.eval()
 
-    def act(observation: dict[str, np.ndarray]) -> np.ndarray:
-        batch = {key: np.asarray(value)[None] for key, value in observation.items()}
-        return policy.act(batch, deterministic=not spec.sample).action[0]
-
-    return act, torch.manual_seed  # sampled actions repeat for a route's seed, whichever worker drives it
+    return (lambda observation: policy.act_one(observation, deterministic=not spec.sample)), torch.manual_seed  # sampled actions repeat for a route's seed, whichever worker drives it
 
 
 def failed_record(index: int, reason: str) -> dict[str, Any]:

@@ -15,16 +15,13 @@ are not used).
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
-
-Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -52,16 +49,6 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
     parser.add_argument("--scale", type=int, default=2, help="picture pixels per BEV pixel")
     return parser
-
-
-def _checkpoint_policy(network: Any, sample: bool) -> Policy:
-    """The checkpoint's policy on one observation at a time, acting by the Beta mode or by samples."""
-
-    def act(observation: dict[str, np.ndarray]) -> np.ndarray:
-        batch = {key: value[None] for key, value in observation.items()}
-        return np.asarray(network.act(batch, deterministic=not sample).action, np.float32)[0]
-
-    return act
 
 
 def _env_settings(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
@@ -128,8 +115,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                 from services.drivers import load_checkpoint_policy
 
                 torch.manual_seed(args.seed)
-                policy = _checkpoint_policy(load_checkpoint_policy(checkpoint, env.observation_space,
-                                                                   env.action_space), args.sample)
+                network = load_checkpoint_policy(checkpoint, env.observation_space, env.action_space)
+                policy = functools.partial(network.act_one, deterministic=not args.sample)
         except (WorldError, RouteError, TownError, ValueError, OSError) as error:
             print(f"planrl render: {error}", file=sys.stderr)
             return 2

@@ -216,6 +216,11 @@ class Policy(nn.Module):
         value = self.value_head(features).squeeze(-1)
         return alpha, beta, value
 
+    def act_one(self, observation: Mapping[str, np.ndarray], deterministic: bool = False) -> np.ndarray:
+        """The action for one observation, not a batch: how a single env is driven (evaluation, rendering)."""
+        batch = {key: np.asarray(value)[None] for key, value in observation.items()}
+        return self.act(batch, deterministic).action[0]
+
     def act(self, observations: Any, deterministic: bool = False) -> ActOutput:
         """Actions for a batch: a Beta sample (or the mode when deterministic) with its log-prob and value."""
         with torch.inference_mode():
