@@ -23,10 +23,10 @@ def main(argv: list[str] | None = None) -> int:
     from services.drivers import DriverError, read_checkpoint
 
     try:
-        read_checkpoint(args.checkpoint)  # the same checks and messages as evaluate's
+        checkpoint = read_checkpoint(args.checkpoint)  # the same checks and messages as evaluate's
         from common.ppo.checkpoint import export_policy
 
-        written = export_policy(args.checkpoint, args.out, args.note)
+        written = export_policy(checkpoint.data, args.out, args.note, origin=str(args.checkpoint))
     except (DriverError, ValueError, OSError) as error:
         print(f"planrl export: {error}", file=sys.stderr)
         return 2

@@ -142,17 +142,18 @@ POLICY_ONLY = ("policy", "update_count", "env_steps", "config")
 """What an exported checkpoint keeps of the learner's state: enough to act, evaluate and say its budget."""
 
 
-def export_policy(source: str | Path, out: str | Path, note: str = "") -> Path:
-    """Write ``source``'s policy to ``out`` without what only resuming needs (optimizer, RNG states):
-    about a third of the file, and read by everything that drives (``load_policy``, evaluate, render,
-    collect). ``note`` (e.g. where it came from and how it scored) is kept in the file's extra."""
+def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", origin: str = "") -> Path:
+    """Write ``source``'s policy (a checkpoint file or its bytes) to ``out`` without what only resuming
+    needs (optimizer, RNG states): about a third of the file, and read by everything that drives
+    (``load_policy``, evaluate, render, collect). ``note`` (e.g. how it scored) and ``origin`` (where it
+    came from; default the source's path) are kept in the file's extra."""
     name, payload = _read(source)
     learner = payload["learner"]
     missing = [key for key in POLICY_ONLY if key not in learner]
     if missing:
         raise ValueError(f"{name}: no {', '.join(missing)} in its learner state; not a PlanRL training checkpoint")
     exported = {**payload, "learner": {key: learner[key] for key in POLICY_ONLY}, "rng": {},
-                "extra": {**payload.get("extra", {}), "exported_from": str(source), "note": note}}
+                "extra": {**payload.get("extra", {}), "exported_from": origin or name, "note": note}}
     buffer = io.BytesIO()
     torch.save(exported, buffer)
     out = Path(out)

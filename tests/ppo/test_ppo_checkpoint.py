@@ -123,6 +123,7 @@ def test_an_exported_policy_acts_the_same_is_smaller_and_cannot_resume(tmp_path)
         torch.testing.assert_close(shared.state_dict()[name], value, rtol=0, atol=0)
     payload = torch.load(exported, weights_only=True)
     assert payload["extra"]["note"] == "one update" and payload["extra"]["train_config"] == {"env_id": "toy"}
+    assert payload["extra"]["exported_from"] == str(saved)
     with pytest.raises(ValueError, match="exported policy"):
         load_checkpoint(exported, Learner(small_policy(seed=1), CONFIG, "cpu", seed=7))
     assert export.main([str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
