@@ -106,16 +106,22 @@ def test_stops_behind_a_standing_car_without_touching_it(world, mode):
     assert max(s.ego.speed for s in seen) > 5.0  # it drove there at speed
 
 
-@pytest.mark.parametrize("mode", MODES)
-def test_waits_at_a_red_light_and_goes_on_green(world, mode):
+def through_a_stop_line(world, kind: str):
+    """(TLS id, stop line, snapshot) of an episode whose route ends a long lane at a ``kind`` stop line
+    ("light" or "stop_sign") 40 m ahead and goes on 30 m past it."""
     world.reset(TOWN, seed=0)
     graph = world.lane_graph
-    tls, stop = next((tls, stop) for tls, stop in world.stop_lines()["light"] if graph.lengths[stop.lane] > 45)
+    tls, stop = next((tls, stop) for tls, stop in world.stop_lines()[kind] if graph.lengths[stop.lane] > 45)
     connection = graph.connections[stop.lane][0]
     length = graph.lengths[stop.lane]
     route = graph.route([LanePiece(stop.lane, length - 40.0, length),
                          LanePiece(connection.to_lane, 0.0, min(30.0, graph.lengths[connection.to_lane]))])
-    snapshot = world.reset(TOWN, seed=0, route=route)
+    return tls, stop, world.reset(TOWN, seed=0, route=route)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_waits_at_a_red_light_and_goes_on_green(world, mode):
+    tls, stop, snapshot = through_a_stop_line(world, "light")
     size = len(libsumo.trafficlight.getRedYellowGreenState(tls))
 
     def lights(step, _):
@@ -158,14 +164,7 @@ def test_yields_to_a_walker_crossing_its_lane(world, mode):
 
 
 def test_stops_at_a_stop_sign_then_goes_on(world):
-    world.reset(TOWN, seed=0)
-    graph = world.lane_graph
-    _, stop = next((tls, stop) for tls, stop in world.stop_lines()["stop_sign"] if graph.lengths[stop.lane] > 45)
-    connection = graph.connections[stop.lane][0]
-    length = graph.lengths[stop.lane]
-    route = graph.route([LanePiece(stop.lane, length - 40.0, length),
-                         LanePiece(connection.to_lane, 0.0, min(30.0, graph.lengths[connection.to_lane]))])
-    snapshot = world.reset(TOWN, seed=0, route=route)
+    _, _, snapshot = through_a_stop_line(world, "stop_sign")
     seen = drive(world, snapshot, "plan", 300)
     assert not any(s.events.stop_sign for s in seen)
     assert seen[-1].progress.completion > 0.9
