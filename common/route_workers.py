@@ -199,13 +199,18 @@ class RoutePool:
             raise ValueError(f"num_workers must be at least 1, got {num_workers}")
         self._context = multiprocessing.get_context("spawn")
         self._target_args = (env_id, dict(env_kwargs))
-        self._workers = [_Worker(self._context, self._target_args) for _ in range(num_workers)]
+        self._size = num_workers
+        self._workers = self._start()
+
+    def _start(self) -> list[_Worker]:
+        return [_Worker(self._context, self._target_args) for _ in range(self._size)]
 
     def drive(self, spec: DriverSpec, routes: Sequence[int], seed: int) -> Iterator[dict[str, Any]]:
         """Records of ``routes`` as they finish (in any order); route r is reset with seed ``seed + r``. A
-        worker that dies fails its route and is replaced; one that raises stops the pool."""
+        worker that dies fails its route and is replaced; an error (or a stop) closes the pool, and the
+        next call starts new workers."""
         if not self._workers:
-            raise RuntimeError("this RoutePool is closed")
+            self._workers = self._start()
         queue = [(index, seed + index) for index in routes][::-1]
         workers = self._workers
         try:

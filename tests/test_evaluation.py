@@ -53,5 +53,8 @@ def test_a_pool_keeps_its_env_processes_from_one_suite_to_the_next():
         scripted = evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
         again = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
         assert [worker.process.pid for worker in pool._workers] == processes
+        pool.close()  # as after a failed suite: the next one starts new workers
+        after_close = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
+        assert after_close == first and [worker.process.pid for worker in pool._workers] != processes
     assert first == fresh == again  # a reused env drives a route exactly as a new one does
     assert scripted[1][0]["route_completion"] > first[1][0]["route_completion"]  # the driver did change

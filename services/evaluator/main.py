@@ -194,8 +194,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                                          worker=env_worker)
 
     # Route suites are driven by one pool of env processes for the whole run: no spawn and no town load
-    # per checkpoint. A pool that failed is rebuilt for the next checkpoint.
-    pool: list[RoutePool] = []
+    # per checkpoint (after a failure the pool starts new workers for the next one).
+    pool = (RoutePool(config.env_id, {**config.env, "mode": "eval"}, config.num_envs)
+            if route_count and not config.in_process else None)
 
     # What is being scored, for heartbeats and planrl results: routes done of the suite, per checkpoint.
     scoring: dict[str, float | int | str] = {}
@@ -212,14 +213,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         if config.in_process:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
                                   in_process=True, sample=sample, on_record=route_done)
-        if not pool:
-            pool.append(RoutePool(config.env_id, {**config.env, "mode": "eval"}, config.num_envs))
-        try:
-            return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                                  sample=sample, pool=pool[0], on_record=route_done)
-        except BaseException:
-            pool.pop().close()
-            raise
+        return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
+                              sample=sample, pool=pool, on_record=route_done)
 
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters
@@ -317,8 +312,8 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         finally:
             for declared in (subscriber, queryable, token):
                 declared.undeclare()
-            for workers in pool:
-                workers.close()
+            if pool is not None:
+                pool.close()
     log.info("evaluator stopped (%s) with %d results", stop.reason or "done", len(store))
     return 0
 
