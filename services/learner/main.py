@@ -7,8 +7,9 @@ Loop (common.ppo.training's, the one ``planrl train --local`` runs too): take se
 older than ``max_policy_lag`` versions, are dropped and counted), build the batch (GAE, exploration tags),
 update, write a checkpoint atomically and announce it (services/learner/checkpoints.py), publish the new
 weights (DROP: a frozen actor never stalls the learner) and keep them for the ``weights/latest``
-queryable. A restarted learner resumes from its newest checkpoint (weights, optimiser, counters and the
-recent episode returns). Alive actors are tracked by liveliness and reported.
+queryable; they go out again while stale segments arrive (their actor missed a broadcast). A restarted
+learner resumes from its newest checkpoint (weights, optimiser, counters and the recent episode
+returns). Alive actors are tracked by liveliness and reported.
 
 Faults: SIGTERM or Ctrl-C during an update stops it within a minibatch; that update is dropped (its
 state was never published) and the newest checkpoint holds the last finished one. A checkpoint that
@@ -25,6 +26,7 @@ import json
 import logging
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -58,6 +60,9 @@ from services.lifecycle import (
 )
 
 log = logging.getLogger("planrl.learner")
+
+REPUBLISH_AFTER_S = 1.0
+"""Least time between two sends of the same weights to actors that sent stale segments [s]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,12 +152,15 @@ class ServiceHooks(Hooks):
         self.timer = PhaseTimer()
         self.training_log = TrainingLog(config.run_dir)
         self.learning_steps = 0
+        self._published_at = 0.0
+        self._stale_at_publish = 0
 
     def publish_weights(self) -> None:
         learner = self.training.learner
         payload = encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count, learner.env_steps))
         self.latest.set(payload)
         self.publisher.put(payload)
+        self._published_at, self._stale_at_publish = time.monotonic(), self.intake.stale_segments
 
     def status(self) -> dict[str, float | int | str]:
         learner, intake = self.training.learner, self.intake
@@ -170,6 +178,12 @@ class ServiceHooks(Hooks):
         return self.timer.phase(name)
 
     def idle(self) -> None:
+        # Stale segments mean an actor acts with weights it should have replaced. Weights go out DROP, and
+        # an actor that never pauses for weights does not ask for them, so after a lost broadcast it would
+        # send stale segments for ever while the learner, with nothing fresh to learn from, sent nothing.
+        if (self.intake.stale_segments > self._stale_at_publish
+                and time.monotonic() - self._published_at >= REPUBLISH_AFTER_S):
+            self.publish_weights()
         self.heartbeats.beat(self.status())
 
     @contextlib.contextmanager

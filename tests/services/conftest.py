@@ -11,8 +11,10 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from common.ppo.segment import Segment
 from common.wire import keys
 from common.wire.codec import decode
 from common.wire.schema import Heartbeat, WireError
@@ -22,6 +24,18 @@ REPO = Path(__file__).resolve().parents[2]
 TOY_ENV = "tests.toy_envs:PlanRLTest/TargetReach-v0"
 CRASHING_ENV = "tests.services.crashing_env:PlanRLTest/CrashingTargetReach-v0"
 TINY_PPO = ["ppo.samples_per_update=256", "ppo.epochs=1", "ppo.minibatch_size=128", "ppo.learning_rate=3e-4"]
+
+
+def toy_segment(policy_version: int = 0, actor_id: str = "test", steps: int = 4) -> Segment:
+    """A valid segment of TOY_ENV's spaces, for tests that publish rollouts themselves."""
+    return Segment(
+        observations={"obs": np.zeros((steps, 4), np.float32)},
+        unit_actions=np.full((steps, 2), 0.5, np.float32),
+        log_probs=np.zeros(steps, np.float32), values=np.zeros(steps, np.float32),
+        rewards=np.zeros(steps, np.float32), terminated=np.zeros(steps, bool), truncated=np.zeros(steps, bool),
+        events=np.zeros(steps, np.int8), truncation_values=np.zeros(steps, np.float32),
+        bootstrap_value=0.0, policy_version=policy_version, actor_id=actor_id, env_index=0, sequence=0,
+    )
 
 
 def wait_until(condition: Callable[[], object], timeout: float, what: str, logs: Callable[[], str] = lambda: ""):

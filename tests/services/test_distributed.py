@@ -19,11 +19,10 @@ import pytest
 from common.ppo.checkpoint import latest_checkpoint
 from common.wire import keys
 from common.wire.codec import encode, pack_array
-from common.ppo.segment import Segment
 from common.wire.schema import Rollout
 from common.wire.session import declare_publisher
 from services.results import query_results
-from tests.services.conftest import CRASHING_ENV, TINY_PPO, TOY_ENV, Watcher, wait_until
+from tests.services.conftest import CRASHING_ENV, TINY_PPO, TOY_ENV, Watcher, toy_segment, wait_until
 
 RUN = "e2e"
 
@@ -34,19 +33,11 @@ def sets(*pairs: str) -> list[str]:
 
 def bad_payloads() -> list[bytes]:
     """Garbage, another rollout version, a NaN reward, and observations of the wrong shape."""
-    steps = 4
-    good = Segment(
-        observations={"obs": np.zeros((steps, 4), np.float32)},
-        unit_actions=np.full((steps, 2), 0.5, np.float32),
-        log_probs=np.zeros(steps, np.float32), values=np.zeros(steps, np.float32),
-        rewards=np.zeros(steps, np.float32), terminated=np.zeros(steps, bool), truncated=np.zeros(steps, bool),
-        events=np.zeros(steps, np.int8), truncation_values=np.zeros(steps, np.float32),
-        bootstrap_value=0.0, policy_version=0, actor_id="intruder", env_index=0, sequence=0,
-    )
+    good = toy_segment(actor_id="intruder")
     envelope = msgpack.unpackb(encode(Rollout.of(good)))
     other_version = {**envelope, "version": Rollout.VERSION + 1}
-    nan_reward = {**envelope, "body": {**envelope["body"], "rewards": pack_array(np.full(steps, np.nan, np.float32))}}
-    wrong_shape = dataclasses.replace(good, observations={"obs": np.zeros((steps, 5), np.float32)})
+    nan_reward = {**envelope, "body": {**envelope["body"], "rewards": pack_array(np.full(good.length, np.nan, np.float32))}}
+    wrong_shape = dataclasses.replace(good, observations={"obs": np.zeros((good.length, 5), np.float32)})
     return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(Rollout.of(wrong_shape))]
 
 

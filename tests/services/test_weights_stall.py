@@ -1,4 +1,5 @@
-"""A lost weights broadcast does not stall a paused actor: it asks the learner's queryable again.
+"""A lost weights broadcast stalls nothing: a paused actor asks the learner's queryable again, and a
+learner that receives stale segments sends its weights again.
 
 The broadcast reaches each actor through a one-slot buffer, so anything published on the weights key
 just after a version (here: junk, every few milliseconds) takes that version's place. Before the actor
@@ -11,7 +12,10 @@ import threading
 import time
 
 from common.wire import keys
-from tests.services.conftest import TINY_PPO, TOY_ENV, Watcher, wait_until
+from common.wire.codec import decode, encode
+from common.wire.schema import Rollout, Weights
+from common.wire.session import declare_publisher
+from tests.services.conftest import TINY_PPO, TOY_ENV, Watcher, toy_segment, wait_until
 
 RUN = "stall"
 
@@ -51,4 +55,29 @@ def test_an_actor_that_missed_the_broadcast_fetches_the_weights(services, endpoi
         print(f"three updates under a junk flood in {time.monotonic() - started:.1f} s")
     finally:
         done.set()
+        watcher.close()
+
+
+def test_stale_segments_bring_the_weights_again(services, endpoint, tmp_path):
+    """An actor that never pauses for weights only hears broadcasts; after a lost one (weights go out
+    DROP) it sends stale segments, and before the learner answered them with its weights, nothing moved
+    again: no fresh segment, no update, no broadcast (the distributed test stalled so)."""
+    wire = ["--run", RUN, "--mode", "client", "--connect", endpoint]
+    services.start("router", ["router", "--listen", endpoint])
+    services.start("learner", ["learner", *wire, *sets(f'env_id="{TOY_ENV}"', f'run_dir="{tmp_path}"', *TINY_PPO,
+                                                      "torch_threads=1")])
+    watcher = Watcher(RUN, endpoint)
+    versions: list[int] = []
+    subscriber = watcher.session.declare_subscriber(
+        keys.weights(RUN), lambda sample: versions.append(decode(sample.payload.to_bytes(), Weights).version))
+    try:
+        wait_until(lambda: watcher.status("learner/learner").get("version") == 0, 60, "the learner up", services.logs)
+        publisher = declare_publisher(watcher.session, keys.rollout(RUN, "behind"), "experience")
+        # Made with the weights of a version the learner never had: stale, however far it is.
+        stale = encode(Rollout.of(toy_segment(policy_version=5, actor_id="behind")))
+        wait_until(lambda: publisher.put(stale) or len(versions) >= 2, 20, "the weights sent again", services.logs)
+        assert set(versions) == {0}
+        wait_until(lambda: watcher.status("learner/learner").get("stale_segments", 0) > 0, 10, "stale counted")
+    finally:
+        subscriber.undeclare()
         watcher.close()
