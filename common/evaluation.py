@@ -141,7 +141,6 @@ def evaluate_suite(
     safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
     """
     from common.route_workers import DriverSpec, drive_routes, drive_routes_here
-    from common.sim.metrics import town_label
 
     entries = suite_entries(env_kwargs)
     routes = list(range(len(entries))) if routes is None else list(routes)
@@ -161,15 +160,22 @@ def evaluate_suite(
         found = drive_routes(spec, env_id, kwargs, routes, num_envs, seed)
     by_index: dict[int, dict] = {}
     for record in found:
-        entry = entries[record["route_index"]]
-        record["route_id"] = record["route_id"] or entry.route_id
-        record["town"] = town_label(record["town"] or str(entry.town))
-        record["infractions"] = json.dumps(record["infractions"])
+        record = suite_record(record, entries)
         by_index[record["route_index"]] = record
         if on_record is not None:
             on_record(record)
     records = [by_index[index] for index in routes]
     return summarize_suite(records), records
+
+
+def suite_record(record: dict, entries: Sequence) -> dict:
+    """A route worker's record made flat and complete: the suite entry's id and town where the route
+    failed before the env knew them, and the infractions as a JSON list (wire safe)."""
+    from common.sim.metrics import town_label
+
+    entry = entries[record["route_index"]]
+    return {**record, "route_id": record["route_id"] or entry.route_id,
+            "town": town_label(record["town"] or str(entry.town)), "infractions": json.dumps(record["infractions"])}
 
 
 def suite_entries(env_kwargs: Mapping[str, Any]) -> tuple:

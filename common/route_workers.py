@@ -18,7 +18,7 @@ import dataclasses
 import io
 import multiprocessing
 import traceback
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
@@ -202,20 +202,28 @@ class RoutePool:
         self._size = num_workers
         self._workers = self._start()
 
+    @property
+    def size(self) -> int:
+        return self._size
+
     def _start(self) -> list[_Worker]:
         return [_Worker(self._context, self._target_args) for _ in range(self._size)]
 
-    def drive(self, spec: DriverSpec, routes: Sequence[int], seed: int) -> Iterator[dict[str, Any]]:
-        """Records of ``routes`` as they finish (in any order); route r is reset with seed ``seed + r``. A
-        worker that dies fails its route and is replaced; an error (or a stop) closes the pool, and the
-        next call starts new workers."""
+    def drive(self, spec: DriverSpec, routes: Iterable[int], seed: int) -> Iterator[dict[str, Any]]:
+        """Records of ``routes`` as they finish (in any order); route r is reset with seed ``seed + r``.
+        ``routes`` is read lazily, one route whenever a worker is free, so it may be a claim on shared
+        work. A worker that dies fails its route and is replaced; an error (or a stop) closes the pool,
+        and the next call starts new workers."""
         if not self._workers:
             self._workers = self._start()
-        queue = [(index, seed + index) for index in routes][::-1]
+        jobs = ((index, seed + index) for index in routes)
         workers = self._workers
         try:
-            for worker in workers[:len(queue)]:
-                worker.drive(spec, queue.pop())
+            for worker in workers:
+                job = next(jobs, None)
+                if job is None:
+                    break
+                worker.drive(spec, job)
             while any(worker.job is not None for worker in workers):
                 busy = {worker.connection: worker for worker in workers if worker.job is not None}
                 for connection in wait(list(busy)):
@@ -232,8 +240,9 @@ class RoutePool:
                             raise RuntimeError(f"an evaluation worker failed:\n{payload}")
                         yield payload
                     worker.job = None
-                    if queue:
-                        worker.drive(spec, queue.pop())
+                    job = next(jobs, None)
+                    if job is not None:
+                        worker.drive(spec, job)
         except BaseException:
             self.close()  # a worker mid-route cannot take the next suite
             raise

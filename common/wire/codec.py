@@ -34,6 +34,8 @@ from common.wire.schema import (
     Heartbeat,
     Message,
     Rollout,
+    RouteClaim,
+    RouteScore,
     Weights,
     WireError,
 )
@@ -209,6 +211,8 @@ _KINDS: dict[str, tuple[type, Callable[[Any], dict[str, Any]], Callable[[dict[st
     "checkpoint": (CheckpointAnnouncement, _plain_body, _plain_from(CheckpointAnnouncement)),
     "evaluation": (EvaluationResult, _plain_body, _plain_from(EvaluationResult)),
     "heartbeat": (Heartbeat, _plain_body, _plain_from(Heartbeat)),
+    "route_claim": (RouteClaim, _plain_body, _plain_from(RouteClaim)),
+    "route_score": (RouteScore, _plain_body, _plain_from(RouteScore)),
 }
 _KIND_OF = {cls: kind for kind, (cls, _, _) in _KINDS.items()}
 

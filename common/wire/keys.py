@@ -10,6 +10,8 @@ runs sharing a router never see each other's data.
     planrl/<run>/checkpoints              queryable: every checkpoint the learner still keeps
     planrl/<run>/eval/<step>              EvaluationResult
     planrl/<run>/results                  queryable: all results; ?step=<n> one checkpoint's; ?best
+    planrl/<run>/claim                    queryable of a lead evaluator: RouteClaims (claim_selector)
+    planrl/<run>/route/<evaluator>        RouteScore of a claimed route, from the evaluator that drove it
     planrl/<run>/heartbeat/<service>/<id> Heartbeat
     planrl/<run>/alive/<service>/<id>     liveliness token of each running service
 """
@@ -72,6 +74,23 @@ def evaluations(run: str) -> str:
 
 def results_query(run: str) -> str:
     return f"{_run(run)}/results"
+
+
+def route_claims(run: str) -> str:
+    return f"{_run(run)}/claim"
+
+
+def claim_selector(run: str, evaluator: str, routes: int, suite_tag: str) -> str:
+    """A helper's ask for ``routes`` routes of the suite with ``suite_tag``, from any lead evaluator."""
+    return f"{route_claims(run)}?evaluator={check_name('evaluator id', evaluator)};routes={int(routes)};suite={suite_tag}"
+
+
+def route_score(run: str, evaluator: str) -> str:
+    return f"{_run(run)}/route/{check_name('evaluator id', evaluator)}"
+
+
+def route_scores(run: str) -> str:
+    return f"{_run(run)}/route/*"
 
 
 def heartbeat(run: str, service: str, instance: str) -> str:

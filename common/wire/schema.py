@@ -17,6 +17,8 @@ decodes is also a message that makes sense (shapes agree, numbers are finite).
 - ``CheckpointAnnouncement``: the learner wrote a checkpoint file.
 - ``EvaluationResult``: the evaluator's scores for one checkpoint.
 - ``Heartbeat``: a service's periodic status, for progress displays.
+- ``RouteClaim``: one route of a checkpoint, handed by the lead evaluator to a helper evaluator.
+- ``RouteScore``: a helper's record of the route it drove.
 """
 
 from __future__ import annotations
@@ -306,4 +308,66 @@ class Heartbeat:
                 _check_finite(f"status[{name}]", value)
 
 
-Message = Rollout | Weights | CheckpointAnnouncement | EvaluationResult | Heartbeat
+ACTINGS = ("mode", "sampled")
+"""How an evaluated policy acts: by its distributions' mode, or by sampled actions."""
+
+
+def _check_acting(value: object) -> None:
+    if value not in ACTINGS:
+        raise WireError(f"acting: expected one of {ACTINGS}, got {value!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RouteClaim:
+    """One route of a checkpoint's suite, to drive and send back as a RouteScore (evaluators sharing a run)."""
+
+    VERSION: ClassVar[int] = 1
+
+    step: int
+    version: int
+    checkpoint: str
+    """Checkpoint file as the learner announced it; helpers read it from their shared checkpoint folder."""
+    suite: str
+    acting: str
+    route_index: int
+    seed: int
+    """The suite's seed: the route is reset with seed + route_index, whoever drives it."""
+
+    def __post_init__(self) -> None:
+        _check_int("step", self.step)
+        _check_int("version", self.version)
+        _check_text("checkpoint", self.checkpoint)
+        _check_text("suite", self.suite)
+        _check_acting(self.acting)
+        _check_int("route_index", self.route_index)
+        _check_int("seed", self.seed)
+
+
+@dataclasses.dataclass(frozen=True)
+class RouteScore:
+    """The record of one claimed route, from the evaluator that drove it."""
+
+    VERSION: ClassVar[int] = 1
+
+    step: int
+    suite: str
+    acting: str
+    route_index: int
+    evaluator: str
+    record: Mapping[str, float | int | str]
+
+    def __post_init__(self) -> None:
+        _check_int("step", self.step)
+        _check_text("suite", self.suite)
+        _check_acting(self.acting)
+        _check_int("route_index", self.route_index)
+        _check_text("evaluator", self.evaluator)
+        if not isinstance(self.record, Mapping):
+            raise WireError("record: expected a mapping")
+        for name, value in self.record.items():
+            _check_text("record field name", name)
+            if not isinstance(value, str):
+                _check_finite(f"record[{name}]", value)
+
+
+Message = Rollout | Weights | CheckpointAnnouncement | EvaluationResult | Heartbeat | RouteClaim | RouteScore

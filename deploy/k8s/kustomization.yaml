@@ -10,3 +10,4 @@ resources:
   - learner.yaml
   - actor.yaml
   - evaluator.yaml
+  - evaluator-helper.yaml

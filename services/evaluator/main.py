@@ -21,6 +21,9 @@ from __future__ import annotations
 import bisect
 import dataclasses
 import logging
+import os
+import re
+import socket
 import sys
 import threading
 import time
@@ -33,18 +36,20 @@ import zenoh
 from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError
-from common.evaluation import evaluate, evaluate_suite
+from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_suite
 from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
 from common.results import ResultStore, score_of
-from common.route_workers import RoutePool
+from common.route_workers import DriverSpec, RoutePool
 from common.stop import Interrupted
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
 from services.evaluator.envs import worker as env_worker
+from services.evaluator.sharing import ClaimDesk, RouteBook, drive_book, run_helper
 from services.lifecycle import (
+    AlivePeers,
     DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
@@ -61,6 +66,7 @@ class EvaluatorConfig:
     """The evaluator process (DESIGN.md §5)."""
 
     evaluator_id: str = "evaluator"
+    """This evaluator's name in the run; a helper left at the default takes helper-<host>-<pid>."""
     env_id: str = DEFAULT_ENV_ID
     """gymnasium id of the evaluation env."""
     env: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -92,9 +98,28 @@ class EvaluatorConfig:
     rescan_seconds: float = 10.0
     """How often to ask the learner for the checkpoints it keeps [s]."""
     torch_threads: int = 1
+    role: str = "lead"
+    """"lead": schedules, scores and stores (one per run). "helper": drives routes of the lead's current
+    checkpoint, claimed over zenoh, with its own env processes; it stores nothing (a route suite only)."""
+    claim_timeout_s: float = 1800.0
+    """A helper's claimed route not back after this long is driven again by whoever asks next [s]."""
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:
+        if self.role not in ("lead", "helper"):
+            raise ConfigError(f'role must be "lead" or "helper", got {self.role!r}')
+        if self.role == "helper" and self.evaluator_id == "evaluator":  # helpers of a run need their own names
+            host = re.sub(r"[^A-Za-z0-9_.\-]", "-", socket.gethostname()) or "host"
+            object.__setattr__(self, "evaluator_id", f"helper-{host}-{os.getpid()}")
+        try:
+            keys.check_name("evaluator_id", self.evaluator_id)
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        if self.role == "helper" and (self.env.get("mode") != "eval" or not self.env.get("suite") or self.in_process):
+            raise ConfigError('a helper drives route suites in env processes: set env.mode="eval", env.suite '
+                              "and in_process=false")
+        if self.claim_timeout_s <= 0:
+            raise ConfigError(f"claim_timeout_s must be positive, got {self.claim_timeout_s}")
         for name in ("episodes", "num_envs", "step_budget", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -175,13 +200,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     pending = Pending(config.checkpoint_folder)
     timer = PhaseTimer()
     # A PlanRL env in evaluation mode drives each route of its suite once; any other env runs episodes.
-    route_count = 0
+    entries = suite_entries(config.env) if config.env.get("mode") == "eval" else ()
+    route_count = len(entries)
     suite = config.suite or str(config.env.get("suite", "")) or config.env_id
-    if config.env.get("mode") == "eval":
-        from common.sim.suites import load_suite
-
-        carla_dir = config.env.get("carla_dir")
-        route_count = len(load_suite(str(config.env["suite"]), Path(carla_dir) if carla_dir else None).entries)
     probe = EnvFactory(config.env_id, config.env)()
     spaces = probe.observation_space, probe.action_space
     probe.close()
@@ -200,21 +221,51 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
 
     # What is being scored, for heartbeats and planrl results: routes done of the suite, per checkpoint.
     scoring: dict[str, float | int | str] = {}
+    desk: ClaimDesk | None = None
+
+    def scoring_status() -> dict[str, float | int | str]:
+        book = desk.book if desk is not None else None
+        if book is not None and "acting" in scoring:  # helpers' routes count too
+            scoring["routes_done"] = book.recorded(str(scoring["acting"]))
+        return {"idle": 0, "evaluated": len(store), **scoring}
 
     def route_done(record: dict) -> None:
         scoring["routes_done"] = int(scoring.get("routes_done", 0)) + 1
         if stop.is_set():  # a parent gone (no signal to interrupt with): stop at the next route, not the suite's end
             raise Interrupted(stop.reason)
 
-    def score(policy: Any, sample: bool) -> tuple[dict[str, float], list[dict]]:
-        scoring.update(acting="sampled" if sample else "mode", routes_done=0)
+    def score(policy: Any, announcement: CheckpointAnnouncement, acting: str, book: RouteBook | None
+              ) -> tuple[dict[str, float], list[dict]]:
+        scoring.update(acting=acting, routes_done=0)
+        sample = acting == "sampled"
         if not route_count:
             return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
-        if config.in_process:
+        if book is None:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
                                   in_process=True, sample=sample, on_record=route_done)
-        return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                              sample=sample, pool=pool, on_record=route_done)
+        records = drive_book(book, acting, DriverSpec.of(policy, sample), pool, entries, evaluators.names,
+                             stop.wait, route_done)
+        return summarize_suite(records), records
+
+    def score_checkpoint(policy: Any, announcement: CheckpointAnnouncement) -> tuple[dict[str, float], list[dict]]:
+        """Scores and records by the mode; with ``sampled``, the sampled scores as ``sampled/<name>`` too."""
+        actings = ("mode", "sampled") if config.sampled else ("mode",)
+        book = (RouteBook(announcement, suite, actings, route_count, config.seed, config.evaluator_id,
+                          config.claim_timeout_s) if pool is not None else None)
+        if desk is not None:
+            desk.book = book
+        try:
+            metrics, records = score(policy, announcement, "mode", book)
+            for acting in actings[1:]:
+                other, _ = score(policy, announcement, acting, book)
+                metrics.update({f"{acting}/{name}": value for name, value in other.items()})
+        finally:
+            if desk is not None:
+                desk.book = None
+        if book is not None and len(book.driven_by) > 1:
+            log.info("step %d: routes driven by %s", announcement.step,
+                     ", ".join(f"{who} {count}" for who, count in sorted(book.driven_by.items())))
+        return metrics, records
 
     def answer(query: zenoh.Query) -> None:
         parameters = query.parameters
@@ -242,11 +293,27 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
 
     with open_session(config.wire) as session:
         token = session.liveliness().declare_token(keys.alive(run, "evaluator", config.evaluator_id))
+        heartbeats = Heartbeats(session, run, "evaluator", config.evaluator_id)
+        if config.role == "helper":
+            log.info("evaluator %s helps the lead of run %s with %d env processes", config.evaluator_id, run,
+                     config.num_envs)
+            try:
+                with stop.interrupting():
+                    run_helper(session, run, config.evaluator_id, suite, pool, entries, spaces,
+                               lambda path: checkpoint_inside(path, config.checkpoint_folder), stop, heartbeats)
+            except Interrupted:
+                pass
+            finally:
+                token.undeclare()
+                pool.close()
+            log.info("evaluator %s stopped (%s)", config.evaluator_id, stop.reason or "done")
+            return 0
+        evaluators = AlivePeers(session, run, "evaluator")
+        desk = ClaimDesk(session, run) if pool is not None else None
         subscriber = session.declare_subscriber(
             keys.checkpoint_announcements(run), lambda s: pending.offer(str(s.key_expr), s.payload.to_bytes())
         )
         queryable = session.declare_queryable(keys.results_query(run), answer, complete=True)
-        heartbeats = Heartbeats(session, run, "evaluator", config.evaluator_id)
         log.info("evaluator up: %d results on file in %s", len(store), store.path)
         last_scan = 0.0
         failures = 0
@@ -278,14 +345,10 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                         policy = load_policy(checkpoint, *spaces)
                     scoring.clear()
                     scoring.update(scoring_step=announcement.step, routes_total=route_count)
-                    beats = heartbeats.in_background(lambda: {"idle": 0, "evaluated": len(store), **scoring})
                     # A suite takes minutes: a stop signal ends it at once instead of after planrl up's grace
                     # period, when SIGKILL would leave env processes to die on their own.
-                    with timer.phase("evaluate"), beats, stop.interrupting():
-                        metrics, records = score(policy, sample=False)
-                        if config.sampled:
-                            sampled, _ = score(policy, sample=True)
-                            metrics.update({f"sampled/{name}": value for name, value in sampled.items()})
+                    with timer.phase("evaluate"), heartbeats.in_background(scoring_status), stop.interrupting():
+                        metrics, records = score_checkpoint(policy, announcement)
                 except Exception as error:  # noqa: BLE001 - a broken file or a crashed env must not stop us
                     failures += 1
                     log.warning("checkpoint of step %d not evaluated (%s: %s)", announcement.step,
@@ -310,8 +373,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
             log.info("scoring of step %s stopped part-way (%s); it is scored again on restart",
                      scoring.get("scoring_step", "?"), stop.reason)
         finally:
-            for declared in (subscriber, queryable, token):
-                declared.undeclare()
+            for declared in (subscriber, queryable, token, evaluators, desk):
+                if declared is not None:
+                    declared.undeclare()
             if pool is not None:
                 pool.close()
     log.info("evaluator stopped (%s) with %d results", stop.reason or "done", len(store))

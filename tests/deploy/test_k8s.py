@@ -72,10 +72,11 @@ def test_selectors_match_their_pods(objects):
     router = by_kind(objects, "Service")["router"]
     assert sum(router["spec"]["selector"].items() <= labels.items() for labels in pods) == 1
     assert router["spec"]["ports"][0]["port"] == 7447
-    affinity = by_kind(objects, "Deployment")["evaluator"]["spec"]["template"]["spec"]["affinity"]
-    (term,) = affinity["podAffinity"]["requiredDuringSchedulingIgnoredDuringExecution"]
     learner_labels = by_kind(objects, "Deployment")["learner"]["spec"]["template"]["metadata"]["labels"]
-    assert term["labelSelector"]["matchLabels"].items() <= learner_labels.items()
+    for reader in ("evaluator", "evaluator-helper"):  # they read the learner's volume
+        affinity = by_kind(objects, "Deployment")[reader]["spec"]["template"]["spec"]["affinity"]
+        (term,) = affinity["podAffinity"]["requiredDuringSchedulingIgnoredDuringExecution"]
+        assert term["labelSelector"]["matchLabels"].items() <= learner_labels.items()
 
 
 def test_config_map_is_a_copy_of_the_deploy_files(objects):
@@ -116,15 +117,20 @@ def test_commands_are_real_planrl_commands_with_real_options(objects):
     images = {c["image"] for name, c in containers(objects).items() if name != "router"}
     assert images == {"planrl:latest"}
     assert "-t planrl:latest" in (DEPLOY / "Dockerfile").read_text()
-    for name, cls in SERVICE_CONFIGS.items():
-        command = containers(objects)[name]["command"]
-        assert command[0] == "planrl" and command[1] in COMMANDS and command[1] == name
-        args = service_options(name, command[2:])
+    loaded = {}
+    for name, container in containers(objects).items():
+        if name == "router":
+            continue
+        command = container["command"]
+        assert command[0] == "planrl" and command[1] in COMMANDS and command[1] in SERVICE_CONFIGS
+        args = service_options(command[1], command[2:])
         mounted = _mounted_files(objects, deployments[name])
         assert str(args.config) in mounted, f"{name}: --config {args.config} is not a mounted config"
         args.config = mounted[str(args.config)]
-        config = load_service_config(cls, args)  # the file and the --set overrides are real settings
+        loaded[name] = config = load_service_config(SERVICE_CONFIGS[command[1]], args)  # real settings
         assert config.wire.mode == "client" and config.wire.connect == ("tcp/router:7447",)
+    assert set(SERVICE_CONFIGS) < set(loaded)
+    assert loaded["evaluator"].role == "lead" and loaded["evaluator-helper"].role == "helper"
 
 
 @pytest.mark.parametrize("argv", [["--confg", "x.toml"], ["--mode", "router"], ["--config"]])
