@@ -9,7 +9,7 @@
 Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
 SUMO with ``moveToXY(keepRoute=2)`` so NPCs brake for it and yield to it (the sublane model is on, so a
 lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; agents within
-``perception_radius`` come back through context subscriptions; lights and stop signs near the ego are read;
+``perception_radius`` on the ego's level (not on a bridge over it) come back through context subscriptions; lights and stop signs near the ego are read;
 the rules (``common.sim.rules``) run. A reset starts SUMO afresh with the seed, so a seed and the same
 controls give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
 
@@ -123,9 +123,13 @@ class _TownData:
     lane_index: dict[str, int]
 
 
-_VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
+_VEHICLE_VARS = (tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
-_PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
+_PERSON_VARS = (tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
+_LEVEL_GAP = 4.0
+_LEVEL_GRADE = 0.15
+"""An agent more than _LEVEL_GAP above or below the ego, and steeper from it than any road's grade,
+is on another level: a bridge over the ego's road (Town04's interchanges), out of its world."""
 _EGO = "ego"
 _TURN_SWEPT_WIDTH = 3.0
 """Width of the band a car sweeps along a junction lane, its width with a margin for corner cutting [m]."""
@@ -450,10 +454,15 @@ class World:
     def _agents(self, ego) -> tuple[Boxes, Boxes]:
         vehicle_rows, persons = [], {}
         self._walkers = []
-        for agent, values in libsumo.vehicle.getContextSubscriptionResults(_EGO).items():
-            if agent == _EGO or tc.VAR_POSITION not in values:
+        found = libsumo.vehicle.getContextSubscriptionResults(_EGO)
+        ego_z = found.get(_EGO, {}).get(tc.VAR_POSITION3D, (0.0, 0.0, 0.0))[2]
+        for agent, values in found.items():
+            if agent == _EGO or tc.VAR_POSITION3D not in values:
                 continue  # the ego itself, or the person-type entry of the libsumo size bug
-            (x, y), angle, speed = values[tc.VAR_POSITION], values[tc.VAR_ANGLE], values[tc.VAR_SPEED]
+            (x, y, z), angle, speed = values[tc.VAR_POSITION3D], values[tc.VAR_ANGLE], values[tc.VAR_SPEED]
+            rise = abs(z - ego_z)
+            if rise > _LEVEL_GAP and rise > _LEVEL_GRADE * math.hypot(x - ego.x, y - ego.y):
+                continue
             yaw = math.radians(90.0 - angle)
             if tc.VAR_LENGTH in values:
                 length, width = values[tc.VAR_LENGTH], values[tc.VAR_WIDTH]

@@ -69,3 +69,22 @@ def test_shipped_suites_load_and_their_routes_plan(town_cache):
             assert 100.0 < world.route.length < 250.0
     with pytest.raises(ValueError, match="unknown suite"):
         suites.load_suite("nope")
+
+
+def test_vehicles_on_a_bridge_over_the_ego_are_not_in_its_world(carla_dir, town_cache):
+    """Town04's interchanges cross roads on bridges ~11 m up. In 2-D, a car on the bridge stood on the
+    ego's lane: it collided with it and blocked the scripted driver (Town04_31, Town04_6, ...)."""
+    import libsumo
+
+    below = (518.6, 382.8)  # lane -47_1 (z 0), under lane 39_1 (z 11)
+    with World(WorldConfig(cache_dir=town_cache)) as world:
+        world.reset(carla_dir / "maps" / "xodr" / "Town04.xodr", seed=0,
+                    route=np.array([[518.6, 370.0, np.pi / 2], [518.5, 440.0, np.pi / 2]]))
+        for name, edge, lane, (x, y) in (("bridge", "39", 1, (below[0], 386.0)), ("ahead", "-47", 1, (518.5, 400.0))):
+            libsumo.route.add(f"{name}_route", [edge])
+            libsumo.vehicle.add(name, f"{name}_route", departLane=str(lane))
+            libsumo.vehicle.moveToXY(name, edge, lane, x, y, 90.0 if edge == "39" else 0.0, keepRoute=1)
+            libsumo.vehicle.setSpeed(name, 0.0)
+        seen = [world.step(VehicleControl(brake=1.0)) for _ in range(5)]
+    assert all("ahead" in s.vehicles.ids and "bridge" not in s.vehicles.ids for s in seen[1:])
+    assert not any(s.events.collision_vehicle for s in seen)
