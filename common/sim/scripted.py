@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from common.control.pursuit import pursuit_angle
 from common.sim.rule_brake import RuleBrakeConfig, emergency_brake_needed
 from common.sim.scripted_hazards import (
     HazardConfig,
@@ -273,12 +274,6 @@ class ScriptedDriver:
         """Control mode: pure pursuit of the route point a speed-dependent distance ahead."""
         cfg, ego = self.config, snapshot.ego
         along = snapshot.progress.distance_along + cfg.lookahead_min + cfg.lookahead_time * ego.speed
-        goal = np.array([np.interp(along, self._arc, self._route.points[:, i]) for i in range(2)])
-        dx, dy = goal[0] - ego.x, goal[1] - ego.y
-        # the goal in the frame of the rear axle, which pure pursuit steers about
-        rear = self.geometry.wheelbase / 2
-        forward = math.cos(ego.yaw) * dx + math.sin(ego.yaw) * dy + rear
-        left = -math.sin(ego.yaw) * dx + math.cos(ego.yaw) * dy
-        curvature = 2.0 * left / max(forward * forward + left * left, 1e-6)
-        steer_angle = math.atan(self.geometry.wheelbase * curvature)
-        return float(np.clip(steer_angle / self.geometry.max_steer_angle, -1.0, 1.0))
+        goal = (float(np.interp(along, self._arc, self._route.points[:, 0])),
+                float(np.interp(along, self._arc, self._route.points[:, 1])))
+        return float(np.clip(pursuit_angle(ego, goal, self.geometry) / self.geometry.max_steer_angle, -1.0, 1.0))

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
 
+from common.control.pursuit import pursuit_angle
 from common.sim.state import Route, Snapshot
 from common.vehicle import VehicleControl, VehicleGeometry
 
@@ -22,13 +22,8 @@ def follow(snapshot: Snapshot, route: Route, target_speed: float, geometry: Vehi
     ego = snapshot.ego
     arc = route.arc_length
     lookahead = snapshot.progress.distance_along + max(5.0, 0.8 * ego.speed)
-    target = np.array([np.interp(lookahead, arc, route.points[:, 0]), np.interp(lookahead, arc, route.points[:, 1])])
-    # from the rear axle, as pure pursuit wants
-    rear = np.array([ego.x, ego.y]) - geometry.wheelbase / 2 * np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
-    offset = target - rear
-    alpha = math.atan2(offset[1], offset[0]) - ego.yaw
-    distance = max(float(np.linalg.norm(offset)), 1e-3)
-    steer_angle = math.atan2(2 * geometry.wheelbase * math.sin(alpha), distance)
+    target = (float(np.interp(lookahead, arc, route.points[:, 0])), float(np.interp(lookahead, arc, route.points[:, 1])))
+    steer_angle = pursuit_angle(ego, target, geometry)
     error = target_speed - ego.speed
     return VehicleControl(
         throttle=float(np.clip(0.4 * error, 0.0, 1.0)),
