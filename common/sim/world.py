@@ -37,16 +37,16 @@ import math
 import weakref
 from pathlib import Path
 
-import cv2
 import libsumo
 import numpy as np
 from libsumo import constants as tc
 
 from common.sim.ego import EgoModel, EgoModelConfig
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
+from common.sim.road_map import read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
+from common.sim.town_index import TownIndex
 from common.sim.towns import Town, TownError, load_town
 from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
 from common.sim.walkers import Walker, WalkerYield, WalkerYieldConfig
@@ -91,47 +91,10 @@ class WorldConfig:
             raise ValueError("route_extend_remaining must be positive")
 
 
-@dataclasses.dataclass(frozen=True)
-class _LightLane:
-    """An incoming lane controlled by a traffic light."""
-
-    tls: str
-    stop: StopLine
-    link_by_next: dict[str, int]
-    """First lane after the stop line (internal or not) → the TLS link index that governs it."""
-    default_link: int
-    """The straight-on link, shown when the ego's route does not use this lane."""
-
-
-@dataclasses.dataclass
-class _TownData:
-    """Everything about a town that does not change between episodes."""
-
-    town: Town
-    road_map: RoadMap
-    drivable: DrivableArea
-    graph: LaneGraph
-    lights: list[_LightLane]
-    light_middles: np.ndarray
-    """(M, 2) midpoints of the ``lights`` stop lines, for one vectorised distance test per step."""
-    stops: list[StopLine]
-    stop_middles: np.ndarray
-    sidewalks: dict[str, tuple[np.ndarray, float]]
-    crossings: dict[str, tuple[np.ndarray, float]]
-    """Crossing edge id → (centre line, width)."""
-    road_surface: DrivableArea
-    lane_index: dict[str, int]
-
-
 _VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
 # Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
 _PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
-_TURN_SWEPT_WIDTH = 3.0
-"""Width of the band a car sweeps along a junction lane, its width with a margin for corner cutting [m]."""
-_ROAD_DEPTH = 0.2
-"""How far inside the car surface a walker's centre must be to count as on the road [m]. Walking areas of
-imported towns overlap turning lanes, and walkers waiting there stand where a turning car drives."""
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
@@ -145,8 +108,8 @@ class World:
         self.route: Route | None = None
         self.distance_driven = 0.0
         """Metres the ego has driven this episode."""
-        self._towns: dict[str, _TownData] = {}
-        self._data: _TownData | None = None
+        self._towns: dict[str, TownIndex] = {}
+        self._data: TownIndex | None = None
         self._running = False
         self._ego = EgoModel(config.ego)
         self._person_size = (0.0, 0.0)
@@ -380,7 +343,7 @@ class World:
 
     # --- the town --------------------------------------------------------------------------------
 
-    def _town(self, town: str | Path) -> _TownData:
+    def _town(self, town: str | Path) -> TownIndex:
         key = str(town)
         if key not in self._towns:
             cache = Path(self.config.cache_dir) if self.config.cache_dir else None
@@ -389,30 +352,7 @@ class World:
                 net = read_net(built.net_path)
             except (TownError, OSError) as error:
                 raise WorldError(f"could not load town {town}: {error}") from error
-            road_map = build_road_map(net, built.name)
-            self._towns[key] = _TownData(
-                town=built,
-                road_map=road_map,
-                drivable=DrivableArea.from_road_map(road_map, tolerance=self.config.rules.offroad_tolerance),
-                graph=LaneGraph(net),
-                lights=(lights := _traffic_lights(net)),
-                light_middles=np.array([light.stop.middle for light in lights]).reshape(-1, 2),
-                stops=(stops := _stop_lines(net)),
-                stop_middles=np.array([stop.middle for stop in stops]).reshape(-1, 2),
-                sidewalks={
-                    lane.getID(): (np.asarray(lane.getShape()), lane.getLength())
-                    for edge in net.getEdges() if edge.getFunction() == ""
-                    for lane in edge.getLanes() if lane.allows("pedestrian") and not lane.allows("passenger")
-                },
-                crossings={
-                    edge.getID(): (np.asarray(edge.getLanes()[0].getShape()), edge.getLanes()[0].getWidth())
-                    for edge in net.getEdges() if edge.getFunction() == "crossing"
-                },
-                road_surface=_road_surface(road_map, net),
-                lane_index={
-                    lane.getID(): lane.getIndex() for edge in net.getEdges() for lane in edge.getLanes()
-                },
-            )
+            self._towns[key] = TownIndex.build(built, net, self.config.rules.offroad_tolerance)
         return self._towns[key]
 
     # --- what the step produced --------------------------------------------------------------------
@@ -553,54 +493,3 @@ def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
         np.full(n, size[0]), np.full(n, size[1]), np.array(on_road, bool),
     )
 
-
-def _road_surface(road_map: RoadMap, net) -> DrivableArea:
-    """Where cars drive, shrunk by ``_ROAD_DEPTH``: a walker whose centre is here stands on the road.
-
-    Car lanes at their width; junction lanes only as wide as a car sweeps (``_TURN_SWEPT_WIDTH``): SUMO
-    draws a turning lane at full lane width across the corner's walking area, where walkers wait for
-    their green beside, not in, the path of turning cars."""
-    polygons = []
-    for edge in net.getEdges():
-        for lane in edge.getLanes():
-            if is_car_lane(lane):
-                width = lane.getWidth() if edge.getFunction() == "" else min(lane.getWidth(), _TURN_SWEPT_WIDTH)
-                polygons.append(lane_polygon(np.asarray(lane.getShape()), width))
-    area = DrivableArea.from_road_map(dataclasses.replace(road_map, drivable=tuple(polygons)), tolerance=0.0)
-    depth = int(round(_ROAD_DEPTH / area.resolution))
-    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * depth + 1, 2 * depth + 1))
-    return dataclasses.replace(area, mask=cv2.erode(area.mask, disc))
-
-
-def _traffic_lights(net) -> list[_LightLane]:
-    lanes: dict[str, tuple[str, StopLine, dict[str, int], list[int]]] = {}
-    for edge in net.getEdges():
-        if edge.getFunction() != "":
-            continue
-        for lane in edge.getLanes():
-            if not is_car_lane(lane):
-                continue
-            for connection in lane.getOutgoing():
-                tls, index = connection.getTLSID(), connection.getTLLinkIndex()
-                if not tls or index < 0 or not is_car_lane(connection.getToLane()):
-                    continue
-                if lane.getID() not in lanes:
-                    stop = StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth())
-                    lanes[lane.getID()] = (tls, stop, {}, [index])
-                _, _, by_next, default = lanes[lane.getID()]
-                by_next[connection.getViaLaneID() or connection.getToLane().getID()] = index
-                by_next[connection.getToLane().getID()] = index
-                if connection.getDirection() == "s":
-                    default[0] = index
-    return [_LightLane(tls, stop, by_next, default[0]) for tls, stop, by_next, default in lanes.values()]
-
-
-def _stop_lines(net) -> list[StopLine]:
-    stops = []
-    for edge in net.getEdges():
-        if edge.getFunction() != "":
-            continue
-        for lane in edge.getLanes():
-            if is_car_lane(lane) and any(c.getState() in ("s", "w") for c in lane.getOutgoing()):
-                stops.append(StopLine.at_lane_end(lane.getID(), np.asarray(lane.getShape()), lane.getWidth()))
-    return stops
