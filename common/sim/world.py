@@ -8,21 +8,17 @@
 
 Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
 SUMO with ``moveToXY(keepRoute=2)`` so NPCs brake for it and yield to it (the sublane model is on, so a
-lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; agents within
-``perception_radius`` come back through context subscriptions; lights and stop signs near the ego are read;
-the rules (``common.sim.rules``) run. A reset starts SUMO afresh with the seed, so a seed and the same
-controls give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
+lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; the agents
+within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.perception``);
+the rules (``common.sim.rules``) run. What a town holds that no episode changes is built once per town
+(``common.sim.town_index``). A reset starts SUMO afresh with the seed, so a seed and the same controls
+give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
 
 SUMO's walkers keep to sidewalks, walking areas and crossings; one standing on a car lane (a staged
-jaywalker) is placed with ``hold_pedestrian``. SUMO files a person moved off its pedestrian network under
-the edge it left, however far away, and a context subscription gathers persons by the edges near the ego,
-so the world reads held walkers directly (a person moved there with ``libsumo.person.moveToXY`` instead
-is missing from the snapshot, so from the BEV, the hazard rule and the collision check). ``on_road`` is
-true for a walker on a crossing by SUMO's edge, or whose centre is on a car lane by position: imported
-towns' walking areas overlap turning lanes, and SUMO's lane type would hide walkers standing there.
-Walkers wait for the ego rather than walk into it (``common.sim.walkers``); NPC junction behaviour is set
-in a SUMO type file (``common.sim.traffic``). Traffic is placed before SUMO's first step, so the reset's
-snapshot already shows it.
+jaywalker) is placed with ``hold_pedestrian`` and kept there each step (``common.sim.perception`` says
+why held walkers are read one by one). Walkers wait for the ego rather than walk into it
+(``common.sim.walkers``); NPC junction behaviour is set in a SUMO type file (``common.sim.traffic``).
+Traffic is placed before SUMO's first step, so the reset's snapshot already shows it.
 
 libsumo holds one simulation per process and a second start silently replaces the first, so only one
 open World per process is allowed. A SUMO failure raises WorldError naming the cause; the world is then
@@ -31,7 +27,6 @@ closed and the next reset rebuilds it.
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import math
 import weakref
@@ -39,13 +34,13 @@ from pathlib import Path
 
 import libsumo
 import numpy as np
-from libsumo import constants as tc
 
 from common.sim.ego import EgoModel, EgoModelConfig
+from common.sim.perception import read_agents, read_signals, subscribe_agents
 from common.sim.road_map import read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
-from common.sim.state import Boxes, RoadMap, Route, Signal, SignalState, Snapshot, StepEvents
+from common.sim.state import RoadMap, Route, Snapshot, StepEvents
 from common.sim.town_index import TownIndex
 from common.sim.towns import Town, TownError, load_town
 from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
@@ -91,9 +86,6 @@ class WorldConfig:
             raise ValueError("route_extend_remaining must be positive")
 
 
-_VEHICLE_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
-# Not length/width: libsumo 1.28 files those under the person type id (sumo.md A2).
-_PERSON_VARS = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_ROAD_ID)
 _EGO = "ego"
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
@@ -273,8 +265,7 @@ class World:
         # Placed before the first step, so SUMO inserts them in it and the reset's snapshot shows them.
         self._traffic.spawn(vehicles, pedestrians, self.route.points[0])
         libsumo.simulationStep()
-        libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_VEHICLE_VARIABLE, self.config.perception_radius, _VEHICLE_VARS)
-        libsumo.vehicle.subscribeContext(_EGO, tc.CMD_GET_PERSON_VARIABLE, self.config.perception_radius, _PERSON_VARS)
+        subscribe_agents(_EGO, self.config.perception_radius)
 
     def _ego_edges(self) -> list[str]:
         """The SUMO edges of the ego's route. SUMO must know where the ego goes next: only then does it
@@ -360,9 +351,15 @@ class World:
     def _observe(self, ego, first: bool = False) -> Snapshot:
         data = self._data
         time = self.time
-        vehicles, pedestrians = self._guard(lambda: self._agents(ego), "reading agents")
+        vehicles, pedestrians, self._walkers = self._guard(
+            lambda: read_agents(_EGO, data, self._held, self._front(ego), self.config.perception_radius,
+                                self._person_size),
+            "reading agents")
         progress = self._tracker.update(ego.x, ego.y, ego.yaw)
-        signals, red_lines, stop_lines = self._guard(lambda: self._signals(ego, progress.distance_along), "reading lights")
+        signals, red_lines, stop_lines = self._guard(
+            lambda: read_signals(data, self.route, ego, progress.distance_along, self.config.signal_radius,
+                                 self.config.ego.geometry.length, self._rules.owes_stop),
+            "reading lights")
         if first:
             events = StepEvents()
         else:
@@ -386,110 +383,3 @@ class World:
         if self._ego_route_stale:
             self._ego_route_stale = not self._extend_ego_route()
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
-
-    def _agents(self, ego) -> tuple[Boxes, Boxes]:
-        vehicle_rows, persons = [], {}
-        self._walkers = []
-        for agent, values in libsumo.vehicle.getContextSubscriptionResults(_EGO).items():
-            if agent == _EGO or tc.VAR_POSITION not in values:
-                continue  # the ego itself, or the person-type entry of the libsumo size bug
-            (x, y), angle, speed = values[tc.VAR_POSITION], values[tc.VAR_ANGLE], values[tc.VAR_SPEED]
-            yaw = math.radians(90.0 - angle)
-            if tc.VAR_LENGTH in values:
-                length, width = values[tc.VAR_LENGTH], values[tc.VAR_WIDTH]
-                # front bumper → box centre
-                vehicle_rows.append((agent, x - length / 2 * math.cos(yaw), y - length / 2 * math.sin(yaw), yaw, speed, length, width))
-            else:
-                persons[agent] = (agent, x, y, yaw, speed, values[tc.VAR_ROAD_ID] in self._data.crossings)
-                self._walkers.append(Walker(agent, x, y, yaw, values[tc.VAR_ROAD_ID]))
-        front_x, front_y = self._front(ego)
-        for person in self._held:
-            x, y = libsumo.person.getPosition(person)
-            if math.hypot(x - front_x, y - front_y) <= self.config.perception_radius:
-                yaw = math.radians(90.0 - libsumo.person.getAngle(person))
-                on_crossing = libsumo.person.getRoadID(person) in self._data.crossings
-                persons[person] = (person, x, y, yaw, libsumo.person.getSpeed(person), on_crossing)
-        vehicle_rows.sort()
-        pedestrians = _person_boxes(sorted(persons.values()), self._person_size)
-        # Where the walker stands decides, not SUMO's lane type: imported walking areas overlap car lanes.
-        pedestrians.on_road[:] |= self._data.road_surface.contains(pedestrians.xy)
-        return _boxes(vehicle_rows), pedestrians
-
-    def _signals(self, ego, distance_along: float):
-        """Signals near the ego, and the red and stop lines the rules test this step."""
-        data = self._data
-        position = np.array([ego.x, ego.y])
-        radius = self.config.signal_radius
-        ahead = self._route_lanes_ahead(distance_along)
-        signals, red_lines, stop_lines = [], [], []
-        states: dict[str, str] = {}
-        near_lights = np.flatnonzero(np.linalg.norm(data.light_middles - position, axis=1) < radius)
-        for k in near_lights:
-            light = data.lights[k]
-            if light.tls not in states:
-                states[light.tls] = libsumo.trafficlight.getRedYellowGreenState(light.tls)
-            route_pos = ahead.get(light.stop.lane)
-            link = light.default_link if route_pos is None else light.link_by_next.get(route_pos[1], light.default_link)
-            colours = states[light.tls]
-            state = _light_state(colours[link]) if link < len(colours) else "off"
-            affects, distance = _along(route_pos, distance_along)
-            signals.append(Signal("light", light.stop.line, state, affects, distance))
-            if state == "red":
-                red_lines.append(light.stop)
-        for k in np.flatnonzero(np.linalg.norm(data.stop_middles - position, axis=1) < radius):
-            stop = data.stops[k]
-            affects, distance = _along(ahead.get(stop.lane), distance_along)
-            # As the rules stood before this step: one step late at most.
-            state: SignalState = "stop" if self._rules.owes_stop(stop.lane) else "off"
-            signals.append(Signal("stop_sign", stop.line, state, affects, distance))
-            stop_lines.append(stop)
-        return tuple(signals), red_lines, stop_lines
-
-    def _route_lanes_ahead(self, distance_along: float) -> dict[str, tuple[float, str]]:
-        """Lane → (route arc length of its end, the lane after it) for lanes ending ahead on the route."""
-        route = self.route
-        ahead = {}
-        limit = distance_along + self.config.signal_radius
-        first = bisect.bisect_left(route.lane_ends, distance_along - self.config.ego.geometry.length)
-        for k in range(first, len(route.lanes)):
-            lane, end = route.lanes[k], route.lane_ends[k]
-            if end > limit:
-                break
-            if lane not in ahead:
-                ahead[lane] = (end, route.lanes[k + 1] if k + 1 < len(route.lanes) else "")
-        return ahead
-
-
-def _along(route_pos, distance_along: float) -> tuple[bool, float]:
-    if route_pos is None or route_pos[0] < distance_along:
-        return False, math.inf
-    return True, float(route_pos[0] - distance_along)
-
-
-def _light_state(char: str) -> SignalState:
-    if char in "Gg":
-        return "green"
-    if char in "yYu":
-        return "yellow"
-    if char in "rRs":
-        return "red"
-    return "off"
-
-
-def _boxes(rows) -> Boxes:
-    if not rows:
-        return Boxes.empty()
-    ids, x, y, yaw, speed, length, width = zip(*rows)
-    return Boxes(tuple(ids), np.stack([x, y], axis=1), np.array(yaw), np.array(speed), np.array(length), np.array(width))
-
-
-def _person_boxes(rows, size: tuple[float, float]) -> Boxes:
-    if not rows:
-        return dataclasses.replace(Boxes.empty(), on_road=np.zeros(0, bool))
-    ids, x, y, yaw, speed, on_road = zip(*rows)
-    n = len(ids)
-    return Boxes(
-        tuple(ids), np.stack([x, y], axis=1), np.array(yaw), np.array(speed),
-        np.full(n, size[0]), np.full(n, size[1]), np.array(on_road, bool),
-    )
-
