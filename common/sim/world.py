@@ -7,7 +7,7 @@
     world.close()
 
 Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
-SUMO with ``moveToXY(keepRoute=2)`` so NPCs brake for it and yield to it (the sublane model is on, so a
+SUMO (``common.sim.sumo_ego``) so NPCs brake for it and yield to it (the sublane model is on, so a
 lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; the agents
 within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.perception``);
 the rules (``common.sim.rules``) run. What a town holds that no episode changes is built once per town
@@ -41,6 +41,7 @@ from common.sim.road_map import read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
 from common.sim.state import RoadMap, Route, Snapshot, StepEvents
+from common.sim.sumo_ego import EGO, SumoEgo
 from common.sim.town_index import TownIndex
 from common.sim.towns import Town, TownError, load_town
 from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
@@ -86,7 +87,6 @@ class WorldConfig:
             raise ValueError("route_extend_remaining must be positive")
 
 
-_EGO = "ego"
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
@@ -149,6 +149,7 @@ class World:
         start, second = self.route.points[0], self.route.points[1]
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
+        self._sumo_ego = SumoEgo(data.graph, self.config.ego.geometry)
         self._traffic = Traffic(
             {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
             data.sidewalks, rng, self.config.traffic,
@@ -245,65 +246,17 @@ class World:
             args += ["--lateral-resolution", str(self.config.lateral_resolution)]
         libsumo.start(args)
         self._running = True
-        geometry = self.config.ego.geometry
-        libsumo.vehicletype.copy("DEFAULT_VEHTYPE", "ego_type")
-        libsumo.vehicletype.setLength("ego_type", geometry.length)
-        libsumo.vehicletype.setWidth("ego_type", geometry.width)
-        first_lane = next((lane for lane in self.route.lanes if not lane.startswith(":")), None)
-        if first_lane is None:  # a hand-made Route without lane ids
-            first_lane, _ = self._data.graph.locate(self.route.points[0], ego.yaw, self.config.routes.max_snap_distance)
+        self._sumo_ego.add(self.route, self._data.lane_index, ego, self.config.routes.max_snap_distance)
+        self._ego_route_stale = False
         pedestrian = self.config.traffic.pedestrian_type
         self._person_size = (libsumo.vehicletype.getLength(pedestrian), libsumo.vehicletype.getWidth(pedestrian))
-        edges = self._ego_edges()
-        libsumo.route.add("ego_route", edges if edges else [self._data.graph.edge_of[first_lane]])
-        self._ego_route_stale = False
-        libsumo.vehicle.add(_EGO, "ego_route", typeID="ego_type", departLane=str(self._data.lane_index[first_lane]),
-                            departPos="0", departSpeed="0")
-        libsumo.vehicle.setSpeedMode(_EGO, 0)
-        libsumo.vehicle.setLaneChangeMode(_EGO, 0)
-        self._move_ego(ego)
         # Placed before the first step, so SUMO inserts them in it and the reset's snapshot shows them.
         self._traffic.spawn(vehicles, pedestrians, self.route.points[0])
         libsumo.simulationStep()
-        subscribe_agents(_EGO, self.config.perception_radius)
-
-    def _ego_edges(self) -> list[str]:
-        """The SUMO edges of the ego's route. SUMO must know where the ego goes next: only then does it
-        register the ego as approaching its next junction, so NPCs with lower priority yield to it there
-        instead of turning into it (with a one-edge route the ego was a foe only once inside)."""
-        edges: list[str] = []
-        for lane in self.route.lanes:
-            edge = self._data.graph.edge_of.get(lane)
-            if edge is not None and not lane.startswith(":") and (not edges or edges[-1] != edge):
-                edges.append(edge)
-        return edges
-
-    def _extend_ego_route(self) -> bool:
-        """Give SUMO the extended route; False while the ego is inside a junction or off its route,
-        where SUMO takes no new route (it must start on the vehicle's edge)."""
-        edges = self._ego_edges()
-        current = libsumo.vehicle.getRoadID(_EGO)
-        if current not in edges:
-            return False
-        try:
-            libsumo.vehicle.setRoute(_EGO, edges[edges.index(current):])
-        except libsumo.TraCIException:
-            return False
-        return True
-
-    def _front(self, ego) -> tuple[float, float]:
-        """The ego's front bumper centre: where SUMO places it, and the centre of the perception radius."""
-        half = self.config.ego.geometry.length / 2
-        return ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)
-
-    def _move_ego(self, ego) -> None:
-        front_x, front_y = self._front(ego)
-        # angle clockwise from north in degrees
-        libsumo.vehicle.moveToXY(_EGO, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
-        libsumo.vehicle.setSpeed(_EGO, max(ego.speed, 0.0))
+        subscribe_agents(EGO, self.config.perception_radius)
 
     def _advance(self, ego) -> None:
-        self._move_ego(ego)
+        self._sumo_ego.move(ego)
         geometry = self.config.ego.geometry
         self._walker_yield.update(self.time, ego, geometry.length, geometry.width, self._walkers,
                                   self.config.step_length)
@@ -311,8 +264,8 @@ class World:
             libsumo.person.moveToXY(person, "", x, y, keepRoute=2)  # else SUMO walks it on from there
         libsumo.simulationStep()
         if self._steps % 10 == 9:  # once a simulated second
-            self._traffic.remove_stuck(_EGO)
-            self._traffic.replenish(_EGO)
+            self._traffic.remove_stuck(EGO)
+            self._traffic.replenish(EGO)
 
     def _guard(self, action, what: str):
         try:
@@ -352,7 +305,7 @@ class World:
         data = self._data
         time = self.time
         vehicles, pedestrians, self._walkers = self._guard(
-            lambda: read_agents(_EGO, data, self._held, self._front(ego), self.config.perception_radius,
+            lambda: read_agents(EGO, data, self._held, self._sumo_ego.front(ego), self.config.perception_radius,
                                 self._person_size),
             "reading agents")
         progress = self._tracker.update(ego.x, ego.y, ego.yaw)
@@ -381,5 +334,5 @@ class World:
             self._tracker.replace(self.route)
             self._ego_route_stale = True
         if self._ego_route_stale:
-            self._ego_route_stale = not self._extend_ego_route()
+            self._ego_route_stale = not self._sumo_ego.follow(self.route)
         return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)

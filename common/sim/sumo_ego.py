@@ -1,0 +1,80 @@
+"""The ego as SUMO sees it: a vehicle SUMO does not drive, placed each step where our ego model put it.
+
+SUMO positions a vehicle by its front bumper, so the ego is moved there with ``moveToXY(keepRoute=2)``
+(anywhere, lane or not) and given its speed, with SUMO's own speed and lane-change control off. SUMO
+must also know the ego's route edges: only then does it register the ego as approaching its next
+junction, so NPCs with lower priority yield to it there instead of turning into it (with a one-edge
+route the ego was a foe only once inside).
+"""
+
+from __future__ import annotations
+
+import math
+
+import libsumo
+
+from common.sim.routes import LaneGraph
+from common.sim.state import Route
+from common.vehicle import EgoState, VehicleGeometry
+
+EGO = "ego"
+"""The ego's vehicle id in SUMO."""
+_TYPE = "ego_type"
+
+
+class SumoEgo:
+    """Vehicle ``EGO`` of the running simulation, in a town whose lane graph is ``graph``."""
+
+    def __init__(self, graph: LaneGraph, geometry: VehicleGeometry) -> None:
+        self.graph = graph
+        self.geometry = geometry
+
+    def add(self, route: Route, lane_index: dict[str, int], ego: EgoState, max_snap_distance: float) -> None:
+        """Add the ego at ``ego`` on ``route``; ``lane_index``: SUMO lane id → its index on its edge. A route
+        without lane ids starts on the car lane nearest its first point (within ``max_snap_distance`` m)."""
+        libsumo.vehicletype.copy("DEFAULT_VEHTYPE", _TYPE)
+        libsumo.vehicletype.setLength(_TYPE, self.geometry.length)
+        libsumo.vehicletype.setWidth(_TYPE, self.geometry.width)
+        first_lane = next((lane for lane in route.lanes if not lane.startswith(":")), None)
+        if first_lane is None:  # a hand-made Route without lane ids
+            first_lane, _ = self.graph.locate(route.points[0], ego.yaw, max_snap_distance)
+        edges = self._edges(route)
+        libsumo.route.add("ego_route", edges if edges else [self.graph.edge_of[first_lane]])
+        libsumo.vehicle.add(EGO, "ego_route", typeID=_TYPE, departLane=str(lane_index[first_lane]),
+                            departPos="0", departSpeed="0")
+        libsumo.vehicle.setSpeedMode(EGO, 0)
+        libsumo.vehicle.setLaneChangeMode(EGO, 0)
+        self.move(ego)
+
+    def follow(self, route: Route) -> bool:
+        """Give SUMO the ego's (extended) route; False while the ego is inside a junction or off its route,
+        where SUMO takes no new route (it must start on the vehicle's edge)."""
+        edges = self._edges(route)
+        current = libsumo.vehicle.getRoadID(EGO)
+        if current not in edges:
+            return False
+        try:
+            libsumo.vehicle.setRoute(EGO, edges[edges.index(current):])
+        except libsumo.TraCIException:
+            return False
+        return True
+
+    def front(self, ego: EgoState) -> tuple[float, float]:
+        """The ego's front bumper centre: where SUMO places it, and the centre of the perception radius."""
+        half = self.geometry.length / 2
+        return ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw)
+
+    def move(self, ego: EgoState) -> None:
+        front_x, front_y = self.front(ego)
+        # angle clockwise from north in degrees
+        libsumo.vehicle.moveToXY(EGO, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
+        libsumo.vehicle.setSpeed(EGO, max(ego.speed, 0.0))
+
+    def _edges(self, route: Route) -> list[str]:
+        """The SUMO edges of the route's lanes, junctions left out, in order."""
+        edges: list[str] = []
+        for lane in route.lanes:
+            edge = self.graph.edge_of.get(lane)
+            if edge is not None and not lane.startswith(":") and (not edges or edges[-1] != edge):
+                edges.append(edge)
+        return edges
