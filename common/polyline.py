@@ -144,29 +144,43 @@ def polyline_length(points: np.ndarray) -> float:
     return float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
 
 
+def arc_length(points: np.ndarray) -> np.ndarray:
+    """(N,) distance along the polyline from its first point to each point."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+
+
+def nearest_on_segments(start: np.ndarray, segment: np.ndarray, point: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each segment from ``start`` (K, 2) along ``segment`` (K, 2), the point on it nearest to ``point``:
+    how far along the segment it lies as a fraction ``t`` in [0, 1], the segment's squared length
+    (at least 1e-12, so a zero-length segment divides safely) and the distance to ``point``; each (K,)."""
+    squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
+    t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
+    distance = np.linalg.norm(start + t[:, None] * segment - point, axis=1)
+    return t, squared, distance
+
+
 def point_at(points: np.ndarray, s: float) -> np.ndarray:
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    along = arc_length(points)
     return np.array([np.interp(s, along, points[:, 0]), np.interp(s, along, points[:, 1])])
 
 
 def project(points: np.ndarray, point: np.ndarray) -> float:
     """Arc length of the point of the polyline nearest to ``point``."""
-    start, segment = points[:-1], np.diff(points, axis=0)
-    squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
-    t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
-    k = int(np.argmin(np.linalg.norm(start + t[:, None] * segment - point, axis=1)))
+    t, squared, distance = nearest_on_segments(points[:-1], np.diff(points, axis=0), point)
+    k = int(np.argmin(distance))
     return float(np.sum(np.sqrt(squared[:k])) + t[k] * math.sqrt(squared[k]))
 
 
 def cut(points: np.ndarray, start: float, end: float) -> np.ndarray:
     """The part of a polyline between arc lengths ``start`` and ``end``."""
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    along = arc_length(points)
     inner = points[(along > start) & (along < end)]
     return np.concatenate([point_at(points, start)[None], inner, point_at(points, end)[None]])
 
 
 def resample(points: np.ndarray, spacing: float) -> np.ndarray:
-    along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
+    along = arc_length(points)
     keep = np.concatenate([[True], np.diff(along) > 1e-9])
     points, along = points[keep], along[keep]
     count = max(int(math.ceil(along[-1] / spacing)), 1)

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from common.sim import lane_search
-from common.polyline import cut, point_at, polyline_length, project, resample, smooth
+from common.polyline import arc_length, cut, nearest_on_segments, point_at, polyline_length, project, resample, smooth
 from common.sim.lane_search import LanePiece, RouteError, RoutesConfig, plan_route
 from common.sim.road_map import is_car_lane
 from common.sim.state import Route
@@ -105,9 +105,7 @@ class LaneGraph:
             [np.full(len(s), self.widths[lane] / 2) for lane, s in zip(self._locatable, starts)])
         self._segment_internal = np.concatenate(
             [np.full(len(s), lane.startswith(":")) for lane, s in zip(self._locatable, starts)])
-        along = [np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(self.shapes[lane], axis=0), axis=1))[:-1]])
-                 for lane in self._locatable]
-        self._segment_offset = np.concatenate(along)
+        self._segment_offset = np.concatenate([arc_length(self.shapes[lane])[:-1] for lane in self._locatable])
 
     def _endless(self, usable) -> set[str]:
         """Lanes from which ``usable`` connections lead on for ever (prune lanes that only end, repeatedly)."""
@@ -159,10 +157,7 @@ class LaneGraph:
         (lanes merging through a junction), any of them may be the one meant."""
         point = np.asarray(xy, dtype=float)
         segment = self._segment_end - self._segment_start
-        squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
-        t = np.clip(np.einsum("ij,ij->i", point - self._segment_start, segment) / squared, 0.0, 1.0)
-        foot = self._segment_start + t[:, None] * segment
-        distance = np.linalg.norm(foot - point, axis=1)
+        t, squared, distance = nearest_on_segments(self._segment_start, segment, point)
         usable = np.ones(len(distance), bool) if junctions else ~self._segment_internal
         rank = np.where(usable, distance + 1e-6 * self._segment_internal, np.inf)
         holding = (distance <= self._segment_half_width) & usable

@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 
+from common.polyline import nearest_on_segments
 from common.sim.road_map import DrivableArea
 from common.sim.state import Boxes, EgoState, Route, RouteProgress
 
@@ -146,10 +147,7 @@ class RouteTracker:
         start = self.points[low:max(last, low + 2) - 1]
         end = self.points[low + 1:max(last, low + 2)]
         segment = end - start
-        squared = np.maximum(np.einsum("ij,ij->i", segment, segment), 1e-12)
-        point = np.array([x, y])
-        t = np.clip(np.einsum("ij,ij->i", point - start, segment) / squared, 0.0, 1.0)
-        distance = np.linalg.norm(start + t[:, None] * segment - point, axis=1)
+        t, squared, distance = nearest_on_segments(start, segment, np.array([x, y]))
         k = int(np.argmin(distance))
         self.index = max(self.index, low + k)
         along = arc[low + k] + t[k] * math.sqrt(squared[k])

@@ -15,6 +15,7 @@ from typing import Literal
 import numpy as np
 
 from common.events import TerminalEvent
+from common.polyline import arc_length
 from common.vehicle import EgoState
 
 SignalState = Literal["green", "yellow", "red", "stop", "off"]
@@ -167,8 +168,7 @@ class Route:
     @property
     def arc_length(self) -> np.ndarray:
         """(N,) cumulative distance along the points [m]."""
-        steps = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
-        return np.concatenate([[0.0], np.cumsum(steps)])
+        return arc_length(self.points)
 
     @property
     def length(self) -> float:
