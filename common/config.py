@@ -9,6 +9,7 @@ on the command line, checked once at start-up and stored beside every checkpoint
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 import types
 import typing
@@ -161,3 +162,47 @@ def load(cls: type[T], path: str | Path | None = None, overrides: Sequence[str] 
     """Build ``cls`` from an optional TOML file and command-line overrides, checked once."""
     data = read_file(path) if path is not None else {}
     return from_dict(cls, apply_overrides(data, overrides))
+
+
+def to_toml(data: Mapping[str, Any]) -> str:
+    """``data`` (plain values, lists and nested tables, as ``to_dict`` gives) as a TOML document that
+    ``read_file`` reads back equal. None has no TOML form: such a key is left out, so it reads back as its
+    default (every field that may be None defaults to None)."""
+    lines: list[str] = []
+
+    def table(node: Mapping[str, Any], name: str) -> None:
+        scalars = {k: v for k, v in node.items() if v is not None and not isinstance(v, Mapping)}
+        tables = {k: v for k, v in node.items() if isinstance(v, Mapping)}
+        if name and (scalars or not tables):
+            lines.extend(["", f"[{name}]"])
+        lines.extend(f"{_toml_key(k)} = {toml_value(v)}" for k, v in scalars.items())
+        for key, value in tables.items():
+            table(value, f"{name}.{_toml_key(key)}" if name else _toml_key(key))
+
+    table(data, "")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def toml_value(value: Any) -> str:
+    """One TOML literal: a string, number, boolean, list or inline table."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        if value != value:
+            return "nan"
+        if value in (float("inf"), float("-inf")):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON's escapes are TOML's basic-string escapes
+    if isinstance(value, Mapping):
+        return "{" + ", ".join(f"{_toml_key(k)} = {toml_value(v)}" for k, v in value.items() if v is not None) + "}"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    raise ConfigError(f"{value!r} has no TOML form")
+
+
+def _toml_key(key: str) -> str:
+    return key if key and all(c.isalnum() or c in "_-" for c in key) and key.isascii() else json.dumps(key)

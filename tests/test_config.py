@@ -2,7 +2,7 @@ import dataclasses
 
 import pytest
 
-from common.config import ConfigError, apply_overrides, from_dict, load, to_dict
+from common.config import ConfigError, apply_overrides, from_dict, load, read_file, to_dict, to_toml
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,3 +52,13 @@ def test_load_file_plus_overrides(tmp_path):
     assert config.steps == 9 and config.inner.name == "cli"
     with pytest.raises(ConfigError, match="does not exist"):
         load(Outer, tmp_path / "missing.toml")
+
+
+def test_to_toml_reads_back_equal(tmp_path):
+    config = Outer(inner=Inner(rate=float("inf"), name='a "quoted"\nname\\'), sizes=(), mode=None)
+    data = {**to_dict(config), "table": {"odd key": [1, [2.5, "x"]], "empty": {}}}
+    path = tmp_path / "out.toml"
+    path.write_text(to_toml(data))
+    back = read_file(path)
+    assert from_dict(Outer, {k: v for k, v in back.items() if k != "table"}) == config
+    assert back["table"] == {"odd key": [1, [2.5, "x"]], "empty": {}} and "mode" not in back
