@@ -77,36 +77,3 @@ def merged(base: Mapping[str, Any], top: Mapping[str, Any]) -> dict[str, Any]:
             result[key] = value
     return result
 
-
-def service_overrides(preset: str, service: str, env_id: str) -> list[str]:
-    """``--set`` overrides (TOML literals) that put a service of ``planrl up`` on ``preset``: the learner
-    gets env, policy and PPO settings, an actor env and policy, the evaluator the env only (the network
-    comes from each checkpoint)."""
-    chosen = get_preset(preset)
-
-    def flat(prefix: str, settings: Mapping[str, Any]) -> list[str]:
-        lines = []
-        for key, value in settings.items():
-            if isinstance(value, Mapping):
-                lines += flat(f"{prefix}{key}.", value)
-            else:
-                lines.append(f"{prefix}{key}={_toml(value)}")
-        return lines
-
-    def changed(config: Any, default: Any) -> dict[str, Any]:
-        own, base = to_dict(config), to_dict(default)
-        return {name: value for name, value in own.items() if value != base[name]}
-
-    lines = flat("env.", chosen.env_settings(env_id))
-    if service in ("learner", "actor"):
-        lines += flat("policy.", changed(chosen.policy, PolicyConfig()))
-    if service == "learner":
-        lines += flat("ppo.", changed(chosen.ppo, PpoConfig()))
-        lines.append(f"preset={_toml(preset)}")
-    return lines
-
-
-def _toml(value: Any) -> str:
-    import json
-
-    return json.dumps(value)

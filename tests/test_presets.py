@@ -2,47 +2,45 @@
 
 import pytest
 
-from common.config import ConfigError, apply_overrides, from_dict
+from common.config import ConfigError, from_dict
 from common.ppo.update import PRESETS as PPO_PRESETS
-from common.presets import PRESETS, default_preset, get_preset, merged, service_overrides
+from common.presets import PRESETS, default_preset, get_preset, merged
+from common.run_config import RunConfig
 from common.sim.bev import COMPACT_BEV, BevConfig
 from common.sim.env import EnvConfig
-from services.actor.main import ActorConfig
-from services.evaluator.main import EvaluatorConfig
-from services.learner.main import LearnerConfig
-from services.up import UpConfig, service_commands, service_settings
+from services.up import service_configs
+
+TOY = "tests.toy_envs:PlanRLTest/TargetReach-v0"
 
 
-def built(cls, lines):
-    return from_dict(cls, apply_overrides({}, lines))
-
-
-def test_compact_overrides_rebuild_the_preset_in_every_service():
-    learner = built(LearnerConfig, service_overrides("compact", "learner", "PlanRL/Town-v0"))
+def test_compact_settings_reach_every_service_as_the_preset_has_them():
+    services = service_configs(RunConfig.load(None, ["preset=compact"]))
+    learner, actor, evaluator = services["learner"], services["actor-0"], services["evaluator"]
     assert learner.preset == "compact" and learner.ppo == PPO_PRESETS["compact"]
     assert learner.policy == PRESETS["compact"].policy and learner.policy.encoder == "compact"
     assert from_dict(EnvConfig, learner.env).bev == COMPACT_BEV
-    actor = built(ActorConfig, service_overrides("compact", "actor", "PlanRL/Town-v0"))
     assert actor.policy.encoder == "compact" and from_dict(EnvConfig, actor.env).bev == COMPACT_BEV
-    evaluator = built(EvaluatorConfig, service_overrides("compact", "evaluator", "PlanRL/Town-v0"))
-    assert from_dict(EnvConfig, {**evaluator.env, "mode": "eval", "suite": "x"}).bev == COMPACT_BEV
+    assert from_dict(EnvConfig, evaluator.env).bev == COMPACT_BEV
+    assert evaluator.env["mode"] == "eval" and evaluator.env["suite"] == "procedural_eval"
 
 
-def test_the_paper_preset_changes_nothing_but_its_name_and_toy_envs_keep_their_observation():
-    assert service_overrides("paper", "learner", "PlanRL/Town-v0") == ['preset="paper"']
-    assert service_overrides("paper", "actor", "PlanRL/Town-v0") == []
-    assert not [line for line in service_overrides("compact", "actor", "tests.toy_envs:X-v0") if line.startswith("env.")]
+def test_the_paper_preset_changes_nothing_and_toy_envs_keep_their_observation():
+    paper = service_configs(RunConfig.load(None, ["preset=paper"]))
+    assert paper["learner"].preset == "paper" and paper["learner"].ppo == PPO_PRESETS["paper"]
+    assert paper["learner"].env == {} and paper["actor-0"].env == {} and paper["actor-0"].policy == PRESETS["paper"].policy
+    toy = service_configs(RunConfig.load(None, ["preset=compact", f"env_id={TOY!r}"]))
+    assert all(config.env == {} for config in toy.values())
     assert get_preset("paper").bev == BevConfig() and get_preset("small").ppo == PPO_PRESETS["small"]
 
 
 def test_compact_is_the_cpu_default_and_up_paces_actors_by_its_update():
     assert default_preset(has_gpu=False) == "compact" and default_preset(has_gpu=True) == "paper"
-    config = UpConfig(preset="compact")
-    actor = service_commands(config, {})["actor-0"]
-    assert f"steps_per_version={PPO_PRESETS['compact'].samples_per_update}" in actor
-    assert 'policy.encoder="compact"' in actor and "env.bev.size_px=96" in actor
+    services = service_configs(RunConfig.load(None, ["preset=compact"]))
+    assert services["actor-0"].steps_per_version == PPO_PRESETS["compact"].samples_per_update
+    three = service_configs(RunConfig.load(None, ["preset=compact", "topology.actors=3", "learner.ppo.samples_per_update=301"]))
+    assert [three[f"actor-{i}"].steps_per_version for i in range(3)] == [101] * 3
     with pytest.raises(ConfigError, match="unknown preset 'tiny'"):
-        UpConfig(preset="tiny")
+        RunConfig.load(None, ["preset=tiny"])
 
 
 def test_merged_lays_user_settings_over_the_preset_table_by_table():
@@ -51,10 +49,9 @@ def test_merged_lays_user_settings_over_the_preset_table_by_table():
         "bev": {"size_px": 144, "pixels_per_metre": 2.5}, "towns": ["a"], "vehicles": [0, 1]}
 
 
-def test_an_env_setting_of_up_reaches_every_service_before_its_own_settings():
-    extra = service_settings(['action_mode="control"'], learner=[], actor=["segment_length=64"], evaluator=[])
-    commands = service_commands(UpConfig(preset="compact"), extra)
+def test_an_env_setting_of_up_reaches_every_service_and_a_service_setting_only_its_own():
+    services = service_configs(RunConfig.load(None, ["preset=compact", 'env.action_mode="control"',
+                                                     "actor.segment_length=64"]))
     for name in ("learner", "actor-0", "evaluator"):
-        assert 'env.action_mode="control"' in commands[name], name
-    actor = commands["actor-0"]
-    assert actor.index('env.action_mode="control"') < actor.index("segment_length=64")
+        assert services[name].env["action_mode"] == "control", name
+    assert services["actor-0"].segment_length == 64

@@ -103,6 +103,8 @@ class LearnerConfig:
     preset: str = ""
     """Name of the preset these settings came from (common/presets.py; planrl up sets it), recorded in
     checkpoints with env's BEV settings so evaluation rebuilds the same observation."""
+    run_config: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The whole run's settings (common/run_config.py; planrl up sets it), recorded in every checkpoint."""
     wire: WireConfig = WireConfig()
 
     def __post_init__(self) -> None:

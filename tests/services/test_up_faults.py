@@ -35,11 +35,11 @@ def test_a_run_dir_that_is_a_file_is_refused(tmp_path, endpoint):
     assert done.returncode == 2 and "is a file, not a folder" in done.stderr and "Traceback" not in done.stderr
 
 
-@pytest.mark.slow
-def test_a_refused_setting_stops_the_run_with_its_message(tmp_path, endpoint):
+def test_a_refused_setting_stops_the_run_before_it_starts(tmp_path, endpoint):
     done = run_up(up_argv(tmp_path / "run", endpoint, "--actor", "segmnt_length=64"), 90)
     assert done.returncode == 2, done.stderr
-    assert "actor-0 refused its settings" in done.stderr and "segmnt_length" in done.stderr, done.stderr
+    assert "planrl up: actor: unknown setting(s) segmnt_length" in done.stderr, done.stderr
+    assert done.stderr.count("\n") == 1 and not (tmp_path / "run" / "logs").exists(), done.stderr
 
 
 @pytest.mark.slow
