@@ -2,6 +2,11 @@
 
     planrl train --local --run-dir runs/try1 --steps 200000
     planrl train --local --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 20000 --set ppo.learning_rate=3e-4
+    planrl train --local --config runs/up/run.toml --run-dir runs/local2   # the settings of a planrl up run
+
+Its settings are a RunConfig (common/run_config.py, the file ``planrl up`` reads and writes as run.toml;
+its env, preset, network, PPO and budget are used here, its processes and evaluation are up's) and train's
+own (``num_envs``, ``seed``, ``device``, ``checkpoint_every``, ``keep_checkpoints``).
 
 N env processes (gymnasium AsyncVectorEnv, started with "spawn") step with the current weights; every
 ``ppo.samples_per_update`` steps the learner runs one PPO update in this process. A progress bar shows
@@ -34,11 +39,11 @@ from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeErro
                                  seed_everything)
 from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
-from common.presets import PRESETS, default_preset, get_preset, merged
+from common.presets import PRESETS, default_preset
+from common.run_config import DEFAULT_ENV_ID, RunConfig
 from common.ppo.vector_env import make_vector_env
 from common.stop import StopSignal
 
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +70,8 @@ class TrainConfig:
     ppo: PpoConfig = PpoConfig()
     preset: str = "paper"
     """Name of the preset the settings started from (common/presets.py), recorded in checkpoints."""
+    run_config: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """The RunConfig these settings came from, recorded in checkpoints as planrl up's learner records it."""
 
     def __post_init__(self) -> None:
         for name in ("num_envs", "total_steps", "checkpoint_every", "keep_checkpoints"):
@@ -77,24 +84,24 @@ class TrainConfig:
         return math.ceil(self.ppo.samples_per_update / self.num_envs)
 
 
-def build_config(preset: str, path: Path | None, overrides: list[str], device: str | None) -> TrainConfig:
-    """The preset's env, policy and PPO settings, then the TOML file, then ``--set`` overrides, checked once.
-    "auto": paper on a GPU, compact otherwise."""
-    if preset == "auto":
+OWN = ("num_envs", "seed", "device", "checkpoint_every", "keep_checkpoints")
+"""TrainConfig's own settings; every other one is the RunConfig's (common/run_config.py), the file ``planrl up``
+reads and writes, whose topology, evaluation, restarts and service tables only up uses."""
+
+
+def build_config(preset: str | None, path: Path | None, overrides: list[str], device: str | None) -> TrainConfig:
+    """The run's settings (a RunConfig file, e.g. an up run's run.toml, then the overrides, over the preset's)
+    and train's own (OWN: ``--set num_envs=3``), checked once. ``preset`` (None: the file's) "auto": paper on
+    a GPU, compact otherwise."""
+    own = [override for override in overrides if override.partition("=")[0].strip() in OWN]
+    shared = [override for override in overrides if override not in own]
+    if (preset or (read_file(path) if path is not None else {}).get("preset", "auto")) == "auto":
         preset = default_preset(resolve_device(device or "auto").type == "cuda")
-    chosen = get_preset(preset)
-    data: dict[str, Any] = {"preset": preset, "ppo": to_dict(chosen.ppo), "policy": to_dict(chosen.policy)}
-    if path is not None:
-        loaded = read_file(path)
-        for section in ("ppo", "policy"):
-            data[section].update(loaded.pop(section, {}))
-        data.update(loaded)
-    if device is not None:
-        data["device"] = device
-    data = apply_overrides(data, overrides)
-    env_id = data.get("env_id", DEFAULT_ENV_ID)
-    data["env"] = merged(chosen.env_settings(env_id if isinstance(env_id, str) else ""), data.get("env", {}))
-    return from_dict(TrainConfig, data)
+    run = RunConfig.load(path, [f"preset={preset!r}", *shared] if preset else shared)
+    data = apply_overrides({"device": device} if device is not None else {}, own)
+    return from_dict(TrainConfig, {**data, "env_id": run.env_id, "env": run.env, "total_steps": run.total_steps,
+                                   "policy": to_dict(run.policy), "ppo": to_dict(run.ppo), "preset": run.preset,
+                                   "run_config": to_dict(run)})
 
 
 def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False,
@@ -163,13 +170,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--preset",
         choices=("auto", *PRESETS),
-        default="auto",
         help='settings to start from (common/presets.py): "paper" (192 px BEV, Roach\'s CNN, 12288 samples, 20 '
         'epochs), "compact" (96 px BEV, compact CNN, a 2-core PPO schedule), "small" (earlier CPU preset), '
-        '"auto" (default: paper on a GPU, compact otherwise)',
+        '"auto": paper on a GPU, compact otherwise (default: the --config file\'s, else auto)',
     )
-    parser.add_argument("--config", type=Path, help="TOML file with TrainConfig fields and [ppo], [policy], [env] tables")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a setting, e.g. ppo.epochs=10")
+    parser.add_argument("--config", type=Path, help="TOML file of the run's settings, as planrl up reads (common/run_config.py; "
+                        "e.g. an up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help=f"override a setting, e.g. ppo.epochs=10, or one of train's own: {', '.join(OWN)}")
     parser.add_argument("--fresh", action="store_true", help="start over: delete the checkpoints and progress.csv already in --run-dir")
     parser.add_argument("--in-process", action="store_true", help="step the envs in this process (debugging)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -10,6 +10,7 @@ import pytest
 
 from common.config import ConfigError
 from common.ppo.update import PRESETS
+from common.run_config import RunConfig
 from services import cli, train
 from tests.toy_envs import TARGET_REACH_ID
 
@@ -89,12 +90,13 @@ def test_bad_settings_are_reported(capsys):
 
 def test_config_presets_file_and_overrides_stack(tmp_path):
     path = tmp_path / "run.toml"
-    path.write_text('num_envs = 3\n[ppo]\nepochs = 7\n[env]\naction_mode = "control"\n')
-    config = train.build_config("small", path, ["ppo.minibatch_size=64"], "cpu")
+    path.write_text('[ppo]\nepochs = 7\n[env]\naction_mode = "control"\n[topology]\nactors = 3\n')
+    config = train.build_config("small", path, ["ppo.minibatch_size=64", "num_envs=3"], "cpu")
     assert config.num_envs == 3 and config.env == {"action_mode": "control"} and config.device == "cpu"
     assert config.ppo.epochs == 7 and config.ppo.minibatch_size == 64
     assert config.ppo.samples_per_update == PRESETS["small"].samples_per_update
     assert config.segment_length == 683  # ceil(2048 / 3)
+    assert config.run_config["topology"]["actors"] == 3 and config.run_config["ppo"]["epochs"] == 7
     cpu_default = train.build_config("auto", None, ["env.towns=['grid_small']"], "cpu")
     assert cpu_default.preset == "compact" and cpu_default.ppo == PRESETS["compact"]
     assert cpu_default.policy.encoder == "compact"
@@ -106,3 +108,16 @@ def test_config_presets_file_and_overrides_stack(tmp_path):
     assert toy.env == {} and toy.policy.encoder == "compact"  # a toy env keeps its own observation
     with pytest.raises(ConfigError, match="does not exist"):
         train.build_config("paper", tmp_path / "missing.toml", [], None)
+
+
+def test_train_reads_an_up_runs_run_toml_and_its_preset(tmp_path, capsys):
+    from services import up
+
+    run = RunConfig.load(None, [f"run_dir={str(tmp_path / 'up')!r}", "preset=small", "ppo.epochs=3",
+                                "env.vehicles=[0, 10]", "total_steps=5000"])
+    up.write_run(run)
+    config = train.build_config(None, tmp_path / "up" / "run.toml", ["seed=4"], "cpu")
+    assert config.preset == "small" and config.ppo == run.ppo and config.policy == run.policy
+    assert config.env == run.env and config.total_steps == 5000 and config.seed == 4
+    assert train.main(["--local", "--config", str(tmp_path / "up" / "run.toml"), "--set", "topology.actrs=2"]) == 2
+    assert "topology: unknown setting(s) actrs" in capsys.readouterr().err
