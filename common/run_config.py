@@ -174,27 +174,30 @@ class RunConfig:
 
     @classmethod
     def load(cls, path: str | Path | None = None, overrides: Sequence[str] = (), *,
-             under: Mapping[str, Any] | None = None) -> RunConfig:
+             under: Mapping[str, Any] | None = None, gpu: bool | None = None) -> RunConfig:
         """The file's settings (``under``'s beneath them, e.g. a resumed run's run.toml), then the overrides,
-        over the preset's, checked once; ConfigError names the first wrong key."""
+        over the preset's, checked once; ConfigError names the first wrong key. ``gpu``: whether the learner
+        has one, for preset "auto" (None: whether this machine has one)."""
         data = merged(_hoisted(under or {}), _hoisted(read_file(path) if path is not None else {}))
-        return cls.from_data(apply_overrides(data, [_hoisted_override(o) for o in overrides]))
+        return cls.from_data(apply_overrides(data, [_hoisted_override(o) for o in overrides]), gpu=gpu)
 
     @classmethod
-    def from_data(cls, data: Mapping[str, Any]) -> RunConfig:
+    def from_data(cls, data: Mapping[str, Any], gpu: bool | None = None) -> RunConfig:
         data = _hoisted(data)
         preset = data.get("preset", "auto")
         if preset == "auto":
-            import torch
+            if gpu is None:
+                import torch
 
-            preset = default_preset(torch.cuda.is_available())
+                gpu = torch.cuda.is_available()
+            preset = default_preset(gpu)
         if not isinstance(preset, str) or preset not in PRESETS:
             raise ConfigError(f"preset: unknown preset {preset!r}; one of {', '.join(PRESETS)}")
         chosen = get_preset(preset)
         env_id = data.get("env_id", DEFAULT_ENV_ID)
-        base = {"preset": preset, "policy": to_dict(chosen.policy), "ppo": to_dict(chosen.ppo),
+        base = {"policy": to_dict(chosen.policy), "ppo": to_dict(chosen.ppo),
                 "env": chosen.env_settings(env_id if isinstance(env_id, str) else "")}
-        return from_dict(cls, merged(base, data))
+        return from_dict(cls, merged(base, {**data, "preset": preset}))
 
     def changed_from(self, saved: RunConfig) -> list[str]:
         """The FIXED settings in which this config differs from ``saved``, as ``key: saved -> now`` lines."""

@@ -27,6 +27,8 @@ def test_the_preset_lies_under_the_file_and_the_overrides(tmp_path):
 
 def test_auto_is_resolved_to_a_named_preset():
     assert RunConfig.load().preset in PRESETS
+    assert RunConfig.load(None, ["preset=auto"], gpu=False).preset == "compact"
+    assert RunConfig.load(None, ["preset=auto"], gpu=True).ppo == PPO_PRESETS["paper"]
 
 
 def test_a_service_tables_run_wide_settings_are_the_runs():
