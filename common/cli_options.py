@@ -17,7 +17,7 @@ import dataclasses
 import inspect
 import textwrap
 import typing
-from typing import Any
+from collections.abc import Collection
 
 from common.config import toml_value
 
@@ -35,10 +35,13 @@ def attribute_docs(cls: type) -> dict[str, str]:
     return docs
 
 
-def add_options(parser: argparse.ArgumentParser, cls: type, prefix: str = "") -> None:
-    """An option for each field of ``cls`` (and of its nested dataclasses) that names a flag."""
+def add_options(parser: argparse.ArgumentParser, cls: type, prefix: str = "", only: Collection[str] = ()) -> None:
+    """An option for each field of ``cls`` (and of its nested dataclasses) that names a flag; ``only``: of
+    these fields of ``cls`` alone."""
     hints, docs, defaults = typing.get_type_hints(cls), attribute_docs(cls), cls()
     for field in dataclasses.fields(cls):
+        if only and field.name not in only:
+            continue
         hint, name, default = hints[field.name], f"{prefix}{field.name}", getattr(defaults, field.name)
         if dataclasses.is_dataclass(hint) and "flag" not in field.metadata:
             add_options(parser, hint, f"{name}.")

@@ -31,7 +31,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
+from common.config import ConfigError, apply_overrides, from_dict, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
@@ -39,8 +39,8 @@ from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeErro
                                  seed_everything)
 from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
-from common.presets import PRESETS, default_preset
-from common.run_config import DEFAULT_ENV_ID, RunConfig
+from common.cli_options import add_options, given_overrides
+from common.run_config import DEFAULT_ENV_ID, RunConfig, flag
 from common.ppo.vector_env import make_vector_env
 from common.stop import StopSignal
 
@@ -54,13 +54,13 @@ class TrainConfig:
     """gymnasium id of the env ("module:Namespace/Name-vN" also works)."""
     env: dict[str, Any] = dataclasses.field(default_factory=dict)
     """Keyword arguments for the env (e.g. EnvConfig fields of PlanRL/Town-v0)."""
-    num_envs: int = 6
+    num_envs: int = dataclasses.field(default=6, metadata=flag("--num-envs"))
     """Env processes (Roach: 6, one per town)."""
     total_steps: int = 10_000_000
     """Env-step budget of the run (paper: 10M)."""
-    seed: int = 2021
+    seed: int = dataclasses.field(default=2021, metadata=flag("--seed"))
     """Seed of the policy init, the shuffling and the envs (Roach: 2021)."""
-    device: str = "auto"
+    device: str = dataclasses.field(default="auto", metadata=flag("--device"))
     """Learner device: "auto" (cuda when available, else cpu), "cpu", "cuda", "cuda:1", ..."""
     checkpoint_every: int = 10
     """Updates between checkpoints (one is always written at the end)."""
@@ -91,14 +91,17 @@ reads and writes, whose topology, evaluation, restarts and service tables only u
 
 def build_config(preset: str | None, path: Path | None, overrides: list[str], device: str | None) -> TrainConfig:
     """The run's settings (a RunConfig file, e.g. an up run's run.toml, then the overrides, over the preset's)
-    and train's own (OWN: ``--set num_envs=3``), checked once. ``preset`` (None: the file's) "auto": paper on
-    a GPU, compact otherwise."""
+    and train's own (OWN: ``--set num_envs=3``), checked once. ``preset`` and ``device`` (None: the file's,
+    or the overrides') go under the overrides; preset "auto": paper where the device is a GPU, else compact."""
+    overrides = [*([f"preset={preset!r}"] if preset else []), *([f"device={device!r}"] if device else []), *overrides]
     own = [override for override in overrides if override.partition("=")[0].strip() in OWN]
     shared = [override for override in overrides if override not in own]
-    if (preset or (read_file(path) if path is not None else {}).get("preset", "auto")) == "auto":
-        preset = default_preset(resolve_device(device or "auto").type == "cuda")
-    run = RunConfig.load(path, [f"preset={preset!r}", *shared] if preset else shared)
-    data = apply_overrides({"device": device} if device is not None else {}, own)
+    data = apply_overrides({}, own)
+    try:
+        gpu = resolve_device(data.get("device", "auto")).type == "cuda"
+    except (RuntimeError, TypeError) as error:
+        raise ConfigError(f"device: {error}") from None
+    run = RunConfig.load(path, shared, gpu=gpu)
     return from_dict(TrainConfig, {**data, "env_id": run.env_id, "env": run.env, "total_steps": run.total_steps,
                                    "policy": to_dict(run.policy), "ppo": to_dict(run.ppo), "preset": run.preset,
                                    "run_config": to_dict(run)})
@@ -162,18 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl train", description=__doc__.split("\n\n")[0])
     parser.add_argument("--local", action="store_true", help="run env processes and the learner here, in one command")
     parser.add_argument("--run-dir", type=Path, default=Path("runs/local"), help="where checkpoints, progress.csv and TensorBoard files go")
-    parser.add_argument("--env-id", help=f"gymnasium env id (default {DEFAULT_ENV_ID})")
-    parser.add_argument("--num-envs", type=int, help="env processes (default 6)")
-    parser.add_argument("--steps", type=int, help="env-step budget of the run (default 10M, the paper's)")
-    parser.add_argument("--seed", type=int, help="seed of init, shuffling and envs (default 2021)")
-    parser.add_argument("--device", help='learner device: "auto" (default: cuda if available), "cpu", "cuda"')
-    parser.add_argument(
-        "--preset",
-        choices=("auto", *PRESETS),
-        help='settings to start from (common/presets.py): "paper" (192 px BEV, Roach\'s CNN, 12288 samples, 20 '
-        'epochs), "compact" (96 px BEV, compact CNN, a 2-core PPO schedule), "small" (earlier CPU preset), '
-        '"auto": paper on a GPU, compact otherwise (default: the --config file\'s, else auto)',
-    )
+    add_options(parser, RunConfig, only=("env_id", "preset", "total_steps", "env"))
+    add_options(parser, TrainConfig, only=OWN)
     parser.add_argument("--config", type=Path, help="TOML file of the run's settings, as planrl up reads (common/run_config.py; "
                         "e.g. an up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -186,13 +179,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_usage(sys.stderr)
         print("planrl train: only --local is implemented here; distributed training runs as services", file=sys.stderr)
         return 2
-    overrides = list(args.set)
-    for flag, key in (("env_id", "env_id"), ("num_envs", "num_envs"), ("steps", "total_steps"), ("seed", "seed")):
-        value = getattr(args, flag)
-        if value is not None:
-            overrides.append(f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}")
     try:
-        config = build_config(args.preset, args.config, overrides, args.device)
+        config = build_config(None, args.config, [*given_overrides(args), *args.set], None)
     except ConfigError as error:
         print(f"planrl train: {error}", file=sys.stderr)
         return 2

@@ -121,3 +121,8 @@ def test_train_reads_an_up_runs_run_toml_and_its_preset(tmp_path, capsys):
     assert config.env == run.env and config.total_steps == 5000 and config.seed == 4
     assert train.main(["--local", "--config", str(tmp_path / "up" / "run.toml"), "--set", "topology.actrs=2"]) == 2
     assert "topology: unknown setting(s) actrs" in capsys.readouterr().err
+
+
+def test_a_device_torch_does_not_know_is_one_line(capsys):
+    assert train.main(["--local", "--device", "toaster", "--preset", "auto"]) == 2
+    assert capsys.readouterr().err.startswith("planrl train: device: ")
