@@ -32,7 +32,7 @@ from typing import Any
 
 from common.atomic_file import write_atomically
 from common.cli_options import add_options, given_overrides
-from common.config import ConfigError, from_dict, read_file, to_dict, to_toml
+from common.config import ConfigError, from_dict, read_file, to_dict, to_toml, toml_value
 from common.presets import merged
 from common.results import format_table
 from common.run_config import RunConfig
@@ -55,8 +55,12 @@ def load_run_config(path: str | Path | None, overrides: list[str]) -> RunConfig:
     check_folder("--run-dir", config.run_dir)
     saved_path = Path(config.run_dir) / RUN_FILE
     if saved_path.is_file():
-        saved = RunConfig.load(saved_path)
-        config = RunConfig.load(path, overrides, under=read_file(saved_path))
+        try:
+            saved = RunConfig.load(saved_path)
+        except ConfigError as error:
+            raise ConfigError(f"{saved_path}: {error}") from None
+        # The folder it was read from is the run dir, even where run.toml came along from another one.
+        config = RunConfig.load(path, [*overrides, f"run_dir={toml_value(config.run_dir)}"], under=read_file(saved_path))
         changed = config.changed_from(saved)
         if changed:
             raise ConfigError(f"{config.run_dir} was started with other settings ({'; '.join(changed)}); its "

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -49,6 +50,19 @@ def test_a_resumed_run_keeps_its_run_toml_and_refuses_other_fixed_settings(tmp_p
     assert resumed.topology.actors == 3
     error = refusal(capsys, ["--run-dir", str(run_dir), "--preset", "paper", "--set", "ppo.epochs=2"])
     assert "was started with other settings (preset: 'compact' -> 'paper'; ppo.epochs: 1 -> 2)" in error, error
+
+
+def test_a_run_dir_copied_elsewhere_is_its_own_and_a_broken_run_toml_is_named(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    up.write_run(RunConfig.load(None, ["run_dir='a'", f"env_id={TOY_ENV!r}"]))
+    Path("runs/up").mkdir(parents=True)
+    Path("runs/up/run.toml").write_text(Path("a/run.toml").read_text())
+    copied = up.load_run_config(None, [])  # the default --run-dir, runs/up, holds a's run.toml
+    assert copied.run_dir == "runs/up" and copied.env_id == TOY_ENV
+    Path("b").mkdir()
+    (tmp_path / "b" / "run.toml").write_text("[topology]\nactors = -1\n")
+    error = refusal(capsys, ["--run-dir", str(tmp_path / "b")])
+    assert f"{tmp_path / 'b' / 'run.toml'}: topology.actors must be at least 1, got -1" in error, error
 
 
 def test_each_service_gets_its_own_config_file(tmp_path):
