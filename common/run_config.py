@@ -52,6 +52,9 @@ RUN_WIDE = ("env", "policy", "ppo")
 FIXED = ("env_id", "env", "preset", "policy", "ppo")
 """What a resumed run cannot change: its checkpoints hold a network and an optimiser trained with them."""
 
+HOW_NOT_WHAT = ("policy.channels_last", "policy.bf16_convolutions")
+"""Settings in FIXED that change how the network computes, not its weights: a resumed run may change them."""
+
 
 def flag(name: str, **metadata: Any) -> dict[str, Any]:
     """Field metadata naming the field's command-line option (common/cli_options.py)."""
@@ -204,7 +207,8 @@ class RunConfig:
         lines = []
         for name in FIXED:
             for key, (old, new) in _differences(to_dict(getattr(saved, name)), to_dict(getattr(self, name)), name):
-                lines.append(f"{key}: {old!r} -> {new!r}")
+                if key not in HOW_NOT_WHAT:
+                    lines.append(f"{key}: {old!r} -> {new!r}")
         return lines
 
 

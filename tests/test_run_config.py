@@ -71,7 +71,8 @@ def test_toml_round_trip_gives_the_same_config(tmp_path):
 
 def test_changed_from_names_each_fixed_setting_that_differs():
     saved = RunConfig.load(None, ["preset=compact"])
-    assert RunConfig.load(None, ["preset=compact", "total_steps=5", "topology.actors=3"]).changed_from(saved) == []
+    assert RunConfig.load(None, ["preset=compact", "total_steps=5", "topology.actors=3",
+                                 'policy.bf16_convolutions="off"']).changed_from(saved) == []
     changed = RunConfig.load(None, ["preset=compact", "ppo.epochs=9", 'env.action_mode="control"']).changed_from(saved)
     assert changed == ["env.action_mode: None -> 'control'", f"ppo.epochs: {PPO_PRESETS['compact'].epochs} -> 9"]
 
