@@ -98,10 +98,15 @@ class Evaluation:
     """Score each checkpoint by sampled actions too, beside the distributions' mode that picks the best."""
     wait_s: float = dataclasses.field(default=300.0, metadata=flag("--eval-wait"))
     """After the budget is spent, how long to wait for the evaluator to finish [s]."""
+    helpers: int = dataclasses.field(default=0, metadata=flag("--eval-helpers"))
+    """Helper evaluators beside the evaluator: they drive routes of the checkpoint it scores, so one
+    checkpoint is scored by all of them at once (route suites; worth it where cores are free)."""
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ConfigError(f"evaluation.episodes must be at least 1, got {self.episodes}")
+        if self.helpers < 0:
+            raise ConfigError(f"evaluation.helpers must not be negative, got {self.helpers}")
         if self.every < 0 or self.wait_s < 0:
             raise ConfigError("evaluation.every and evaluation.wait_s must not be negative")
 

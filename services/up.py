@@ -96,6 +96,10 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
                  "in_process": run.topology.in_process_envs, "eval_every": evaluation.every,
                  "sampled": evaluation.sampled}
     configs["evaluator"] = from_dict(EvaluatorConfig, merged(evaluator, run.evaluator), where="evaluator")
+    for index in range(evaluation.helpers):
+        helper = {**evaluator, "role": "helper", "evaluator_id": f"helper-{index}"}
+        configs[f"evaluator-helper-{index}"] = from_dict(EvaluatorConfig, merged(helper, run.evaluator),
+                                                         where="evaluator helper")
     return configs
 
 

@@ -55,3 +55,13 @@ def test_an_env_setting_of_up_reaches_every_service_and_a_service_setting_only_i
     for name in ("learner", "actor-0", "evaluator"):
         assert services[name].env["action_mode"] == "control", name
     assert services["actor-0"].segment_length == 64
+
+
+def test_eval_helpers_are_evaluators_in_the_helper_role_with_their_own_names():
+    services = service_configs(RunConfig.load(None, ["preset=compact", "evaluation.helpers=2", "evaluator.num_envs=1"]))
+    helpers = [services[f"evaluator-helper-{i}"] for i in range(2)]
+    assert [h.evaluator_id for h in helpers] == ["helper-0", "helper-1"] and {h.role for h in helpers} == {"helper"}
+    assert all(h.env == services["evaluator"].env and h.num_envs == 1 for h in helpers)
+    assert services["evaluator"].role == "lead"
+    with pytest.raises(ConfigError, match="a helper drives route suites"):  # a toy env has no routes to share
+        service_configs(RunConfig.load(None, [f"env_id={TOY!r}", "evaluation.helpers=1"]))
