@@ -38,13 +38,12 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
+from common.env_id import DEFAULT_ENV_ID
 from common.policy import PolicyConfig
 from common.ppo.update import PpoConfig
 from common.presets import PRESETS, default_preset, get_preset, merged
 from common.wire import keys
 
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
-"""The env every service uses unless told otherwise (the env contract's gymnasium id)."""
 
 RUN_WIDE = ("env", "policy", "ppo")
 """Settings every service shares: given in a service's table (``--learner ppo.epochs=2``) they are the run's."""

@@ -14,7 +14,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
+from common.env_id import DEFAULT_ENV_ID
+
 CARLA_DIR_VARIABLE = "PLANRL_CARLA_DIR"
 TRAINING_ONLY = ("mode", "towns", "vehicles", "pedestrians", "suite", "route_index", "carla_dir",
                  "max_episode_steps")

@@ -22,7 +22,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from services.drivers import CARLA_DIR_VARIABLE, DEFAULT_ENV_ID, DriverError, carla_dir, is_carla_suite, parse_routes
+from common.env_id import DEFAULT_ENV_ID
+from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite, parse_routes
 
 COLUMNS = (  # (summary key, header, format)
     ("success_rate", "SR %", "{:.1f}"), ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),

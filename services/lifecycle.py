@@ -20,6 +20,7 @@ import zenoh
 from common.config import ConfigError, apply_overrides, from_dict, read_file
 from common.stop import StopSignal
 from common.wire import keys
+from common.env_id import DEFAULT_ENV_ID
 from common.wire.codec import encode
 from common.wire.schema import Heartbeat
 from common.wire.session import declare_publisher
@@ -136,8 +137,6 @@ def configure_logging(verbose: bool = False) -> None:
 
 C = TypeVar("C")
 
-DEFAULT_ENV_ID = "PlanRL/Town-v0"
-"""The env every service uses unless told otherwise (the env contract's gymnasium id)."""
 
 
 def add_service_arguments(parser: argparse.ArgumentParser) -> None:

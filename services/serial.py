@@ -21,6 +21,7 @@ from pathlib import Path
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
 
+from common.env_id import DEFAULT_ENV_ID
 from common.policy import Policy, PolicyConfig
 from common.ppo.checkpoint import load_policy
 from common.ppo.intake import SegmentIntake, observation_spec
@@ -88,7 +89,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl serial", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default="PlanRL/Town-v0", help="gymnasium env id (default PlanRL/Town-v0)")
+    parser.add_argument("--env-id", default=DEFAULT_ENV_ID, help=f"gymnasium env id (default {DEFAULT_ENV_ID})")
     parser.add_argument("--steps", type=int, default=100_000, help="env-step budget (default 100000)")
     parser.add_argument("--run-dir", type=Path, default=Path("runs/serial"), help="checkpoints and results")
     parser.add_argument("--num-envs", type=int, default=2, help="envs stepped in this process (default 2)")

@@ -40,7 +40,8 @@ from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeErro
 from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
 from common.cli_options import add_options, given_overrides
-from common.run_config import DEFAULT_ENV_ID, RunConfig, flag
+from common.env_id import DEFAULT_ENV_ID
+from common.run_config import RunConfig, flag
 from common.ppo.vector_env import make_vector_env
 from common.stop import StopSignal
 

@@ -2,5 +2,7 @@
 
 from gymnasium.envs.registration import register, registry
 
-if "PlanRL/Town-v0" not in registry:
-    register(id="PlanRL/Town-v0", entry_point="common.sim.env:PlanRLEnv")
+from common.env_id import DEFAULT_ENV_ID
+
+if DEFAULT_ENV_ID not in registry:
+    register(id=DEFAULT_ENV_ID, entry_point="common.sim.env:PlanRLEnv")

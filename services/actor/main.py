@@ -28,6 +28,7 @@ import torch
 import zenoh
 
 from common.config import ConfigError
+from common.env_id import DEFAULT_ENV_ID
 from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import make_vector_env
@@ -38,7 +39,6 @@ from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import state_dict_from_weights
 from services.lifecycle import (
     AlivePeers,
-    DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
     StopSignal,

@@ -36,6 +36,7 @@ import zenoh
 from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError
+from common.env_id import DEFAULT_ENV_ID
 from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_suite
 from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
 from common.ppo.vector_env import EnvFactory
@@ -50,7 +51,6 @@ from services.evaluator.envs import worker as env_worker
 from services.evaluator.sharing import ClaimDesk, RouteBook, drive_book, run_helper
 from services.lifecycle import (
     AlivePeers,
-    DEFAULT_ENV_ID,
     Heartbeats,
     PhaseTimer,
     StopSignal,

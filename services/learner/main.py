@@ -35,6 +35,7 @@ import torch
 import zenoh
 
 from common.config import ConfigError
+from common.env_id import DEFAULT_ENV_ID
 from common.policy import Policy, PolicyConfig
 from common.ppo.intake import MIB, IntakeLimits, SegmentIntake, observation_spec
 from common.ppo.segment import Segment
@@ -49,7 +50,6 @@ from common.wire.tensors import weights_from_state_dict
 from services.learner.checkpoints import AnnouncedCheckpoints, CheckpointsFailing
 from services.lifecycle import (
     AlivePeers,
-    DEFAULT_ENV_ID,
     EXIT_CONFIG,
     EXIT_FATAL,
     Heartbeats,
