@@ -407,11 +407,9 @@ class PlanRLEnv(gymnasium.Env):
         return terminated, not terminated and (events.timeout or over_time), event
 
     def _count_infractions(self, events: StepEvents) -> None:
-        counts = self._infractions
-        counts["collision_vehicle"] += len(events.collision_vehicle)
-        counts["collision_pedestrian"] += len(events.collision_pedestrian)
-        for key in ("collision_static", "red_light", "stop_sign", "route_deviation", "blocked"):
-            counts[key] += int(getattr(events, key))
+        for name, _ in events.fired():
+            if name in self._infractions:
+                self._infractions[name] += 1
 
     def _info(self, snapshot: Snapshot, event: TerminalEvent | None, terms, control: VehicleControl,
               fired: bool) -> dict[str, Any]:

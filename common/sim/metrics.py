@@ -29,6 +29,11 @@ PENALTY = {
 """Multiplicative infraction penalty per event (Leaderboard v1)."""
 
 
+_RECORD_NAMES = {"collision_pedestrian": "collisions_pedestrian", "collision_vehicle": "collisions_vehicle",
+                 "collision_static": "collisions_static", "red_light": "red_lights", "stop_sign": "stop_signs",
+                 "blocked": "blocked", "route_deviation": "route_deviations", "timeout": "timeouts"}
+"""StepEvents field -> the leaderboard's name of its count."""
+
 ENDINGS = ("completed", "blocked", "route_deviation", "timeout")
 """What ends a leaderboard route (``RouteRecord.ended_by``); "" when none did (a step limit, or still running)."""
 
@@ -106,16 +111,12 @@ class RouteRecorder:
         self.infractions: list[Infraction] = []
 
     def add(self, snapshot: Snapshot) -> None:
-        events = snapshot.events
-        self._log(snapshot)
-        self.counts["collisions_pedestrian"] += len(events.collision_pedestrian)
-        self.counts["collisions_vehicle"] += len(events.collision_vehicle)
-        self.counts["collisions_static"] += int(events.collision_static)
-        self.counts["red_lights"] += int(events.red_light)
-        self.counts["stop_signs"] += int(events.stop_sign)
-        self.counts["blocked"] += int(events.blocked)
-        self.counts["route_deviations"] += int(events.route_deviation)
-        self.counts["timeouts"] += int(events.timeout)
+        events, ego, time = snapshot.events, snapshot.ego, snapshot.time
+        for name, actor in events.fired():
+            kind = _RECORD_NAMES[name]
+            self.counts[kind] += 1
+            self.infractions.append(Infraction(kind, round(float(time), 2), round(float(ego.x), 2),
+                                               round(float(ego.y), 2), str(actor)))
         self.completion = max(self.completion, snapshot.progress.completion)
         self.completed = self.completed or events.route_completed
         self.duration = snapshot.time
@@ -125,19 +126,6 @@ class RouteRecorder:
                 if fired:
                     self.ended_by = ending
                     break
-
-    def _log(self, snapshot: Snapshot) -> None:
-        events, ego, time = snapshot.events, snapshot.ego, snapshot.time
-        found = [("collisions_pedestrian", actor) for actor in events.collision_pedestrian]
-        found += [("collisions_vehicle", actor) for actor in events.collision_vehicle]
-        for kind, fired in (("collisions_static", events.collision_static), ("red_lights", events.red_light),
-                            ("stop_signs", events.stop_sign), ("blocked", events.blocked),
-                            ("route_deviations", events.route_deviation), ("timeouts", events.timeout)):
-            if fired:
-                found.append((kind, ""))
-        self.infractions += [Infraction(kind, round(float(time), 2), round(float(ego.x), 2), round(float(ego.y), 2),
-                                        str(actor))
-                             for kind, actor in found]
 
     def record(self) -> RouteRecord:
         completion = 100.0 if self.completed else 100.0 * min(self.completion, 1.0)

@@ -83,6 +83,16 @@ class StepEvents:
     def collided(self) -> bool:
         return bool(self.collision_vehicle or self.collision_pedestrian or self.collision_static)
 
+    def fired(self) -> list[tuple[str, str]]:
+        """(field name, agent id or "") of every infraction and ending this step but completion: one per
+        agent hit. The env's counters and the leaderboard record both count from it."""
+        found = [("collision_pedestrian", agent) for agent in self.collision_pedestrian]
+        found += [("collision_vehicle", agent) for agent in self.collision_vehicle]
+        for name in ("collision_static", "red_light", "stop_sign", "blocked", "route_deviation", "timeout"):
+            if getattr(self, name):
+                found.append((name, ""))
+        return found
+
     def terminal_event(self) -> TerminalEvent | None:
         """The event that ends a training episode, most severe first; None when none fired."""
         if self.collided:
