@@ -12,13 +12,15 @@ no parameters: every result; ``?step=<n>``: that checkpoint's; ``?best``: the be
 (the learner prunes its own file a few versions later).
 
 An announcement is a claim from the network, which may be shared: the evaluator opens only a
-``checkpoint_<n>.pt`` file directly inside its run's checkpoint folder, after resolving the path (so a
-symlink out of the folder is refused too); anything else is rejected and counted.
+``checkpoint_<n>.pt`` file directly inside its run's checkpoint folder (services/evaluator/schedule.py);
+anything else is rejected and counted.
+
+Route suites can be shared: helper evaluators (``role="helper"``) drive routes of the checkpoint this one
+is scoring, claimed over zenoh, and send their records back (services/evaluator/sharing.py).
 """
 
 from __future__ import annotations
 
-import bisect
 import dataclasses
 import logging
 import os
@@ -38,16 +40,17 @@ from gymnasium.vector import AutoresetMode
 from common.config import ConfigError
 from common.env_id import DEFAULT_ENV_ID
 from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_suite
-from common.ppo.checkpoint import CHECKPOINT_NAME, load_policy
+from common.ppo.checkpoint import load_policy
 from common.ppo.vector_env import EnvFactory
 from common.results import ResultStore, score_of
 from common.route_workers import DriverSpec, RoutePool
 from common.stop import Interrupted
 from common.wire import keys
-from common.wire.codec import Rejections, decode, encode
+from common.wire.codec import encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, WireError
 from common.wire.session import WireConfig, open_session, put, query
 from services.evaluator.envs import worker as env_worker
+from services.evaluator.schedule import Pending, checkpoint_inside
 from services.evaluator.sharing import ClaimDesk, RouteBook, drive_book, run_helper
 from services.lifecycle import (
     AlivePeers,
@@ -134,64 +137,6 @@ class EvaluatorConfig:
         return Path(self.checkpoint_dir) if self.checkpoint_dir else Path(self.results_dir).parent / "checkpoints"
 
 
-def checkpoint_inside(announced: str, folder: Path) -> Path:
-    """The announced checkpoint file if it lies directly inside ``folder`` once resolved; WireError otherwise."""
-    path = Path(announced).resolve()
-    if path.parent != folder.resolve() or not CHECKPOINT_NAME.match(path.name):
-        raise WireError(f"checkpoint path {announced!r} is not a checkpoint file inside {folder}")
-    return path
-
-
-class Pending:
-    """Announced checkpoints not yet evaluated (from broadcasts and from queries), each inside ``folder``,
-    handed out by the evaluation schedule (``next``)."""
-
-    def __init__(self, folder: Path) -> None:
-        self.folder = folder
-        self._by_step: dict[int, CheckpointAnnouncement] = {}
-        self._lock = threading.Lock()
-        self.rejections = Rejections()
-
-    def offer(self, source: str, payload: bytes) -> None:
-        try:
-            announcement = decode(payload, CheckpointAnnouncement)
-            checkpoint_inside(announcement.path, self.folder)
-        except WireError as error:
-            self.rejections.record(source, error)
-            return
-        with self._lock:
-            self._by_step.setdefault(announcement.step, announcement)
-
-    def next(self, done: ResultStore, every: int) -> CheckpointAnnouncement | None:
-        """The checkpoint to score next, or None when none is due.
-
-        The newest, when it lies at least ``every`` env steps past the newest scored one (the evaluator
-        starts, or has fallen behind the learner); otherwise the one farthest from every scored checkpoint,
-        if that is at least ``every`` (filling the gaps left while behind). Checkpoints closer than
-        ``every`` to a scored one are never due and are dropped. ``every`` 0: all, newest first.
-        """
-        least = max(every, 1)
-        with self._lock:
-            for step in [step for step in self._by_step if step in done]:
-                del self._by_step[step]
-            if not self._by_step:
-                return None
-            scored = sorted(result.step for result in done.all())
-            newest = max(self._by_step)
-            if not scored or newest - scored[-1] >= least:
-                return self._by_step.pop(newest)
-
-            def distance(step: int) -> int:
-                k = bisect.bisect_left(scored, step)
-                return min(abs(step - scored[j]) for j in (k - 1, k) if 0 <= j < len(scored))
-
-            for step in [step for step in self._by_step if distance(step) < least]:
-                del self._by_step[step]
-            if not self._by_step:
-                return None
-            return self._by_step.pop(max(self._by_step, key=lambda step: (distance(step), step)))
-
-
 def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     torch.set_num_threads(config.torch_threads)
     run = config.wire.run
@@ -234,8 +179,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         if stop.is_set():  # a parent gone (no signal to interrupt with): stop at the next route, not the suite's end
             raise Interrupted(stop.reason)
 
-    def score(policy: Any, announcement: CheckpointAnnouncement, acting: str, book: RouteBook | None
-              ) -> tuple[dict[str, float], list[dict]]:
+    def score(policy: Any, acting: str, book: RouteBook | None) -> tuple[dict[str, float], list[dict]]:
         scoring.update(acting=acting, routes_done=0)
         sample = acting == "sampled"
         if not route_count:
@@ -255,9 +199,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         if desk is not None:
             desk.book = book
         try:
-            metrics, records = score(policy, announcement, "mode", book)
+            metrics, records = score(policy, "mode", book)
             for acting in actings[1:]:
-                other, _ = score(policy, announcement, acting, book)
+                other, _ = score(policy, acting, book)
                 metrics.update({f"{acting}/{name}": value for name, value in other.items()})
         finally:
             if desk is not None:

@@ -81,7 +81,7 @@ def test_the_results_table_shows_sampled_scores_beside_the_modes():
 def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_path):
     from common.wire.codec import encode
     from common.wire.schema import CheckpointAnnouncement
-    from services.evaluator.main import Pending
+    from services.evaluator.schedule import Pending
 
     folder = tmp_path / "checkpoints"
     folder.mkdir()
