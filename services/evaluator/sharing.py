@@ -127,7 +127,8 @@ def drive_book(book: RouteBook, acting: str, spec: DriverSpec, pool: RoutePool, 
 
     while not book.done(acting):
         for record in pool.drive(spec, open_routes(), book.seed):
-            if book.record(acting, record["route_index"], book.lead, suite_record(record, entries)):
+            record = suite_record(record, entries)
+            if book.record(acting, record["route_index"], book.lead, record):
                 on_record(record)
         if not book.done(acting) and wait(0.2):  # the rest is with helpers: wait for them, or for a retake
             raise Interrupted("stopped while helpers drove")
