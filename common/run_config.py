@@ -45,6 +45,9 @@ from common.presets import PRESETS, default_preset, get_preset, merged
 from common.wire import keys
 
 
+SERVICES = ("learner", "actor", "evaluator")
+"""The services with a settings table of their own in a run config."""
+
 RUN_WIDE = ("env", "policy", "ppo")
 """Settings every service shares: given in a service's table (``--learner ppo.epochs=2``) they are the run's."""
 
@@ -166,7 +169,7 @@ class RunConfig:
             keys.check_name("run name", self.run)
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        for service in ("learner", "actor", "evaluator"):
+        for service in SERVICES:
             owned = sorted(set(getattr(self, service)) & {"preset", *RUN_WIDE})
             if owned:
                 raise ConfigError(f"{service}.{owned[0]}: a setting of the whole run; set it as {owned[0]} instead")
@@ -219,7 +222,7 @@ class RunConfig:
 def _hoisted(data: Mapping[str, Any]) -> dict[str, Any]:
     """``data`` with the RUN_WIDE tables of its service tables laid over the run's own."""
     data = dict(data)
-    for service in ("learner", "actor", "evaluator"):
+    for service in SERVICES:
         if isinstance(data.get(service), Mapping):
             own = dict(data[service])
             data = merged(data, {key: own.pop(key) for key in RUN_WIDE if isinstance(own.get(key), Mapping)})
@@ -232,7 +235,7 @@ def _hoisted_override(override: str) -> str:
     order, so a later ``--set ppo.epochs=3`` still wins)."""
     key, sep, value = override.partition("=")
     parts = key.strip().split(".")
-    if sep and len(parts) > 2 and parts[0] in ("learner", "actor", "evaluator") and parts[1] in RUN_WIDE:
+    if sep and len(parts) > 2 and parts[0] in SERVICES and parts[1] in RUN_WIDE:
         return f"{'.'.join(parts[1:])}={value}"
     return override
 
