@@ -1,9 +1,11 @@
-"""The README's baselines table from the JSON files ``planrl evaluate --out`` wrote.
+"""The README's results tables from the JSON files ``planrl evaluate --out`` wrote.
 
     python -m benchmarks.baselines_table docs/results/baselines
+    python -m benchmarks.baselines_table docs/results/long_run/best --tags mode sampled
 
-Reads ``<suite>_<mode>.json`` for the NoCrash-dense and Leaderboard suites and prints one markdown row
-per file found, plus the 76 Leaderboard routes pooled (means over routes, counts per km over all
+Reads ``<suite>_<tag>.json`` (tags: the scripted expert's action modes by default, or e.g. how a
+checkpoint acted) for the procedural, NoCrash and Leaderboard suites and prints one markdown row per
+file found, plus the 76 Leaderboard routes pooled (means over routes, counts per km over all
 kilometres), with each row's failure categories: the infractions that failed a route, or how it ended.
 """
 
@@ -18,13 +20,17 @@ from pathlib import Path
 from common.evaluation import summarize_suite
 
 ROWS = (
+    ("procedural_eval (24)", ("procedural_eval",)),
+    ("NoCrash regular Town01", ("nocrash_regular_Town01",)),
+    ("NoCrash regular Town02", ("nocrash_regular_Town02",)),
     ("NoCrash dense Town01", ("nocrash_dense_Town01",)),
     ("NoCrash dense Town02", ("nocrash_dense_Town02",)),
     ("Leaderboard testing (26)", ("leaderboard_testing",)),
     ("Leaderboard training (50)", ("leaderboard_training",)),
     ("Leaderboard all (76)", ("leaderboard_testing", "leaderboard_training")),
 )
-MODES = ("control", "plan")
+TAGS = ("control", "plan")
+"""The scripted expert's files: its action modes."""
 CAUSES = {"collisions_vehicle": "vehicle collision", "collisions_pedestrian": "pedestrian collision",
           "collisions_static": "off-road", "red_lights": "red light", "stop_signs": "stop sign"}
 COLUMNS = (("success_rate", "SR %", "{:.0f}"), ("driving_score", "DS %", "{:.1f}"),
@@ -44,29 +50,31 @@ def failure_categories(records: list[dict]) -> str:
     return ", ".join(f"{cause} {count}" for cause, count in causes.most_common())
 
 
-def table(folder: Path) -> str:
-    lines = ["| suite | mode | " + " | ".join(header for _, header, _ in COLUMNS) + " | failure categories |",
+def table(folder: Path, tags: tuple[str, ...] = TAGS) -> str:
+    lines = ["| suite | driver | " + " | ".join(header for _, header, _ in COLUMNS) + " | failure categories |",
              "|---|---|" + "---|" * (len(COLUMNS) + 1)]
     for label, suites in ROWS:
-        for mode in MODES:
-            paths = [folder / f"{suite}_{mode}.json" for suite in suites]
+        for tag in tags:
+            paths = [folder / f"{suite}_{tag}.json" for suite in suites]
             if not all(path.is_file() for path in paths):
                 continue
             records = [record for path in paths for record in json.loads(path.read_text())["routes"]]
             summary = summarize_suite(records)
             cells = [fmt.format(summary[key]) for key, _, fmt in COLUMNS]
-            lines.append(f"| {label} | {mode} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
+            lines.append(f"| {label} | {tag} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
     return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.baselines_table", description=__doc__.split("\n")[0])
     parser.add_argument("folder", type=Path, help="where the planrl evaluate JSON files are")
+    parser.add_argument("--tags", nargs="+", default=list(TAGS),
+                        help="the <tag> of the <suite>_<tag>.json files, one row each (default: control plan)")
     args = parser.parse_args(argv)
     if not args.folder.is_dir():
         print(f"baselines_table: no folder {args.folder}", file=sys.stderr)
         return 2
-    print(table(args.folder))
+    print(table(args.folder, tuple(args.tags)))
     return 0
 
 

@@ -24,3 +24,11 @@ def test_rows_per_file_and_the_leaderboard_pooled(tmp_path):
     pooled = rows[-1].split(" | ")
     # 1 of 3 routes passed; 2 vehicle collisions over 4 km
     assert pooled[2] == "33" and pooled[8] == "0.50" and pooled[-1] == "vehicle collision 1, failed 1 |"
+
+
+def test_rows_for_the_tags_asked_for(tmp_path):
+    for tag in ("mode", "sampled", "control"):
+        (tmp_path / f"procedural_eval_{tag}.json").write_text(json.dumps({"routes": [record(1, 1.0)]}))
+    rows = table(tmp_path, ("sampled", "mode")).splitlines()[2:]
+    assert [row.split(" | ")[:2] for row in rows] == [["| procedural_eval (24)", "sampled"],
+                                                       ["| procedural_eval (24)", "mode"]]
