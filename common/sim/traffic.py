@@ -5,7 +5,8 @@ costs about a second per town): a vehicle on a random car lane, weighted by lane
 shortest route to a random far edge; a pedestrian on a random sidewalk walking to another. Nothing is
 placed within ``clearance`` metres of the ego's start (Roach keeps 10 m). Agents that arrive are replaced
 each ``replenish`` call, so the count holds however long the episode runs; so are NPCs that have stood
-``patience`` seconds (``remove_stuck``), which ends gridlocks and junction deadlocks with the ego. All draws come from the
+``patience`` seconds (``remove_stuck``), which ends gridlocks and junction deadlocks with the ego, and so are
+pedestrians that SUMO says walk but that have not moved for as long. All draws come from the
 generator handed in, so a seed gives the same traffic.
 
 NoCrash levels (``../shared/notes/roach_facts.md`` §5): empty, regular, dense, with the CARLA counts for
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -79,7 +81,7 @@ class TrafficConfig:
     """An NPC that has stood this long is taken out, and replaced elsewhere by ``replenish`` [s]: SUMO's
     jam teleport, but sooner than the ego's blocked rule (90 s), which a deadlocked NPC in front of it
     (one that waits for the standing ego as its junction foe while the ego waits for it) would fire.
-    No traffic light holds a car this long."""
+    No traffic light holds a car this long. So is a pedestrian frozen this long (``remove_stuck``)."""
     impatience: float = 0.5
     """SUMO impatience of NPCs: after waiting at a minor road they accept gaps that make priority traffic
     brake (0: never, SUMO's default; 1: at the foe's full deceleration)."""
@@ -132,6 +134,8 @@ class Traffic:
         self._next_vehicle = 0
         self._next_pedestrian = 0
         self._avoid = np.zeros(2)
+        self._frozen: dict[str, tuple[float, float, float]] = {}
+        """Person → (x, y, simulation time): where it was and since when SUMO has said it walks there."""
 
     def spawn(self, vehicles: int, pedestrians: int, avoid_xy) -> None:
         """Fill the town up to the given counts, keeping ``clearance`` from ``avoid_xy``."""
@@ -160,11 +164,30 @@ class Traffic:
             missing -= self._add_pedestrian()
 
     def remove_stuck(self, ego_id: str) -> list[str]:
-        """Take out the NPCs that have stood ``patience`` seconds; returns their ids."""
+        """Take out the NPCs that have stood ``patience`` seconds, and the persons that SUMO has reported
+        walking for as long without their moving; returns their ids.
+
+        Such a person is a SUMO glitch, not a walker waiting (those report speed 0): one that SUMO had
+        moved 21 m across a crossing in 1.5 s then stood for good at the start of a sidewalk, reporting
+        its walking speed and no waiting time (Town03, on a corner the ego's right turn clips: the ego
+        waited for it until it was blocked).
+        """
         stuck = [vehicle for vehicle in libsumo.vehicle.getIDList()
                  if vehicle != ego_id and libsumo.vehicle.getWaitingTime(vehicle) >= self.config.patience]
         for vehicle in stuck:
             libsumo.vehicle.remove(vehicle)
+        now, frozen = libsumo.simulation.getTime(), {}
+        for person in libsumo.person.getIDList():
+            x, y = libsumo.person.getPosition(person)
+            since = self._frozen.get(person)
+            if libsumo.person.getSpeed(person) < 0.1 or since is None or math.hypot(x - since[0], y - since[1]) > 0.1:
+                since = (x, y, now)
+            elif now - since[2] >= self.config.patience:
+                libsumo.person.remove(person)
+                stuck.append(person)
+                continue
+            frozen[person] = since
+        self._frozen = frozen
         return stuck
 
     def _place(self, lanes, weights, margin: float) -> tuple[str, float, np.ndarray] | None:

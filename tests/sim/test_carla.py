@@ -88,3 +88,16 @@ def test_vehicles_on_a_bridge_over_the_ego_are_not_in_its_world(carla_dir, town_
         seen = [world.step(VehicleControl(brake=1.0)) for _ in range(5)]
     assert all("ahead" in s.vehicles.ids and "bridge" not in s.vehicles.ids for s in seen[1:])
     assert not any(s.events.collision_vehicle for s in seen)
+
+
+@pytest.mark.slow
+def test_a_walker_sumo_left_frozen_on_a_corner_does_not_block_the_scripted_driver(carla_dir, town_cache):
+    """Town03_22: at (85, 197) the ego's right turn clips the corner of a sidewalk where SUMO left walker
+    p25 frozen (reporting 1.37 m/s, never moving). The ego waited for it until the route ended blocked."""
+    from common.evaluation import evaluate_suite
+
+    env = {"suite": "leaderboard_training", "carla_dir": str(carla_dir), "world": {"cache_dir": str(town_cache)},
+           "action_mode": "control"}
+    _, (record,) = evaluate_suite("scripted", "PlanRL/Town-v0", env, 1, seed=0, routes=[22], in_process=True)
+    assert record["route_id"] == "Town03_22"
+    assert record["ended_by"] == "completed" and record["route_completion"] == pytest.approx(100.0)
