@@ -111,6 +111,18 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_the_shipped_model_drives_a_route(tmp_path, capsys):
+    model = Path(__file__).parents[2] / "models" / "planrl-compact.pt"
+    suite = write_suite(tmp_path / "smoke.toml", [("smoke_0", SMOKE_0, 0)])
+    out = tmp_path / "shipped.json"
+    status, _, _ = run(capsys, "--policy", str(model), "--suite", str(suite), "--sample", "--out", str(out))
+    report = json.loads(out.read_text())
+    assert status == 0 and report["env"]["action_mode"] == "plan"
+    (record,) = report["routes"]
+    assert record["ended_by"] == "completed" and record["route_completion"] == pytest.approx(100.0)
+
+
+@pytest.mark.slow
 def test_a_nocrash_route_is_scored_on_its_carla_town(carla_dir, tmp_path, capsys):
     out = tmp_path / "nocrash.json"
     status, printed, _ = run(capsys, "--suite", "nocrash_empty_Town02", "--routes", "0", "--carla-dir",
