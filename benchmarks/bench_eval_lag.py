@@ -3,14 +3,14 @@
     python -m benchmarks.bench_eval_lag
     python -m benchmarks.bench_eval_lag --update-minutes 6 10 --score-minutes 15 62 --every 100000
 
-A 10M-step run of the paper preset writes a checkpoint per 12288-sample update, about 814 of them; no
+A 10M-step run of the paper preset writes a checkpoint per 12288-sample update, 813 of them; no
 machine here runs one, so the run is replayed: checkpoint k is announced at k × the update time, and
 the evaluator takes the score time for every checkpoint it scores. "queue" is the evaluator before its
 schedule (every checkpoint, oldest first); "schedule" is today's (``services.evaluator.schedule.Pending``,
 the real class, with ``--every``). Defaults: Roach's 6 and 10 minutes per update
 (``shared/notes/roach_facts.md``), and the scripted expert's wall time on the 76 Leaderboard routes on
-this 2-core machine (docs/results/baselines: 15 min in plan mode with 2 env processes, 62 min in
-control mode with 1). Printed per case: checkpoints scored by the learner's end, how far the newest of
+this 2-core machine (15 min in plan mode with 2 env processes, 62 min in control mode with 1, when
+the README's baselines were measured). Printed per case: checkpoints scored by the learner's end, how far the newest of
 them lies behind the learner's last checkpoint, and how long after the learner's end the evaluator has
 nothing left to do.
 """
@@ -46,7 +46,6 @@ class Schedule:
     """Today's evaluator: the real ``Pending`` behind the same two calls."""
 
     def __init__(self, folder: Path) -> None:
-        self.folder = folder
         self.pending = Pending(folder)
 
     def offer(self, announcement: CheckpointAnnouncement) -> None:

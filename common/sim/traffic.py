@@ -81,7 +81,7 @@ class TrafficConfig:
     """An NPC that has stood this long is taken out, and replaced elsewhere by ``replenish`` [s]: SUMO's
     jam teleport, but sooner than the ego's blocked rule (90 s), which a deadlocked NPC in front of it
     (one that waits for the standing ego as its junction foe while the ego waits for it) would fire.
-    No traffic light holds a car this long. So is a pedestrian frozen this long (``remove_stuck``)."""
+    No traffic light holds a car this long. A pedestrian frozen this long is taken out too (``remove_stuck``)."""
     impatience: float = 0.5
     """SUMO impatience of NPCs: after waiting at a minor road they accept gaps that make priority traffic
     brake (0: never, SUMO's default; 1: at the foe's full deceleration)."""
