@@ -83,9 +83,9 @@ def replay(order: str, steps: int, per_update: int, update_s: float, score_s: fl
         if scored_by_end is None:
             scored_by_end = store.all()
         newest = max((result.step for result in scored_by_end), default=0)
-        return {"scored_by_end": len(scored_by_end), "checkpoints": updates, "behind_steps": updates * per_update - newest,
-                "behind_checkpoints": updates - newest // per_update, "catch_up_h": max(0.0, clock - end) / 3600,
-                "scored": len(store)}
+        return {"scored_by_end": len(scored_by_end), "checkpoints": updates, "scored": len(store),
+                "behind_steps": updates * per_update - newest, "behind_checkpoints": updates - newest // per_update,
+                "catch_up_h": max(0.0, clock - end) / 3600}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -101,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if min(args.steps, args.samples_per_update, args.every) < 1 or min(args.update_minutes + args.score_minutes) <= 0:
         parser.error("every figure must be positive")
-    print(f"{args.steps:,} env steps, a checkpoint per {args.samples_per_update} samples, schedule every {args.every:,}")
+    print(f"{args.steps:,} env steps, a checkpoint per {args.samples_per_update} samples, "
+          f"schedule every {args.every:,}")
     print("| min per update | min per score | evaluator | scored by the end | newest scored, behind by | "
           "done after the end |")
     print("|---|---|---|---|---|---|")
