@@ -20,7 +20,6 @@ import zenoh
 from common.config import ConfigError, apply_overrides, from_dict, read_file
 from common.stop import StopSignal
 from common.wire import keys
-from common.env_id import DEFAULT_ENV_ID
 from common.wire.codec import encode
 from common.wire.schema import Heartbeat
 from common.wire.session import declare_publisher
@@ -136,7 +135,6 @@ def configure_logging(verbose: bool = False) -> None:
 
 
 C = TypeVar("C")
-
 
 
 def add_service_arguments(parser: argparse.ArgumentParser) -> None:
