@@ -24,7 +24,8 @@ import tempfile
 import time
 from pathlib import Path
 
-import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
+import common.sim  # noqa: F401  (registers the driving env)
+from common.env_id import DEFAULT_ENV_ID
 from common.evaluation import evaluate_suite, suite_entries
 from common.ppo.vector_env import EnvFactory
 from common.route_workers import RoutePool
@@ -34,12 +35,12 @@ from services.drivers import load_checkpoint_policy, parse_routes, read_checkpoi
 def score_alone(policy, env: dict, routes: list[int], envs: int) -> tuple[float, float]:
     """(seconds with new processes, seconds with a warm pool) for one checkpoint."""
     started = time.perf_counter()
-    evaluate_suite(policy, "PlanRL/Town-v0", env, envs, seed=0, routes=routes)
+    evaluate_suite(policy, DEFAULT_ENV_ID, env, envs, seed=0, routes=routes)
     fresh = time.perf_counter() - started
-    with RoutePool("PlanRL/Town-v0", {**env, "mode": "eval"}, min(envs, len(routes))) as pool:
-        evaluate_suite(policy, "PlanRL/Town-v0", env, envs, seed=0, routes=routes, pool=pool)
+    with RoutePool(DEFAULT_ENV_ID, {**env, "mode": "eval"}, min(envs, len(routes))) as pool:
+        evaluate_suite(policy, DEFAULT_ENV_ID, env, envs, seed=0, routes=routes, pool=pool)
         started = time.perf_counter()
-        evaluate_suite(policy, "PlanRL/Town-v0", env, envs, seed=0, routes=routes, pool=pool)
+        evaluate_suite(policy, DEFAULT_ENV_ID, env, envs, seed=0, routes=routes, pool=pool)
         return fresh, time.perf_counter() - started
 
 
@@ -58,7 +59,7 @@ def score_shared(checkpoint: Path, env: dict, helpers: int, timeout: float = 180
         paths = [folder / "checkpoints" / f"checkpoint_00000000{k}.pt" for k in (1, 2)]
         for path in paths:
             shutil.copy(checkpoint, path)
-        sets = ['env_id="PlanRL/Town-v0"', f'results_dir="{folder / "evaluation"}"', "num_envs=1",
+        sets = [f'env_id="{DEFAULT_ENV_ID}"', f'results_dir="{folder / "evaluation"}"', "num_envs=1",
                 *dotted("env", env)]
         wire = ["--run", run, "--mode", "client", "--connect", endpoint]
         base = [sys.executable, "-m", "services.cli"]
@@ -124,7 +125,7 @@ def main() -> None:
     args = parser.parse_args()
     checkpoint = read_checkpoint(args.policy)
     env = {**checkpoint.env, "mode": "eval", "suite": args.suite}
-    probe = EnvFactory("PlanRL/Town-v0", env)()
+    probe = EnvFactory(DEFAULT_ENV_ID, env)()
     policy = load_checkpoint_policy(checkpoint, probe.observation_space, probe.action_space)
     probe.close()
     routes = parse_routes(args.routes, len(suite_entries(env))) if args.routes else list(range(len(suite_entries(env))))
