@@ -1,6 +1,11 @@
 """``planrl serial``: the actor, learner and evaluator parts wired in one process, without zenoh.
 
     planrl serial --env-id tests.toy_envs:PlanRLTest/TargetReach-v0 --steps 8192 --run-dir runs/serial
+    planrl serial --config runs/up/run.toml --run-dir runs/serial2    # an up run's env, preset, network, PPO
+
+Its settings are a RunConfig (common/run_config.py, the file ``planrl up`` reads and writes), so a run here
+has the env, network and PPO schedule an up run with the same options would have; its processes and
+evaluation are serial's own (``--num-envs``, ``--segment-length``, ``--episodes``, ``--seed``).
 
 For debugging and tests. The same parts the services build (RolloutCollector, the wire codec, the
 learner's SegmentIntake of common.ppo.intake, the training loop of common.ppo.training, checkpoints,
@@ -12,7 +17,6 @@ only ever sees decoded Weights messages, as an actor's does.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import functools
 import sys
 import time
@@ -21,15 +25,17 @@ from pathlib import Path
 import gymnasium as gym
 from gymnasium.vector import AutoresetMode
 
-from common.env_id import DEFAULT_ENV_ID
-from common.policy import Policy, PolicyConfig
+from common.cli_options import add_options, given_overrides
+from common.config import ConfigError
+from common.policy import Policy
 from common.ppo.checkpoint import load_policy
 from common.ppo.intake import SegmentIntake, observation_spec
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
 from common.ppo.training import Checkpoints, Hooks, Training, seed_everything
 from common.ppo.vector_env import EnvFactory, make_vector_env
-from common.ppo.update import PRESETS, Learner
+from common.ppo.update import Learner
+from common.run_config import RunConfig
 from common.wire.codec import decode, encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
@@ -37,20 +43,17 @@ from common.evaluation import evaluate
 from common.results import ResultStore, format_table, score_of
 
 
-def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, segment_length: int = 64,
-               preset: str = "small", samples_per_update: int | None = None, episodes: int = 4,
+def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, episodes: int = 4,
                seed: int = 0) -> ResultStore:
-    """Train until ``total_steps``, evaluating every checkpoint; returns the evaluator's store."""
+    """Train until ``run.total_steps``, evaluating every checkpoint; returns the evaluator's store."""
     seed_everything(seed)
-    ppo = PRESETS[preset]
-    if samples_per_update is not None:
-        ppo = dataclasses.replace(ppo, samples_per_update=samples_per_update)
-    envs = make_vector_env(env_id, num_envs, asynchronous=False)
+    env_id, ppo, run_dir = run.env_id, run.ppo, Path(run.run_dir)
+    envs = make_vector_env(env_id, num_envs, run.env, asynchronous=False)
     spaces = envs.single_observation_space, envs.single_action_space
-    learner = Learner(Policy.build(PolicyConfig(), *spaces), ppo, "cpu", seed=seed)
-    acting = Policy.build(PolicyConfig(), *spaces).eval()
+    learner = Learner(Policy.build(run.policy, *spaces), ppo, "cpu", seed=seed)
+    acting = Policy.build(run.policy, *spaces).eval()
     intake = SegmentIntake(observation_spec(spaces[0]), spaces[1].shape[0], max_policy_lag=1)
-    store = ResultStore(run_dir / "evaluation", step_budget=total_steps)
+    store = ResultStore(run_dir / "evaluation", step_budget=run.total_steps)
     collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
 
     def broadcast() -> None:  # learner -> actor
@@ -68,7 +71,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
             announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
                                                                 time.time())), CheckpointAnnouncement)
             checkpoint = path.read_bytes()
-            make_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id)] * num_envs,
+            make_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id, run.env)] * num_envs,
                                           autoreset_mode=AutoresetMode.DISABLED)
             metrics, records = evaluate(load_policy(checkpoint, *spaces), make_envs, env_id, episodes, seed + 100_000)
             store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
@@ -81,7 +84,7 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
 
     try:
         broadcast()
-        Training(learner, Checkpoints(run_dir / "checkpoints"), total_steps).run(take, Wiring(), save_first=True)
+        Training(learner, Checkpoints(run_dir / "checkpoints"), run.total_steps).run(take, Wiring(), save_first=True)
     finally:
         envs.close()
     return store
@@ -89,18 +92,24 @@ def run_serial(env_id: str, total_steps: int, run_dir: Path, num_envs: int = 2, 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl serial", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env-id", default=DEFAULT_ENV_ID, help=f"gymnasium env id (default {DEFAULT_ENV_ID})")
-    parser.add_argument("--steps", type=int, default=100_000, help="env-step budget (default 100000)")
+    add_options(parser, RunConfig, only=("env_id", "preset", "total_steps", "env"))
     parser.add_argument("--run-dir", type=Path, default=Path("runs/serial"), help="checkpoints and results")
+    parser.add_argument("--config", type=Path, help="TOML file of the run's settings (common/run_config.py; e.g. an "
+                        "up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a run setting, e.g. ppo.samples_per_update=1024")
     parser.add_argument("--num-envs", type=int, default=2, help="envs stepped in this process (default 2)")
     parser.add_argument("--segment-length", type=int, default=64, help="steps per segment (default 64)")
-    parser.add_argument("--preset", choices=tuple(PRESETS), default="small", help="PPO preset (default small)")
-    parser.add_argument("--samples-per-update", type=int, help="override the preset's samples per update")
     parser.add_argument("--episodes", type=int, default=4, help="evaluation episodes per checkpoint (default 4)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    store = run_serial(args.env_id, args.steps, args.run_dir, args.num_envs, args.segment_length, args.preset,
-                       args.samples_per_update, args.episodes, args.seed)
+    try:
+        run = RunConfig.load(args.config, [*given_overrides(args), *args.set, f"run_dir={str(args.run_dir)!r}"],
+                             gpu=False)
+    except ConfigError as error:
+        print(f"planrl serial: {error}", file=sys.stderr)
+        return 2
+    store = run_serial(run, args.num_envs, args.segment_length, args.episodes, args.seed)
     best = store.best()
     print(format_table(store.all(), best.step if best else None))
     return 0

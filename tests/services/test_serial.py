@@ -6,14 +6,16 @@ import math
 
 import pytest
 
+from common.run_config import RunConfig
 from services.serial import run_serial
 from tests.services.conftest import TOY_ENV
 
 
 @pytest.mark.slow
 def test_serial_run_updates_and_evaluates_every_checkpoint(tmp_path):
-    store = run_serial(TOY_ENV, total_steps=512, run_dir=tmp_path, num_envs=2, segment_length=32,
-                       samples_per_update=256, episodes=3)
+    run = RunConfig.load(overrides=[f"env_id={TOY_ENV!r}", "total_steps=512", f"run_dir={str(tmp_path)!r}",
+                                    'preset="small"', "ppo.samples_per_update=256"], gpu=False)
+    store = run_serial(run, num_envs=2, segment_length=32, episodes=3)
     results = store.all()
     assert [r.step for r in results] == [0, 256, 512]
     assert [r.version for r in results] == [0, 1, 2]
