@@ -99,7 +99,10 @@ def parse_routes(text: str | None, count: int) -> list[int]:
             raise ValueError(f"--routes takes indices like 0,3,7, 2-5 or 20-, got {text!r}")
         low = int(first)
         high = (int(last) if last else count - 1) if dash else low
-        if not low <= high < count:
+        if high < low and last:
+            raise ValueError(f"--routes: {part.strip()!r} runs backwards; write the lower index first, "
+                             f"{high}-{low}")
+        if not (low < count and high < count):
             raise ValueError(f"--routes: {part.strip()!r} is outside the routes 0-{count - 1}")
         chosen.update(range(low, high + 1))
     return sorted(chosen)

@@ -68,7 +68,10 @@ def load_suite(name: str, carla_dir: Path | None = None, cache_dir: Path | None 
         if carla_dir is None or not Path(carla_dir).is_dir():
             raise ValueError(f"suite {name} needs the CARLA data folder (maps and routes); none given or found")
         return _carla_suite(name, Path(carla_dir), cache_dir)
-    raise ValueError(f"unknown suite {name!r}; known: {', '.join(suite_names(carla_dir))}")
+    levels = "|".join(NOCRASH_TRAFFIC)
+    raise ValueError(f"unknown suite {name!r}; known: {', '.join(suite_names())}, nocrash_<{levels}>_<Town01|Town02>, "
+                     "leaderboard_training, leaderboard_testing (these need the CARLA data folder), or a suite "
+                     "file (.toml)")
 
 
 def _read_toml(name: str, path: Path) -> Suite:

@@ -32,8 +32,11 @@ def run(capsys, *argv) -> tuple[int, str]:
 
 @pytest.mark.parametrize("argv, message", [
     (["--suite", "no_such_suite"], "unknown suite 'no_such_suite'"),
+    (["--suite", "no_such_suite"], "nocrash_<empty|regular|dense>_<Town01|Town02>, leaderboard_training, "
+                                   "leaderboard_testing (these need the CARLA data folder)"),
     (["--town", "no_such_town"], "unknown town 'no_such_town'"),
-    (["--town", "grid_small", "--routes", "3-1"], "outside the routes 0-9"),
+    (["--town", "grid_small", "--routes", "3-1"], "'3-1' runs backwards; write the lower index first, 1-3"),
+    (["--town", "grid_small", "--routes", "12"], "outside the routes 0-9"),
     (["--town", "grid_small", "--routes", "a-b"], "indices like 0,3,7"),
     (["--town", "grid_small", "--envs", "0"], "at least 1"),
     ([], "--suite NAME"),
