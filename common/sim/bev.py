@@ -32,6 +32,11 @@ CHANNELS = 15
 _SHIFT = 3
 """Fixed-point bits for OpenCV drawing: coordinates are given in 1/8 px, so boxes land sub-pixel exact."""
 _SCALE = 1 << _SHIFT
+_PAPER_SIZE_PX = 192
+_PAPER_PIXELS_PER_METRE = 5.0
+_PAPER_LENGTHS_PX = {"ego_from_bottom_px": 40, "route_thickness_px": 16, "lane_line_thickness_px": 1,
+                     "signal_thickness_px": 6}
+"""The paper's lengths at 5 px/m (8 m, 3.2 m, 0.2 m, 1.2 m); an unset BevConfig length is this in metres."""
 _CORNER_SIGNS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [-1.0, 1.0]])
 """(forward, left) signs of a box's corners, in drawing order."""
 
@@ -41,19 +46,21 @@ class BevConfig:
     """Geometry and channel values of the BEV (DESIGN.md §3, ``roach_facts.md`` §1)."""
 
     size_px: int = 192
-    """Width and height of the square image [px]."""
-    pixels_per_metre: float = 5.0
-    """Resolution [px/m]; 192 px cover 38.4 m."""
-    ego_from_bottom_px: int = 40
-    """Rows between the ego's box centre and the bottom edge [px] (8 m behind, 30.4 m ahead)."""
+    """Width and height of the square image [px]. Given alone, the lengths below follow it: the paper's
+    38.4 m field at ``size_px / 38.4`` px/m (96 px: 2.5 px/m, the compact preset's BEV)."""
+    pixels_per_metre: float | None = None
+    """Resolution [px/m]; unset: the paper's 38.4 m field on ``size_px`` (5 px/m at 192 px)."""
+    ego_from_bottom_px: int | None = None
+    """Rows between the ego's box centre and the bottom edge [px]; unset: 8 m at ``pixels_per_metre`` (40 px
+    at 5 px/m: 8 m behind, 30.4 m ahead), refused where 8 m is not a whole number of pixels."""
     history_steps: tuple[int, ...] = (15, 10, 5, 0)
     """Steps back (at 10 Hz) of the four time slices of channels 4-15: t = -1.5, -1.0, -0.5, 0 s."""
     route_ahead_m: float = 80.0
     """Length of route drawn ahead of the ego [m] (Roach: the next 80 waypoints at 1 m)."""
-    route_thickness_px: int = 16
-    """Width of the route line [px] (3.2 m, Roach)."""
-    lane_line_thickness_px: int = 1
-    """Width of lane boundary lines in the map raster [px]."""
+    route_thickness_px: int | None = None
+    """Width of the route line [px]; unset: 3.2 m (Roach), 16 px at 5 px/m."""
+    lane_line_thickness_px: int | None = None
+    """Width of lane boundary lines in the map raster [px]; unset: 0.2 m, at least 1 px (1 px at 5 px/m)."""
     solid_line_value: int = 255
     dashed_line_value: int = 120
     vehicle_scale: float = 1.0
@@ -62,8 +69,8 @@ class BevConfig:
     """Box size factor for pedestrians (paper: twice the actual size)."""
     min_half_extent_m: float = 0.8
     """Lower bound on each half-extent after scaling [m] (Roach), so a pedestrian is at least 1.6 m wide."""
-    signal_thickness_px: int = 6
-    """Width of drawn stop lines [px] (Roach)."""
+    signal_thickness_px: int | None = None
+    """Width of drawn stop lines [px]; unset: 1.2 m (Roach), 6 px at 5 px/m."""
     signal_range_m: float = 50.0
     """Stop lines farther than this from the ego are not drawn [m] (Roach)."""
     green_value: int = 80
@@ -79,6 +86,7 @@ class BevConfig:
     def __post_init__(self) -> None:
         if self.size_px < 16:
             raise ValueError(f"size_px must be at least 16, got {self.size_px}")
+        self._fill_unset_lengths()
         if not self.pixels_per_metre > 0:
             raise ValueError(f"pixels_per_metre must be positive, got {self.pixels_per_metre}")
         if not 0 <= self.ego_from_bottom_px < self.size_px:
@@ -98,6 +106,24 @@ class BevConfig:
             raise ValueError("box scales must be positive and min_half_extent_m non-negative")
         if self.route_ahead_m <= 0 or self.signal_range_m <= 0 or self.map_margin_m < 0:
             raise ValueError("route_ahead_m and signal_range_m must be positive, map_margin_m non-negative")
+
+    def _fill_unset_lengths(self) -> None:
+        """Give each unset length its paper value in metres at this resolution, so that a size alone
+        (``bev={"size_px": 96}``) keeps the paper's field instead of cutting it to ``size_px`` at 5 px/m."""
+        if self.pixels_per_metre is None:
+            object.__setattr__(self, "pixels_per_metre", _PAPER_PIXELS_PER_METRE * self.size_px / _PAPER_SIZE_PX)
+        factor = self.pixels_per_metre / _PAPER_PIXELS_PER_METRE
+        if self.ego_from_bottom_px is None:
+            row = _PAPER_LENGTHS_PX["ego_from_bottom_px"] * factor
+            if not math.isclose(row, round(row)):
+                raise ValueError(
+                    f"the ego 8 m above the bottom edge is {row:.2f} px at {self.pixels_per_metre:g} px/m, not a "
+                    f"whole pixel: set ego_from_bottom_px, or pixels_per_metre (a size_px that is a multiple of 24 "
+                    f"keeps the paper's field, e.g. 96 or 144)")
+            object.__setattr__(self, "ego_from_bottom_px", round(row))
+        for name in ("route_thickness_px", "lane_line_thickness_px", "signal_thickness_px"):
+            if getattr(self, name) is None:
+                object.__setattr__(self, name, max(1, round(_PAPER_LENGTHS_PX[name] * factor)))
 
     @property
     def ego_pixel(self) -> tuple[float, float]:

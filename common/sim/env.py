@@ -16,13 +16,21 @@ kinematic feasibility and tracked by PID) or drives directly (Roach's [accelerat
 
 Lateral quantities are positive to the left.
 
+The units are physical on purpose: the paper's Beta heads sample on [0, 1] and are scaled onto these
+ranges, its exploration priors and the feasibility check are set in m/s² and m, and checkpoints, the
+scripted expert and recorded data sets all speak them. Libraries that expect a symmetric, normalised
+Box (Stable-Baselines3 warns, its Gaussian policies are tuned for [-1, 1]) wrap the env:
+``gymnasium.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))`` maps [-1, 1] linearly onto the
+ranges above (float32 bounds, as the Box has; plain floats make gymnasium warn).
+
 ``feasibility_check=False`` plans straight to (a_lat, 0, 0) ("Ours w/o KF"); ``rule_brake=True`` replaces
 action[0] by its lower bound when a vehicle or pedestrian is in a short corridor ahead ("+ Rule",
 ``common.sim.rule_brake``). All modes see the same observation.
 
 ## Observation space
 ``Dict(bev=Box(0, 255, (15, 192, 192), uint8), measurements=Box((6,), float32))``. The BEV is 5 px/m,
-the ego 40 px above the bottom edge, heading up (``common.sim.bev``):
+the ego 40 px above the bottom edge, heading up (``common.sim.bev``); ``bev={"size_px": 96}`` draws the
+same 38.4 m field on 96 px at 2.5 px/m (the compact preset's):
 
 | channel | content                                                     | values                       |
 |---------|-------------------------------------------------------------|------------------------------|
@@ -53,15 +61,29 @@ episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one 
 ## Episode end
 Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
 run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s). Never truncated (no time limit) unless
-``max_episode_steps`` is set. Evaluation, as the leaderboard: *terminated* on route completion, blockage
-or route deviation (> 30 m); *truncated* on the route timeout or ``max_episode_steps``; collisions and
-red lights are counted, not ended on.
+``EnvConfig.max_episode_steps`` is set. Evaluation, as the leaderboard: *terminated* on route completion,
+blockage or route deviation (> 30 m); *truncated* on the route timeout or ``EnvConfig.max_episode_steps``;
+collisions and red lights are counted, not ended on.
+
+Step limits: ``EnvConfig.max_episode_steps`` is the env's own: the step that reaches it is truncated and,
+in evaluation, carries ``info["route_record"]``. ``gymnasium.make(..., max_episode_steps=N)`` is
+gymnasium's keyword, not this field: it wraps the env in gymnasium's ``TimeLimit``, which truncates from
+outside, where the env cannot see it, so that step has no ``route_record``. Either way the record of the
+route so far is ``env.unwrapped.route_record``. To give the env's own limit through ``gymnasium.make``,
+pass ``config=EnvConfig(max_episode_steps=N, ...)``.
 
 ## Arguments
 ``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")`` (after
-``import common.sim``, which registers it), any EnvConfig field as a keyword (``action_mode="control"``),
-or ``PlanRLEnv(config, render_mode)``. One simulation per process: run parallel copies as separate
-processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
+``import common.sim``, which registers it), any EnvConfig field as a keyword (``action_mode="control"``,
+``bev={"size_px": 96}`` for the compact preset's picture), or ``PlanRLEnv(config, render_mode)``. In a
+process that has not imported the project, name the module too: ``gymnasium.make("common.sim:PlanRL/Town-v0")``
+(``common.env_id.QUALIFIED_ENV_ID``; gymnasium 1.x has no entry-point plugins). One simulation per
+process: run parallel copies as separate processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``,
+Stable-Baselines3's ``SubprocVecEnv``), each env function naming the id with its module.
+
+Render modes: ``"rgb_array"`` only, the frames ``planrl render`` writes. ``gymnasium.make(...,
+render_mode="human")`` shows them in a window through gymnasium's ``HumanRendering`` wrapper (with a
+warning that it does), which needs pygame, not a dependency of this project.
 
 ## Info
 | key             | content                                                                          |
@@ -193,7 +215,8 @@ class PlanRLEnv(gymnasium.Env):
             config = from_dict(EnvConfig, {**to_dict(config), **settings})
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got "
-                             f"{render_mode!r}")
+                             f"{render_mode!r} (a window: gymnasium.make(..., render_mode='human'), which "
+                             f"wraps rgb_array frames in gymnasium's HumanRendering and needs pygame)")
         self.config = config
         self.render_mode = render_mode
         self.render_scale = 2
@@ -350,6 +373,13 @@ class PlanRLEnv(gymnasium.Env):
     def trajectory(self) -> Trajectory | None:
         """The trajectory planned on the last step (plan mode), else None."""
         return self._trajectory
+
+    @property
+    def route_record(self) -> dict[str, Any] | None:
+        """Evaluation: the leaderboard record of the route so far, as ``info["route_record"]`` gives it on the
+        step the env ends the route; for an episode a wrapper cut short (gymnasium's TimeLimit). None in
+        training and before the first reset."""
+        return dataclasses.asdict(self._recorder.record()) if self._recorder is not None else None
 
     # --- one step, phase by phase ---------------------------------------------------------------
 
