@@ -3,23 +3,30 @@
     planrl render --town grid_small --policy scripted --steps 300 --out episode.mp4
     planrl render --mode control --policy random --vehicles 40 --out random.gif
     planrl render --policy runs/x/checkpoints/latest.pt --out expert.mp4
-    planrl render --suite nocrash_dense_Town02 --route 3 --policy scripted --steps 2000 --out t02_3.mp4
+    planrl render --suite nocrash_dense_Town02 --route 3 --policy scripted --out t02_3.mp4
 
-The picture shows the BEV in colour, the planned trajectory in green and a caption (town, time, speed).
-``--policy`` is scripted, random or a checkpoint file (``--policy checkpoint --checkpoint FILE`` works
-too); a checkpoint drives in the action mode it was trained in. With ``--suite`` the episode is that
-suite's route ``--route`` in evaluation mode (its town and traffic; ``--town`` and the traffic counts
-are not used).
+The picture shows the BEV in colour, the planned trajectory in green and a caption above it (town, time,
+speed), 576 px wide unless ``--scale`` says otherwise. ``--policy`` is scripted, random or a checkpoint
+file (``--policy checkpoint --checkpoint FILE`` works too); a checkpoint drives in the action mode it was
+trained in. With ``--suite`` the episode is that suite's route ``--route`` in evaluation mode (its town
+and traffic; ``--town`` and the traffic counts are not used), recorded to its end (completed, timed out,
+blocked or off route) unless ``--steps`` cuts it; on a town, 300 steps (30 s) unless ``--steps``.
 """
 
 from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+TOWN_STEPS = 300
+"""Steps recorded on a town (an endless training route) when --steps is not given: 30 s."""
+PICTURE_PX = 576
+"""Picture width --scale makes when not given: the paper's 192 px BEV x 3, the compact 96 px x 6."""
 
 from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
 
@@ -43,11 +50,14 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint", type=Path, help="checkpoint file for --policy checkpoint")
     parser.add_argument("--sample", action="store_true",
                         help="a checkpoint acts by sampling its Beta distribution (as it trained), not by its mode")
-    parser.add_argument("--steps", type=int, default=300, help="most steps to record (10 per second)")
+    parser.add_argument("--steps", type=int,
+                        help=f"most steps to record, 10 per second (default: a --suite route to its end, "
+                             f"{TOWN_STEPS} on a town; a .gif holds every frame in memory, so use .mp4 for long ones)")
     parser.add_argument("--vehicles", type=int, default=30, help="NPC vehicles")
     parser.add_argument("--pedestrians", type=int, default=30, help="pedestrians")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
-    parser.add_argument("--scale", type=int, default=2, help="picture pixels per BEV pixel")
+    parser.add_argument("--scale", type=int,
+                        help=f"picture pixels per BEV pixel (default: {PICTURE_PX} px wide, 3 for 192 px, 6 for 96 px)")
     return parser
 
 
@@ -85,8 +95,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.policy == "checkpoint" and args.checkpoint is None:
         print("planrl render: --policy checkpoint needs --checkpoint PATH", file=sys.stderr)
         return 2
-    if args.scale < 1:
+    if args.scale is not None and args.scale < 1:
         print(f"planrl render: --scale must be a positive integer, got {args.scale}", file=sys.stderr)
+        return 2
+    if args.steps is not None and args.steps < 1:
+        print(f"planrl render: --steps must be a positive integer, got {args.steps}", file=sys.stderr)
         return 2
 
     from common.config import from_dict
@@ -104,7 +117,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"planrl render: {error}", file=sys.stderr)
         return 2
     env = PlanRLEnv(config, render_mode="rgb_array")
-    env.render_scale = args.scale
+    env.render_scale = args.scale or -(-PICTURE_PX // config.bev.size_px)
+    limit = args.steps or (None if args.suite else TOWN_STEPS)
     try:
         try:
             observation, _ = env.reset(seed=args.seed)
@@ -128,12 +142,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         total, event, steps = 0.0, None, 0
         with VideoWriter(args.out, fps=env.metadata["render_fps"]) as video:
             video.write(env.render())
-            for steps in range(1, args.steps + 1):
+            for steps in itertools.count(1) if limit is None else range(1, limit + 1):
                 observation, reward, terminated, truncated, info = env.step(policy(observation))
                 total += reward
                 video.write(env.render())
                 if terminated or truncated:
-                    event = info["event"] or "end of route"
+                    event = info["event"] or (info.get("route_record") or {}).get("ended_by") or "end of route"
                     break
     finally:
         env.close()

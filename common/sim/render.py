@@ -44,7 +44,8 @@ def render_rgb(bev: np.ndarray, config: BevConfig = BevConfig(), geometry: Vehic
     """(H*scale, W*scale, 3) uint8 RGB picture of a (15, H, W) BEV observation.
 
     ``trajectory_pixels`` are (N, 2) image (column, row) points of the planned trajectory at BEV
-    resolution (``common.sim.bev.world_to_pixels``); ``captions`` are lines of text written top left.
+    resolution (``common.sim.bev.world_to_pixels``); ``captions`` are lines of text written in a band
+    above the picture (``caption_band``), so they hide nothing of the BEV (stop lines appear at its top).
     """
     if bev.ndim != 3 or bev.shape[0] != CHANNELS:
         raise ValueError(f"expected a ({CHANNELS}, H, W) BEV, got shape {bev.shape}")
@@ -74,9 +75,21 @@ def render_rgb(bev: np.ndarray, config: BevConfig = BevConfig(), geometry: Vehic
         cv2.polylines(image, [points], False, TRAJECTORY, max(1, scale), cv2.LINE_AA, 3)
         for point in points:
             cv2.circle(image, (int(point[0]), int(point[1])), 2 * scale * 8, TRAJECTORY, cv2.FILLED, cv2.LINE_AA, 3)
-    for line, text in enumerate(captions):
-        cv2.putText(image, text, (6, 16 + 16 * line), cv2.FONT_HERSHEY_SIMPLEX, 0.45, EGO, 1, cv2.LINE_AA)
+    if captions:
+        image = np.concatenate([caption_band(width * scale, captions), image], axis=0)
     return image
+
+
+def caption_band(width: int, captions: Sequence[str]) -> np.ndarray:
+    """(h, width, 3) black band with ``captions`` in white, one line each; text grows with the width
+    (16 px lines on a 384 px picture) and h is even, as video encoders want."""
+    font = max(0.35, width / 850)
+    line = 2 * round(18 * font)
+    band = np.zeros((line * len(captions) + line // 2, width, 3), np.uint8)
+    for k, text in enumerate(captions):
+        cv2.putText(band, text, (round(13 * font), line * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, font, EGO,
+                    max(1, round(2 * font)), cv2.LINE_AA)
+    return band
 
 
 class VideoWriter:

@@ -191,7 +191,7 @@ def test_render_draws_the_planned_trajectory(make_env):
     env.reset(seed=SEED)
     env.step(np.array([1.0, 0.0], np.float32))
     image = env.render()
-    assert image.shape == (384, 384, 3)
+    assert image.shape[1:] == (384, 3) and image.shape[0] > 384  # the picture below its caption band
     assert (np.all(image == [0, 230, 0], axis=-1)).sum() > 20
 
 

@@ -45,9 +45,18 @@ def test_vehicle_history_fades(scene_bev):
 def test_trajectory_is_drawn_green_and_scale_enlarges(scene_bev):
     trajectory = np.stack([np.linspace(0, 8, 11), np.full(11, -1.75)], axis=1)
     pixels = world_to_pixels(trajectory, 0.0, -1.75, 0.0, CONFIG)
-    image = render_rgb(scene_bev, CONFIG, trajectory_pixels=pixels, scale=2, captions=("v 3.0 m/s",))
+    image = render_rgb(scene_bev, CONFIG, trajectory_pixels=pixels, scale=2)
     assert image.shape == (384, 384, 3)
     assert tuple(image[2 * (152 - 30), 2 * 96]) == TRAJECTORY
+
+
+def test_captions_sit_in_a_band_above_the_picture_and_hide_none_of_it(scene_bev):
+    plain = render_rgb(scene_bev, CONFIG, scale=2)
+    captioned = render_rgb(scene_bev, CONFIG, scale=2, captions=("grid_small", "t  12.3 s  v  4.5 m/s"))
+    band = captioned.shape[0] - plain.shape[0]
+    assert band > 0 and band % 2 == 0 and captioned.shape[1:] == plain.shape[1:]
+    np.testing.assert_array_equal(captioned[band:], plain)  # the stop lines at the top stay visible
+    assert captioned[:band].any()
 
 
 def test_rejects_wrong_shapes():
@@ -90,7 +99,7 @@ def test_planrl_render_records_an_episode(tmp_path, capsys):
     out = tmp_path / "episode.gif"
     assert command.main(["--steps", "5", "--vehicles", "0", "--pedestrians", "0", "--out", str(out)]) == 0
     with Image.open(out) as gif:
-        assert gif.n_frames == 6 and gif.size == (384, 384)  # the reset frame and five steps
+        assert gif.n_frames == 6 and gif.size[0] == 576 > gif.size[1] - 576 > 0  # reset and five steps; captions
     assert "5 steps" in capsys.readouterr().out
     assert command.main(["--out", str(tmp_path / "x.avi")]) == 2
 
@@ -117,12 +126,12 @@ def test_planrl_render_drives_a_checkpoint_on_the_bev_it_was_trained_on(tmp_path
     argv = ["--policy", "checkpoint", "--checkpoint", str(checkpoint), "--steps", "3", "--out", str(out)]
     assert command.main(argv + ["--vehicles", "0", "--pedestrians", "0"]) == 0
     with Image.open(out) as gif:
-        assert gif.n_frames == 4 and gif.size[1] == 2 * chosen.bev.size_px
+        assert gif.n_frames == 4 and gif.size[0] == 576  # 192 px x 3, 96 px x 6: big enough to read
     direct = tmp_path / "direct.gif"  # the checkpoint file as --policy, as planrl evaluate takes it
     argv = ["--policy", str(checkpoint), "--steps", "3", "--out", str(direct), "--vehicles", "0", "--pedestrians", "0"]
     assert command.main(argv) == 0
     with Image.open(direct) as gif:
-        assert gif.n_frames == 4 and gif.size[1] == 2 * chosen.bev.size_px
+        assert gif.n_frames == 4 and gif.size[0] == 576  # 192 px x 3, 96 px x 6: big enough to read
 
 
 def test_planrl_render_samples_a_checkpoint_reproducibly_when_asked(tmp_path, capsys):
@@ -158,7 +167,7 @@ def test_planrl_render_honours_scale_and_drives_a_suite_route(tmp_path, capsys):
     argv = ["--suite", "procedural_smoke", "--route", "1", "--steps", "2", "--scale", "1", "--out", str(out)]
     assert command.main(argv) == 0
     with Image.open(out) as gif:
-        assert gif.n_frames == 3 and gif.size == (192, 192)
+        assert gif.n_frames == 3 and gif.size[0] == 192
     assert "2 steps" in capsys.readouterr().out
     assert command.main(["--suite", "procedural_smoke", "--route", "9", "--out", str(out)]) == 2
     assert "outside suite" in capsys.readouterr().err
