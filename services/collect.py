@@ -9,6 +9,10 @@ and cut at --steps steps. Each route or episode becomes one HDF5 file in --out (
 lists the fields), and --out/index.json lists them with their route records; common.data.DrivingDataset
 reads them back for training.
 
+The BEV recorded is the policy's own: a checkpoint's, the one it was trained on (the shipped compact
+model: 96 px); the scripted expert's is the paper's 192 px unless --preset names another (compact: 96 px,
+the same 38.4 m field). Each file's attributes say which (``preset``, ``bev``).
+
 Faults: a route that fails (an exception, or its process dying) is retried once, then recorded as failed.
 Running the same command again resumes: finished routes are skipped, failed ones tried again.
 
@@ -60,6 +64,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--envs", type=int, default=1, help="env processes driving in parallel (default %(default)s)")
     parser.add_argument("--sample", action="store_true", help="sample the learned policy's actions (default: the Beta mode)")
     parser.add_argument("--seed", type=int, default=0, help="--town: episode k is seeded SEED + k (default %(default)s)")
+    parser.add_argument("--preset", help="whose BEV to record (common/presets.py: paper 192 px, compact 96 px); "
+                                         "default: the checkpoint's, paper for scripted")
     parser.add_argument("--mode", choices=("plan", "control"),
                         help="action mode (default: the checkpoint's run config, else plan)")
     parser.add_argument("--carla-dir", type=Path, help="CARLA maps and routes (default $PLANRL_CARLA_DIR, else "
@@ -96,6 +102,30 @@ def read_policy(spec: str) -> tuple[dict[str, Any], dict[str, Any]]:
             checkpoint.env)
 
 
+def choose_bev(preset: str | None, policy_settings: dict[str, Any], env: dict[str, Any]) -> tuple[str, dict[str, Any]]:
+    """(preset name, the whole BevConfig as a dict) of the recording; sets ``env["bev"]`` for scripted."""
+    from common.config import ConfigError, from_dict, to_dict
+    from common.env_id import DEFAULT_ENV_ID
+    from common.presets import get_preset
+    from common.sim.bev import BevConfig
+
+    scripted = policy_settings["policy"] == "scripted"
+    name = preset or ("paper" if scripted else str(policy_settings["policy_run_config"].get("preset", "")))
+    try:
+        chosen = get_preset(name) if preset or scripted else None
+        own = from_dict(BevConfig, env.get("bev", {}))
+    except ConfigError as error:
+        raise InputError(f"--preset: {error}" if preset else f"--policy: its BEV settings: {error}") from None
+    if scripted:
+        env.pop("bev", None)
+        env.update(chosen.env_settings(DEFAULT_ENV_ID))
+        return name, to_dict(chosen.bev)
+    if chosen is not None and chosen.bev != own:
+        raise InputError(f"--preset {name} draws a {chosen.bev.size_px} px BEV, but {policy_settings['policy']} was "
+                         f"trained on {own.size_px} px: leave --preset out to record its own")
+    return name, to_dict(own)
+
+
 def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
     """(collection settings, job per entry name) from the command line; InputError on bad input."""
     if args.out is None:
@@ -111,6 +141,7 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
     if args.mode:
         env["action_mode"] = args.mode
     env.setdefault("action_mode", "plan")
+    preset, bev = choose_bev(args.preset, policy_settings, env)
     steps = args.steps or (0 if args.suite else 1000)
     env["max_episode_steps"] = steps
     if args.suite:
@@ -133,7 +164,8 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
         "env": {key: value for key, value in env.items() if key != "carla_dir"},
     }
     attributes = {"policy": policy_settings["policy"], "policy_run_config": policy_settings.get("policy_run_config"),
-                  "suite": args.suite or "", "planrl_version": _version(), "sampled": bool(args.sample)}
+                  "suite": args.suite or "", "planrl_version": _version(), "sampled": bool(args.sample),
+                  "preset": preset, "bev": bev}
     jobs = {}
     try:
         selected = parse_routes(args.routes, count)
@@ -146,6 +178,8 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
             "reset_options": {"route_index": key} if args.suite else None,
             "path": str(args.out / f"{name.format(key)}.h5"), "attributes": {**attributes, "index": key},
         }
+    print(f"recording a {bev['size_px']} px BEV at {bev['pixels_per_metre']:g} px/m"
+          f"{f' (preset {preset})' if preset else ''}", file=sys.stderr)
     return settings, jobs
 
 

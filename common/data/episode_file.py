@@ -24,7 +24,9 @@ the progress and the event after the step).
 
 Attributes: ``town``, ``route_id`` (suites), ``seed`` (the reset seed, and the torch seed of sampled actions;
 a suite's route fixes its own traffic), ``action_mode``, ``trajectory_times``, ``policy`` (checkpoint path
-or "scripted"), ``policy_run_config`` (the checkpoint's run settings), ``planrl_version``, ``sampled``,
+or "scripted"), ``policy_run_config`` (the checkpoint's run settings), ``preset`` and ``bev`` (the preset
+whose BEV was recorded, "" for a checkpoint that names none, and the whole BevConfig: size, resolution,
+ego row, line widths), ``planrl_version``, ``sampled``,
 ``record`` (steps, return, ending event, infractions; with a suite the leaderboard ``route_record``), and
 ``steps``, ``format``. They hold plain values or JSON text (names ending in ``_json``); ``read_attributes``
 decodes both.
