@@ -16,12 +16,10 @@ kinematic feasibility and tracked by PID) or drives directly (Roach's [accelerat
 
 Lateral quantities are positive to the left.
 
-The units are physical on purpose: the paper's Beta heads sample on [0, 1] and are scaled onto these
-ranges, its exploration priors and the feasibility check are set in m/s² and m, and checkpoints, the
-scripted expert and recorded data sets all speak them. Libraries that expect a symmetric, normalised
-Box (Stable-Baselines3 warns, its Gaussian policies are tuned for [-1, 1]) wrap the env:
-``gymnasium.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))`` maps [-1, 1] linearly onto the
-ranges above (float32 bounds, as the Box has; plain floats make gymnasium warn).
+Physical units on purpose: the paper's Beta heads are scaled from [0, 1] onto these ranges, its priors
+and feasibility check are in m/s² and m, and checkpoints, the scripted expert and data sets use them. For
+a symmetric normalised Box (Stable-Baselines3 warns without one) wrap the env:
+``gymnasium.wrappers.RescaleAction(env, np.float32(-1), np.float32(1))`` (float32, or gymnasium warns).
 
 ``feasibility_check=False`` plans straight to (a_lat, 0, 0) ("Ours w/o KF"); ``rule_brake=True`` replaces
 action[0] by its lower bound when a vehicle or pedestrian is in a short corridor ahead ("+ Rule",
@@ -65,25 +63,20 @@ run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s). Never truncated
 blockage or route deviation (> 30 m); *truncated* on the route timeout or ``EnvConfig.max_episode_steps``;
 collisions and red lights are counted, not ended on.
 
-Step limits: ``EnvConfig.max_episode_steps`` is the env's own: the step that reaches it is truncated and,
-in evaluation, carries ``info["route_record"]``. ``gymnasium.make(..., max_episode_steps=N)`` is
-gymnasium's keyword, not this field: it wraps the env in gymnasium's ``TimeLimit``, which truncates from
-outside, where the env cannot see it, so that step has no ``route_record``. Either way the record of the
-route so far is ``env.unwrapped.route_record``. To give the env's own limit through ``gymnasium.make``,
-pass ``config=EnvConfig(max_episode_steps=N, ...)``.
+Step limits: ``EnvConfig.max_episode_steps`` is the env's own; in evaluation its last step carries
+``info["route_record"]``. ``gymnasium.make(..., max_episode_steps=N)`` is gymnasium's ``TimeLimit``, which
+truncates from outside the env, so that step carries none. Either way ``env.unwrapped.route_record`` is
+the record so far; ``gymnasium.make(..., config=EnvConfig(max_episode_steps=N))`` sets the env's own.
 
 ## Arguments
 ``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")`` (after
 ``import common.sim``, which registers it), any EnvConfig field as a keyword (``action_mode="control"``,
-``bev={"size_px": 96}`` for the compact preset's picture), or ``PlanRLEnv(config, render_mode)``. In a
-process that has not imported the project, name the module too: ``gymnasium.make("common.sim:PlanRL/Town-v0")``
-(``common.env_id.QUALIFIED_ENV_ID``; gymnasium 1.x has no entry-point plugins). One simulation per
-process: run parallel copies as separate processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``,
-Stable-Baselines3's ``SubprocVecEnv``), each env function naming the id with its module.
-
-Render modes: ``"rgb_array"`` only, the frames ``planrl render`` writes. ``gymnasium.make(...,
-render_mode="human")`` shows them in a window through gymnasium's ``HumanRendering`` wrapper (with a
-warning that it does), which needs pygame, not a dependency of this project.
+``bev={"size_px": 96}`` for the compact preset's picture), or ``PlanRLEnv(config, render_mode)``. A process
+that has not imported the project names the module too, ``"common.sim:PlanRL/Town-v0"``
+(``common.env_id.QUALIFIED_ENV_ID``; gymnasium 1.x has no entry-point plugins). One simulation per process:
+run parallel copies as separate processes (``AsyncVectorEnv(..., context="spawn")``, ``SubprocVecEnv``).
+Render modes: ``"rgb_array"`` only; ``render_mode="human"`` works through gymnasium's ``HumanRendering``
+wrapper, which ``gymnasium.make`` applies with a warning and which needs pygame (not a dependency here).
 
 ## Info
 | key             | content                                                                          |
