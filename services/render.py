@@ -6,9 +6,9 @@
     planrl render --suite nocrash_dense_Town02 --route 3 --policy scripted --out t02_3.mp4
 
 The picture shows the BEV in colour, the planned trajectory in green and a caption above it (town, time,
-speed), 576 px wide unless ``--scale`` says otherwise. ``--policy`` is scripted, random or a checkpoint
-file (``--policy checkpoint --checkpoint FILE`` works too); a checkpoint drives in the action mode it was
-trained in. With ``--suite`` the episode is that suite's route ``--route`` in evaluation mode (its town
+speed), at least 576 px wide unless ``--scale`` says otherwise. ``--policy`` is scripted, random or a
+checkpoint file (``--policy checkpoint --checkpoint FILE`` works too); a checkpoint drives in the action
+mode it was trained in. With ``--suite`` the episode is that suite's route ``--route`` in evaluation mode (its town
 and traffic; ``--town`` and the traffic counts are not used), recorded to its end (completed, timed out,
 blocked or off route) unless ``--steps`` cuts it; on a town, 300 steps (30 s) unless ``--steps``.
 """
@@ -23,12 +23,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
+
 TOWN_STEPS = 300
 """Steps recorded on a town (an endless training route) when --steps is not given: 30 s."""
 PICTURE_PX = 576
-"""Picture width --scale makes when not given: the paper's 192 px BEV x 3, the compact 96 px x 6."""
-
-from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
+"""Least picture width when --scale is not given: the paper's 192 px BEV x 3, the compact 96 px x 6."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pedestrians", type=int, default=30, help="pedestrians")
     parser.add_argument("--seed", type=int, default=0, help="episode seed")
     parser.add_argument("--scale", type=int,
-                        help=f"picture pixels per BEV pixel (default: {PICTURE_PX} px wide, 3 for 192 px, 6 for 96 px)")
+                        help=f"picture pixels per BEV pixel (default: at least {PICTURE_PX} px wide, 3 for 192 px, 6 for 96 px)")
     return parser
 
 
