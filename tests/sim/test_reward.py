@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from common.sim.reward import (
@@ -145,3 +146,102 @@ def test_config_rejects_nonsense():
         RewardConfig(max_speed=0.0)
     with pytest.raises(ValueError, match="candidate_count"):
         RewardConfig(candidate_count=0)
+
+
+# --- the stop-sign trap: standing short of a stop sign must not pay ------------------------------------
+
+_LINE_X = 50.0
+_STEP = 0.1
+
+
+def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None):
+    """Drive a training episode along +x towards a stop line at x = 50 with the per-step ``speeds``: (rewards,
+    desired speeds, the event that ended it or None). The rules referee and the reward see the stop sign as
+    the world shows it: 'stop' while owed, 'off' once served, gone once passed."""
+    from common.sim.road_map import DrivableArea
+    from common.sim.rules import RuleChecker, RulesConfig, StopLine
+    from common.sim.state import StepEvents
+
+    rules = RuleChecker(rules_config or RulesConfig(), DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0),
+                        4.89, 2.09)
+    line = StopLine.at_lane_end("in", np.array([[0.0, 0.0], [_LINE_X, 0.0]]), 3.2)
+    queue = boxes((queue_x, 0.0, 0.0, *CAR)) if queue_x is not None else boxes()
+    x, previous = 20.0, ego_state(20.0)
+    rewards, targets = [], []
+    for k, speed in enumerate(speeds):
+        time = (k + 1) * _STEP
+        x += speed * _STEP
+        ego = ego_state(x, speed=speed)
+        owed = rules.owes_stop("in")  # as the world reads it: the rules as they stood before this step
+        events = StepEvents(collision_vehicle=rules.collisions(time, ego, queue),
+                            stop_sign=rules.stop_sign(previous, ego, [line]), blocked=rules.blocked(time, ego))
+        ahead = x < _LINE_X
+        sign = light(_LINE_X, "stop" if owed else "off", distance=_LINE_X - x if ahead else math.inf,
+                     kind="stop_sign", affects_ego=ahead)
+        event = events.terminal_event()
+        terms = compute_reward(snapshot(ego, signals=(sign,), time=time), 0.0, 0.0, event)
+        rewards.append(terms.total)
+        targets.append(terms.desired_speed)
+        previous = ego
+        if event is not None:
+            return np.array(rewards), np.array(targets), event
+    return np.array(rewards), np.array(targets), None
+
+
+def _approach_and_stand(stand_x: float, seconds: float) -> list[float]:
+    """6 m/s from x = 20, braking at 3 m/s² to stand at ``stand_x``, then standing."""
+    speeds, x, speed = [], 20.0, 6.0
+    while speed > 0.0:
+        if stand_x - x <= speed * speed / 6.0:  # braking distance at 3 m/s²
+            speed = max(speed - 3.0 * _STEP, 0.0)
+        speeds.append(speed)
+        x += speed * _STEP
+    return speeds + [0.0] * int(seconds / _STEP)
+
+
+def _discounted(rewards, gamma: float = 0.99) -> float:
+    return float(np.sum(rewards * gamma ** np.arange(len(rewards))))
+
+
+def test_stopping_at_a_stop_sign_and_driving_on_pays_and_never_going_does_not():
+    standing = _approach_and_stand(44.0, 2.0)  # the centre stands 6 m before the line: in the 8 m zone
+    go = standing + [min(6.0, 0.3 * k) for k in range(1, 600)]
+    rewards, targets, event = _stop_sign_episode(go)
+    assert event is None  # served: neither a stop-sign run nor a blockage
+    stood = len(standing) - 20
+    assert targets[stood + 5] == 6.0  # the stop is served: v* is back up while it still stands ...
+    assert rewards[stood + 5] == pytest.approx(0.0)  # ... so standing on earns nothing, and going does
+    assert rewards[-1] == pytest.approx(1.0)
+
+    # standing for good where the shipped policy does (18 m short) or just outside the zone (11 m short):
+    # training calls it blocked after stop_short_time, not after Roach's 90 s, and it earns far less
+    for stand_x in (32.0, 39.0):
+        never = _approach_and_stand(stand_x, 80.0)
+        never_rewards, _, never_event = _stop_sign_episode(never)
+        assert never_event == "blocked"
+        stand_start = next(k for k, v in enumerate(never) if v == 0.0)
+        assert (len(never_rewards) - stand_start) * _STEP == pytest.approx(20.0, abs=0.15)
+        assert never_rewards[-1] < -0.5  # R_term
+        assert _discounted(never_rewards) < _discounted(rewards) - 40.0
+
+
+def test_the_stop_zone_covers_the_stretch_where_a_stop_sign_lowers_the_desired_speed():
+    from common.sim.rules import RulesConfig
+
+    reward = RewardConfig()
+    assert RulesConfig().stop_zone_length >= reward.stop_sign_stop_distance + reward.speed_ramp
+
+
+def test_standing_behind_a_queue_before_a_stop_sign_is_not_cut_short():
+    # a car waits at x = 40 between the ego (standing at 32) and the line: the ego has a reason to stand
+    _, _, event = _stop_sign_episode(_approach_and_stand(32.0, 60.0), queue_x=40.0)
+    assert event is None
+
+
+def test_the_stop_short_rule_is_off_where_its_time_is_none():
+    from common.sim.rules import RulesConfig
+
+    rewards, _, event = _stop_sign_episode(_approach_and_stand(32.0, 80.0), rules_config=RulesConfig(stop_short_time=None))
+    assert event is None and len(rewards) > 800
+    with pytest.raises(ValueError, match="stop_short_time"):
+        RulesConfig(stop_short_time=0.0)
