@@ -5,13 +5,14 @@ Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs 
 - Episodes (any env, e.g. the toy envs): ``episodes`` episodes, episode k seeded with ``seed + k`` so
   every checkpoint drives the same starts. Records hold return, length and terminal event; the summary
   ``mean_return`` (the score), ``mean_length`` and the fraction of episodes each event ended.
-- Route suite (PlanRL/Town-v0 with ``mode="eval"`` and a ``suite``): every route of the suite once, in
-  worker processes that each own an env and the driver (``common.route_workers``), so the scripted
+- Route suite (PlanRL/Town-v0 with ``mode="eval"`` and a ``suite``): every route of the suite once, or
+  ``repetitions`` times with other traffic seeds (the leaderboard's repetitions), in worker processes that each own an env and the driver (``common.route_workers``), so the scripted
   driver, which needs the env's privileged state, runs there too. Each route's leaderboard
   ``RouteRecord`` becomes a record and the summary is ``common.sim.metrics.summarize`` (the paper's table
   columns, with ``driving_score`` the score) plus failure categories. A route that cannot be planned is
-  a failed record that scores zero; it never stops the suite. ``planrl evaluate`` and the evaluator
-  service both come here.
+  a failed record that scores zero; it never stops the suite. With repetitions, each column of the
+  summary is the mean over repetitions of that repetition's score, ``<column>/std`` its spread
+  (``summarize_repetitions``). ``planrl evaluate`` and the evaluator service both come here.
 """
 
 from __future__ import annotations
@@ -128,10 +129,13 @@ def evaluate_suite(
     driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
     routes: Sequence[int] | None = None, in_process: bool = False,
     on_record: Callable[[dict], None] | None = None, sample: bool = False, pool: Any = None,
+    repetitions: int = 1,
 ) -> tuple[dict[str, float], list[dict]]:
     """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
     name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
-    processes (or this process with ``in_process``), route r reset with seed ``seed + r``.
+    processes (or this process with ``in_process``), route r reset with seed ``seed + r`` (other seeds,
+    and other traffic, in each further one of ``repetitions``; ``common.route_workers.run_seed``).
+    Records come by route, then repetition, each with its ``repetition``.
 
     ``driver``: a ``common.policy.Policy`` (acting by its distribution's mode, or ``sample``-ing it),
     "scripted" or a DriverSpec.
@@ -150,22 +154,25 @@ def evaluate_suite(
                              f"0..{len(entries) - 1})")
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}")
+    if repetitions < 1:
+        raise ValueError(f"repetitions must be at least 1, got {repetitions}")
     spec = DriverSpec.of(driver, sample)
     kwargs = {**env_kwargs, "mode": "eval"}
+    runs = [(index, repetition) for repetition in range(repetitions) for index in routes]
     if pool is not None:
-        found = pool.drive(spec, routes, seed)
+        found = pool.drive(spec, runs, seed)
     elif in_process:
-        found = drive_routes_here(spec, env_id, kwargs, routes, seed)
+        found = drive_routes_here(spec, env_id, kwargs, runs, seed)
     else:
-        found = drive_routes(spec, env_id, kwargs, routes, num_envs, seed)
-    by_index: dict[int, dict] = {}
+        found = drive_routes(spec, env_id, kwargs, runs, num_envs, seed)
+    by_run: dict[tuple[int, int], dict] = {}
     for record in found:
         record = suite_record(record, entries)
-        by_index[record["route_index"]] = record
+        by_run[(record["route_index"], record["repetition"])] = record
         if on_record is not None:
             on_record(record)
-    records = [by_index[index] for index in routes]
-    return summarize_suite(records), records
+    records = [by_run[(index, repetition)] for index in routes for repetition in range(repetitions)]
+    return summarize_repetitions(records), records
 
 
 def suite_record(record: dict, entries: Sequence) -> dict:
@@ -176,6 +183,28 @@ def suite_record(record: dict, entries: Sequence) -> dict:
     entry = entries[record["route_index"]]
     return {**record, "route_id": record["route_id"] or entry.route_id,
             "town": town_label(record["town"] or str(entry.town)), "infractions": json.dumps(record["infractions"])}
+
+
+def summarize_repetitions(records: list[dict]) -> dict[str, float]:
+    """``summarize_suite`` of each repetition's records (field ``repetition``, 0 where absent), then per
+    column the mean over repetitions and, as ``<column>/std``, the sample standard deviation (0 for one
+    repetition); failure categories (``ended/``, ``infractions/``) and ``routes``, ``km_driven`` are totals
+    over all records. ``repetitions`` says how many there were."""
+    groups: dict[int, list[dict]] = {}
+    for record in records:
+        groups.setdefault(int(record.get("repetition", 0)), []).append(record)
+    if len(groups) <= 1:
+        return {**summarize_suite(records), "repetitions": float(len(groups))}
+    each = [summarize_suite(groups[number]) for number in sorted(groups)]
+    summary = summarize_suite(records)  # the totals
+    for name in each[0]:
+        if name.startswith(("ended/", "infractions/")) or name in ("routes", "km_driven"):
+            continue
+        values = np.array([one[name] for one in each])
+        summary[name] = float(values.mean())
+        summary[f"{name}/std"] = float(values.std(ddof=1))
+    summary["repetitions"] = float(len(each))
+    return summary
 
 
 def suite_entries(env_kwargs: Mapping[str, Any]) -> tuple:

@@ -11,9 +11,11 @@ The evaluator service writes the store; ``planrl serial`` keeps one too, and ``p
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
+import subprocess
 from pathlib import Path
 
 from common.atomic_file import write_atomically
@@ -24,6 +26,31 @@ log = logging.getLogger(__name__)
 SCORE_METRICS = ("driving_score", "mean_return")
 """The score that ranks checkpoints: the leaderboard's driving score where the suite reports it, else
 the mean episode return (toy envs)."""
+
+
+def code_commit() -> str:
+    """The git commit of the code running (the checkout this package lies in), "+dirty" appended when
+    tracked files differ from it; "unknown" outside a git checkout or without git."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        changed = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                                 capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{commit}+dirty" if changed else commit or "unknown"
+
+
+def sha256_of(data: bytes | str | Path) -> str:
+    """Hex sha256 of ``data``, or of the file at a path."""
+    if isinstance(data, (str, Path)):
+        digest = hashlib.sha256()
+        with open(data, "rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+        return digest.hexdigest()
+    return hashlib.sha256(data).hexdigest()
 
 
 def score_of(result: EvaluationResult) -> float:

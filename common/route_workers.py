@@ -2,8 +2,9 @@
 
 The driver runs inside the env's process: the scripted driver needs the env's privileged state (world
 snapshot and route), which never leaves that process, and a policy acting there costs no per-step
-transfer of observations. A worker takes a route index, drives that route to its end and sends back one
-record; whichever worker is free takes the next route, so slow routes do not hold up the rest.
+transfer of observations. A worker takes a route index (and a repetition: the same route with another
+traffic seed), drives that route to its end and sends back one record; whichever worker is free takes the
+next route, so slow routes do not hold up the rest.
 
 A route that cannot be planned, or whose simulation fails (RouteError, WorldError, TownError), becomes a
 failed record (completion 0, driving score 0, ``failure`` the reason) and the suite goes on; so does a
@@ -94,12 +95,29 @@ def _make_actor(spec: DriverSpec, env: Any) -> Actor:
     return (lambda observation: policy.act_one(observation, deterministic=not spec.sample)), torch.manual_seed  # sampled actions repeat for a route's seed, whichever worker drives it
 
 
-def failed_record(index: int, reason: str) -> dict[str, Any]:
+RouteRun = int | tuple[int, int]
+"""A route index (its first drive), or (route index, repetition)."""
+
+
+def run_of(item: RouteRun) -> tuple[int, int]:
+    """(route index, repetition) of a ``RouteRun``."""
+    return (int(item), 0) if isinstance(item, (int, np.integer)) else (int(item[0]), int(item[1]))
+
+
+def run_seed(seed: int, index: int, repetition: int) -> int:
+    """The reset seed of route ``index`` in ``repetition`` of a suite driven with ``seed``: seed + index the
+    first time, as before repetitions existed."""
+    from common.sim.suites import repetition_seed
+
+    return repetition_seed(seed + index, repetition)
+
+
+def failed_record(index: int, reason: str, repetition: int = 0) -> dict[str, Any]:
     """The record of a route that could not be driven: it scores zero (the caller fills in id and town)."""
     from common.sim.metrics import PENALTY
 
     return {
-        "route_index": index, "route_id": "", "town": "", "route_length": 0.0, "route_completion": 0.0,
+        "route_index": index, "repetition": repetition, "route_id": "", "town": "", "route_length": 0.0, "route_completion": 0.0,
         "infraction_penalty": 1.0, "driving_score": 0.0, "success": 0,
         **dict.fromkeys(PENALTY, 0), "blocked": 0, "route_deviations": 0, "timeouts": 0,
         "km_driven": 0.0, "duration": 0.0, "ended_by": "failed", "infractions": [], "failure": reason,
@@ -107,8 +125,9 @@ def failed_record(index: int, reason: str) -> dict[str, Any]:
     }
 
 
-def drive_route(env: Any, actor: Actor, index: int, seed: int) -> dict[str, Any]:
-    """Drive route ``index`` of the env's suite to its end; its leaderboard record plus return and length."""
+def drive_route(env: Any, actor: Actor, index: int, seed: int, repetition: int = 0) -> dict[str, Any]:
+    """Drive route ``index`` of the env's suite to its end (with the traffic of ``repetition``); its
+    leaderboard record plus return and length."""
     act, start = actor
     start(seed)
     from common.sim.routes import RouteError
@@ -117,7 +136,7 @@ def drive_route(env: Any, actor: Actor, index: int, seed: int) -> dict[str, Any]
 
     total, steps = 0.0, 0
     try:
-        observation, _ = env.reset(seed=seed, options={"route_index": index})
+        observation, _ = env.reset(seed=seed, options={"route_index": index, "repetition": repetition})
         while True:
             observation, reward, terminated, truncated, info = env.step(act(observation))
             total += float(reward)
@@ -125,16 +144,18 @@ def drive_route(env: Any, actor: Actor, index: int, seed: int) -> dict[str, Any]
             if terminated or truncated:
                 break
     except (RouteError, WorldError, TownError) as error:
-        return failed_record(index, f"{type(error).__name__}: {error}")
+        return failed_record(index, f"{type(error).__name__}: {error}", repetition)
     record = dict(info["route_record"])
     record["success"] = int(record["success"])
     if not record["ended_by"]:
         record["ended_by"] = "step_limit" if truncated else ""
-    return {"route_index": index, **record, "failure": "", "return": total, "length": steps}
+    return {"route_index": index, "repetition": repetition, **record, "failure": "", "return": total,
+            "length": steps}
 
 
 def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any]) -> None:
-    """Messages: ("driver", DriverSpec) sets who drives; ("route", (index, seed)) drives one; None ends."""
+    """Messages: ("driver", DriverSpec) sets who drives; ("route", (index, seed, repetition)) drives one;
+    None ends."""
     die_with_parent()
     env = None
     try:
@@ -145,8 +166,8 @@ def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any]) 
             if kind == "driver":
                 actor = _make_actor(payload, env)
             else:
-                index, seed = payload
-                connection.send(("record", drive_route(env, actor, index, seed)))
+                index, seed, repetition = payload
+                connection.send(("record", drive_route(env, actor, index, seed, repetition)))
     except EOFError:
         pass  # the caller went away
     except BaseException:  # noqa: BLE001 - reported to the caller, who raises it
@@ -162,10 +183,10 @@ class _Worker:
         self.process = context.Process(target=_worker, args=(child, *target_args), daemon=True)
         self.process.start()
         child.close()
-        self.job: tuple[int, int] | None = None
+        self.job: tuple[int, int, int] | None = None
         self.driver: DriverSpec | None = None
 
-    def drive(self, spec: DriverSpec, job: tuple[int, int]) -> None:
+    def drive(self, spec: DriverSpec, job: tuple[int, int, int]) -> None:
         if self.driver != spec:
             self.connection.send(("driver", spec))
             self.driver = spec
@@ -209,14 +230,16 @@ class RoutePool:
     def _start(self) -> list[_Worker]:
         return [_Worker(self._context, self._target_args) for _ in range(self._size)]
 
-    def drive(self, spec: DriverSpec, routes: Iterable[int], seed: int) -> Iterator[dict[str, Any]]:
-        """Records of ``routes`` as they finish (in any order); route r is reset with seed ``seed + r``.
+    def drive(self, spec: DriverSpec, routes: Iterable[RouteRun], seed: int) -> Iterator[dict[str, Any]]:
+        """Records of ``routes`` (indices, or (index, repetition) pairs) as they finish (in any order); route
+        r is reset with seed ``run_seed(seed, r, repetition)``, ``seed + r`` the first time.
         ``routes`` is read lazily, one route whenever a worker is free, so it may be a claim on shared
         work. A worker that dies fails its route and is replaced; an error (or a stop) closes the pool,
         and the next call starts new workers."""
         if not self._workers:
             self._workers = self._start()
-        jobs = ((index, seed + index) for index in routes)
+        jobs = ((index, run_seed(seed, index, repetition), repetition)
+                for index, repetition in map(run_of, routes))
         workers = self._workers
         try:
             for worker in workers:
@@ -232,8 +255,9 @@ class RoutePool:
                         kind, payload = connection.recv()
                     except (EOFError, OSError):
                         worker.process.join(timeout=5)
-                        index = worker.job[0]
-                        yield failed_record(index, f"the env process died (exit code {worker.process.exitcode})")
+                        index, _, repetition = worker.job
+                        yield failed_record(index, f"the env process died (exit code {worker.process.exitcode})",
+                                            repetition)
                         workers[workers.index(worker)] = worker = _Worker(self._context, self._target_args)
                     else:
                         if kind == "error":
@@ -259,23 +283,23 @@ class RoutePool:
         self.close()
 
 
-def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
+def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[RouteRun],
                  num_workers: int, seed: int) -> Iterator[dict[str, Any]]:
-    """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` new processes; route
-    r is reset with seed ``seed + r``."""
+    """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` new processes (seeds
+    as ``RoutePool.drive``)."""
     if not routes:
         return
     with RoutePool(env_id, env_kwargs, min(num_workers, len(routes))) as pool:
         yield from pool.drive(spec, routes, seed)
 
 
-def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[int],
+def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[RouteRun],
                       seed: int) -> Iterator[dict[str, Any]]:
     """``drive_routes`` in this process, one route after another (debugging, fast tests)."""
     env = make_env(env_id, env_kwargs)
     try:
         actor = _make_actor(spec, env)
-        for index in routes:
-            yield drive_route(env, actor, index, seed + index)
+        for index, repetition in map(run_of, routes):
+            yield drive_route(env, actor, index, run_seed(seed, index, repetition), repetition)
     finally:
         env.close()

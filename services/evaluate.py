@@ -3,13 +3,17 @@
     planrl evaluate --policy scripted --suite nocrash_dense_Town02 --out results/autopilot_t02.json
     planrl evaluate --policy runs/up/evaluation/best.pt --suite leaderboard_testing --envs 2
     planrl evaluate --policy scripted --suite procedural_smoke --routes 0,2 --action-mode control
+    planrl evaluate --policy models/planrl-compact.pt --suite nocrash_dense_Town01 --repetitions 3
     planrl evaluate --list-suites
 
 ``--policy`` is a checkpoint file (acting with its Beta mode; the env's action mode, feasibility check
 and rule brake follow the run's saved settings) or ``scripted``, the privileged rule-based driver
 (``--action-mode``, ``--rule-brake``, ``--no-feasibility`` choose its env). Routes are spread over
 ``--envs`` processes, each with its own env and driver. A route that cannot be planned scores zero and
-is listed; the exit status is 0 whenever the suite ran, 2 for bad input.
+is listed; the exit status is 0 whenever the suite ran, 2 for bad input. ``--repetitions N`` drives each
+route N times with other traffic seeds and prints each column as mean ± std over the repetitions. The
+``--out`` file holds one record per route and repetition, the commit the code ran on and the policy
+file's sha256.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--envs", type=int, default=1, help="env processes driving routes in parallel")
     parser.add_argument("--seed", type=int, default=0, help="route r is reset with seed SEED + r (PlanRL suites fix each route's "
                                                             "traffic seed themselves, so it changes nothing there)")
+    parser.add_argument("--repetitions", type=int, default=1,
+                        help="drive each route this many times, each with other traffic seeds (default 1)")
     parser.add_argument("--carla-dir", help=f"CARLA maps and routes (default ${CARLA_DIR_VARIABLE}, else "
                                             "../shared/carla beside the checkout)")
     parser.add_argument("--action-mode", choices=("plan", "control"),
@@ -104,7 +110,8 @@ def _env_line(env: dict[str, Any]) -> str:
 def table(summary: dict[str, float]) -> str:
     """The paper's Table I columns as a two-line text table, then the failure categories."""
     headers = [header for _, header, _ in COLUMNS]
-    values = [fmt.format(summary[key]) for key, _, fmt in COLUMNS]
+    values = [fmt.format(summary[key]) + (f" ± {fmt.format(summary[key + '/std'])}" if key + "/std" in summary else "")
+              for key, _, fmt in COLUMNS]
     widths = [max(len(h), len(v)) for h, v in zip(headers, values)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)),
              "  ".join(v.rjust(w) for v, w in zip(values, widths))]
@@ -112,17 +119,21 @@ def table(summary: dict[str, float]) -> str:
         counts = [f"{key.removeprefix(prefix)} {int(value)}" for key, value in summary.items()
                   if key.startswith(prefix) and value]
         lines.append(f"{title}: {', '.join(counts) or 'none'}")
-    lines.append(f"{int(summary['routes'])} routes, {summary['km_driven']:.2f} km driven")
+    repetitions = int(summary.get("repetitions", 1))
+    drives = f"{int(summary['routes']) // repetitions} routes × {repetitions} repetitions, mean ± std over " \
+        "repetitions" if repetitions > 1 else f"{int(summary['routes'])} routes"
+    lines.append(f"{drives}, {summary['km_driven']:.2f} km driven")
     return "\n".join(lines)
 
 
 def _route_line(record: dict[str, Any]) -> str:
+    name = record["route_id"] + (f" (repetition {record['repetition']})" if record.get("repetition") else "")
     if record["failure"]:
-        return f"  {record['route_id']}: not driven ({record['failure']})"
+        return f"  {name}: not driven ({record['failure']})"
     infractions = json.loads(record["infractions"])
     shown = [f"{i['kind']} at ({i['x']:.0f}, {i['y']:.0f}) t {i['time']:.0f} s" for i in infractions[:3]]
     more = f" and {len(infractions) - 3} more" if len(infractions) > 3 else ""
-    return (f"  {record['route_id']}: RC {record['route_completion']:.0f} %, DS {record['driving_score']:.0f}, "
+    return (f"  {name}: RC {record['route_completion']:.0f} %, DS {record['driving_score']:.0f}, "
             f"ended by {record['ended_by'] or 'nothing'}" + (f"; {'; '.join(shown)}{more}" if shown else ""))
 
 
@@ -140,9 +151,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.suite:
         print("planrl evaluate: give --suite NAME (see --list-suites)", file=sys.stderr)
         return 2
-    if args.envs < 1:
-        print(f"planrl evaluate: --envs must be at least 1, got {args.envs}", file=sys.stderr)
-        return 2
+    for flag, value in (("--envs", args.envs), ("--repetitions", args.repetitions)):
+        if value < 1:
+            print(f"planrl evaluate: {flag} must be at least 1, got {value}", file=sys.stderr)
+            return 2
     if is_carla_suite(args.suite) and not data_dir.is_dir():
         print(f"planrl evaluate: suite {args.suite} needs the CARLA data folder (maps and routes), not found at "
               f"{data_dir}; give --carla-dir DIR or set ${CARLA_DIR_VARIABLE}", file=sys.stderr)
@@ -159,7 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, OSError, TownError) as error:  # DriverError, ConfigError, unknown suites: ValueErrors
         print(f"planrl evaluate: {error}", file=sys.stderr)
         return 2
-    print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes, {who}, {args.envs} env process(es)",
+    times = f" × {args.repetitions} repetitions" if args.repetitions > 1 else ""
+    print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes{times}, {who}, {args.envs} env process(es)",
           file=sys.stderr)
     try:
         summary, records, seconds = _run(driver, env_id, env, routes, args)
@@ -187,7 +200,7 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
 
     started = time.monotonic()
     scores: list[float] = []
-    with tqdm(total=len(routes), unit="route", desc=Path(args.suite).stem, disable=args.no_progress,
+    with tqdm(total=len(routes) * args.repetitions, unit="route", desc=Path(args.suite).stem, disable=args.no_progress,
               dynamic_ncols=True, file=sys.stderr) as bar:
         def done(record: dict) -> None:
             scores.append(record["driving_score"])
@@ -195,7 +208,7 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
             bar.update(1)
 
         summary, records = evaluate_suite(driver, env_id, env, args.envs, args.seed, routes, on_record=done,
-                                          sample=args.sample)
+                                          sample=args.sample, repetitions=args.repetitions)
     return summary, records, time.monotonic() - started
 
 
@@ -203,11 +216,16 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
            records: list[dict], seconds: float) -> None:
     from common.atomic_file import write_atomically
     from common.evaluation import expand_record
+    from common.results import code_commit, sha256_of
 
-    table_keys = {key for key, _, _ in COLUMNS} | {"routes", "km_driven"}
+    table_keys = {key for key, _, _ in COLUMNS} | {f"{key}/std" for key, _, _ in COLUMNS} | {
+        "routes", "km_driven", "repetitions"}
     report = {
         "suite": args.suite,
         "policy": args.policy,
+        "policy_sha256": None if args.policy == "scripted" else sha256_of(args.policy),
+        "commit": code_commit(),
+        "repetitions": args.repetitions,
         "driver": who,
         "env": env,
         "seed": args.seed,

@@ -58,3 +58,57 @@ def test_a_pool_keeps_its_env_processes_from_one_suite_to_the_next():
         assert after_close == first and [worker.process.pid for worker in pool._workers] != processes
     assert first == fresh == again  # a reused env drives a route exactly as a new one does
     assert scripted[1][0]["route_completion"] > first[1][0]["route_completion"]  # the driver did change
+
+
+def _record(index: int, repetition: int, score: float, km: float = 0.1) -> dict:
+    from common.route_workers import failed_record
+
+    return {**failed_record(index, "", repetition), "driving_score": score, "route_completion": score,
+            "km_driven": km, "ended_by": "completed", "success": int(score == 100.0)}
+
+
+def test_a_summary_over_repetitions_gives_each_column_as_mean_and_spread():
+    from common.evaluation import summarize_repetitions
+
+    # two routes × three repetitions: per repetition DS 50, 75, 100
+    records = [_record(0, k, score) for k, score in enumerate((0.0, 50.0, 100.0))]
+    records += [_record(1, k, 100.0) for k in range(3)]
+    summary = summarize_repetitions(records)
+    assert summary["repetitions"] == 3.0 and summary["routes"] == 6.0
+    assert summary["driving_score"] == pytest.approx(75.0)
+    assert summary["driving_score/std"] == pytest.approx(25.0)  # sample std of 50, 75, 100
+    assert summary["success_rate"] == pytest.approx(200.0 / 3) and summary["success_rate/std"] > 0
+    assert summary["ended/completed"] == 6.0  # failure categories count every drive
+    one = summarize_repetitions([_record(0, 0, 40.0)])
+    assert one["repetitions"] == 1.0 and "driving_score/std" not in one and one["driving_score"] == 40.0
+
+
+def test_a_repetition_is_the_same_route_with_other_traffic():
+    from common.sim.suites import repetition_seed
+
+    entry = load_suite("procedural_eval").entries[0]
+    assert entry.repetition(0) is entry
+    again = entry.repetition(2)
+    assert again.seed == repetition_seed(entry.seed, 2) != entry.seed and again.route_id == entry.route_id
+    assert (again.waypoints == entry.waypoints).all() and again.vehicles == entry.vehicles
+    with pytest.raises(ValueError, match="repetition"):
+        entry.repetition(-1)
+    env = EnvFactory("PlanRL/Town-v0", {"mode": "eval", "suite": "procedural_eval"})()
+    try:
+        seen = []
+        for repetition in (0, 1, 0):
+            env.reset(options={"route_index": 0, "repetition": repetition})
+            for _ in range(5):
+                env.step(env.action_space.low * 0)
+            seen.append(env.unwrapped.snapshot.vehicles.xy.round(2).tolist())
+        assert seen[0] == seen[2] and seen[0] != seen[1]
+    finally:
+        env.close()
+
+
+def test_each_route_is_driven_once_per_repetition_with_its_own_seed():
+    records = evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], in_process=True,
+                             repetitions=2)[1]
+    assert [(r["route_index"], r["repetition"]) for r in records] == [(0, 0), (0, 1)]
+    with pytest.raises(ValueError, match="repetitions"):
+        evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], repetitions=0)

@@ -48,7 +48,8 @@ Training (``mode="train"``): a town drawn from ``towns``, vehicle and pedestrian
 from ``vehicles`` and ``pedestrians``, a random long route extended as it runs out (Roach's endless
 task); the ego stands at the route's start. ``reset(options={"town": name})`` fixes the town for one
 episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one route-suite entry
-(``suite`` and ``route_index``, or ``reset(options={"route_index": i})``); the reset seed does not change it.
+(``suite`` and ``route_index``, or ``reset(options={"route_index": i})``); the reset seed does not change it,
+``options={"repetition": k}`` drives the route with the traffic seed of repetition k.
 
 ## Episode end
 Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
@@ -249,6 +250,7 @@ class PlanRLEnv(gymnasium.Env):
             snapshot = self._reset_training(rng, options)
         else:
             entry = self._suite_entry(int(options.get("route_index", self.config.route_index)))
+            entry = entry.repetition(int(options.get("repetition", 0)))  # another traffic seed
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)

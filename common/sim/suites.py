@@ -41,6 +41,22 @@ class SuiteEntry:
     pedestrians: int
     seed: int
 
+    def repetition(self, number: int) -> SuiteEntry:
+        """The entry as driven in repetition ``number`` (0: as written): the same route with another
+        traffic seed (the leaderboard's repetitions)."""
+        if number < 0:
+            raise ValueError(f"repetition must not be negative, got {number}")
+        return self if number == 0 else dataclasses.replace(self, seed=repetition_seed(self.seed, number))
+
+
+def repetition_seed(seed: int, number: int) -> int:
+    """Traffic seed of repetition ``number`` of a route written with ``seed``: far from the other routes'
+    seeds (suites number them 0, 1, 2, ...), within SUMO's 31-bit range."""
+    return (seed + _REPETITION_SEED_STEP * number) % (2**31 - 1)
+
+
+_REPETITION_SEED_STEP = 1_000_003
+
 
 @dataclasses.dataclass(frozen=True)
 class Suite:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -120,6 +122,22 @@ def test_the_shipped_model_drives_a_route(tmp_path, capsys):
     assert status == 0 and report["env"]["action_mode"] == "plan"
     (record,) = report["routes"]
     assert record["ended_by"] == "completed" and record["route_completion"] == pytest.approx(100.0)
+    assert report["policy_sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
+
+
+@pytest.mark.slow
+def test_repetitions_drive_each_route_with_other_traffic_and_print_mean_and_std(tmp_path, capsys):
+    suite = write_suite(tmp_path / "busy.toml", [("a", SMOKE_0, 25), ("b", SHORT, 25)])
+    out = tmp_path / "repeated.json"
+    status, printed, _ = run(capsys, "--suite", str(suite), "--repetitions", "2", "--out", str(out))
+    assert status == 0 and "±" in printed and "2 routes × 2 repetitions" in printed
+    report = json.loads(out.read_text())
+    assert [(r["route_id"], r["repetition"]) for r in report["routes"]] == [("a", 0), ("a", 1), ("b", 0), ("b", 1)]
+    assert report["repetitions"] == 2 and report["summary"]["routes"] == 4
+    assert "driving_score/std" in report["summary"] and report["policy_sha256"] is None
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    assert report["commit"].removesuffix("+dirty") == commit
 
 
 @pytest.mark.slow
@@ -143,6 +161,7 @@ def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
         (["--suite", "procedural_smoke", "--routes", "0,x"], "--routes takes indices"),
         (["--suite", "procedural_smoke", "--routes", "7"], "outside the routes 0-2"),
         (["--suite", "procedural_smoke", "--envs", "0"], "--envs must be at least 1"),
+        (["--suite", "procedural_smoke", "--repetitions", "0"], "--repetitions must be at least 1"),
         (["--suite", "procedural_smoke", "--policy", str(tmp_path / "none.pt")], "not found"),
         (["--suite", "procedural_smoke", "--policy", str(garbage)], "cannot read checkpoint"),
         (["--suite", "procedural_smoke", "--sample"], "--sample is for a checkpoint"),
