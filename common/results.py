@@ -1,5 +1,6 @@
 """Durable evaluation results: one JSON line per evaluated checkpoint, appended and fsync'ed.
 
+Each line also names the commit the evaluator ran on and the sha256 of the checkpoint bytes it scored.
 A restarted evaluator reads the file back and does not evaluate a checkpoint again. A torn last line
 (the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
 score among those within the env-step budget (paper: the best within 10M steps); its file is copied
@@ -72,8 +73,13 @@ def result_to_json(result: EvaluationResult) -> dict:
     }
 
 
+_PROVENANCE = ("commit", "policy_sha256")
+"""Keys of a results.jsonl line beside the EvaluationResult's own fields."""
+
+
 def result_from_json(data: dict) -> EvaluationResult:
-    return EvaluationResult(**{**data, "routes": tuple(data["routes"])})
+    fields = {key: value for key, value in data.items() if key not in _PROVENANCE}
+    return EvaluationResult(**{**fields, "routes": tuple(data["routes"])})
 
 
 class ResultStore:
@@ -85,6 +91,8 @@ class ResultStore:
         self.path = self.directory / "results.jsonl"
         self.best_path = self.directory / "best.pt"
         self.step_budget = step_budget
+        self.commit = code_commit()
+        """The commit of the code writing this store's new lines."""
         self._results: dict[int, EvaluationResult] = {}
         if self.path.exists():
             for number, line in enumerate(self.path.read_text().splitlines(), 1):
@@ -124,7 +132,9 @@ class ResultStore:
             if became_best and checkpoint is not None:
                 write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
             with self.path.open("a") as stream:
-                stream.write(json.dumps(result_to_json(result)) + "\n")
+                line = {**result_to_json(result), "commit": self.commit,
+                        "policy_sha256": sha256_of(checkpoint) if checkpoint is not None else None}
+                stream.write(json.dumps(line) + "\n")
                 stream.flush()
                 os.fsync(stream.fileno())
         except BaseException:

@@ -39,7 +39,7 @@ from gymnasium.vector import AutoresetMode
 
 from common.config import ConfigError
 from common.env_id import DEFAULT_ENV_ID
-from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_suite
+from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_repetitions
 from common.ppo.checkpoint import load_policy
 from common.ppo.vector_env import EnvFactory
 from common.results import ResultStore, score_of
@@ -87,6 +87,10 @@ class EvaluatorConfig:
     sampled: bool = False
     """Also score each checkpoint by sampled actions (metrics ``sampled/<name>``), beside the mode's
     score that "best" is judged by: early in training the mode can stand still where samples drive."""
+    repetitions: int = 1
+    """Route suites: drive each route this many times per checkpoint, each with other traffic seeds; the
+    metrics are means over repetitions, ``<name>/std`` their spread. Each repetition costs a whole suite:
+    raise ``eval_every`` (or add helpers) so scoring keeps up with the learner."""
     seed: int = 100_000
     """Episode k of every checkpoint is seeded seed + k (apart from the training seeds)."""
     in_process: bool = False
@@ -123,7 +127,7 @@ class EvaluatorConfig:
                               "and in_process=false")
         if self.claim_timeout_s <= 0:
             raise ConfigError(f"claim_timeout_s must be positive, got {self.claim_timeout_s}")
-        for name in ("episodes", "num_envs", "step_budget", "torch_threads"):
+        for name in ("episodes", "num_envs", "step_budget", "torch_threads", "repetitions"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.eval_every < 0:
@@ -186,15 +190,16 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
             return evaluate(policy, make_envs, suite, config.episodes, config.seed, sample)
         if book is None:
             return evaluate_suite(policy, config.env_id, config.env, config.num_envs, config.seed,
-                                  in_process=True, sample=sample, on_record=route_done)
+                                  in_process=True, sample=sample, on_record=route_done,
+                                  repetitions=config.repetitions)
         records = drive_book(book, acting, DriverSpec.of(policy, sample), pool, entries, evaluators.names,
                              stop.wait, route_done)
-        return summarize_suite(records), records
+        return summarize_repetitions(records), records
 
     def score_checkpoint(policy: Any, announcement: CheckpointAnnouncement) -> tuple[dict[str, float], list[dict]]:
         """Scores and records by the mode; with ``sampled``, the sampled scores as ``sampled/<name>`` too."""
         actings = ("mode", "sampled") if config.sampled else ("mode",)
-        book = (RouteBook(announcement, suite, actings, route_count, config.seed, config.evaluator_id,
+        book = (RouteBook(announcement, suite, actings, route_count * config.repetitions, config.seed, config.evaluator_id,
                           config.claim_timeout_s) if pool is not None else None)
         if desk is not None:
             desk.book = book
@@ -288,7 +293,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
                         checkpoint = path.read_bytes()
                         policy = load_policy(checkpoint, *spaces)
                     scoring.clear()
-                    scoring.update(scoring_step=announcement.step, routes_total=route_count)
+                    scoring.update(scoring_step=announcement.step, routes_total=route_count * config.repetitions)
                     # A suite takes minutes: a stop signal ends it at once instead of after planrl up's grace
                     # period, when SIGKILL would leave env processes to die on their own.
                     with timer.phase("evaluate"), heartbeats.in_background(scoring_status), stop.interrupting():

@@ -11,6 +11,8 @@ A claim goes back to the book, to be driven by whoever asks next, when its helpe
 gone (a helper that died) or after ``claim_timeout_s`` (one that hangs, or could not read the file).
 A record for a route already recorded (a slow helper after a retake) is dropped: the first one counts.
 A route is reset with the same seed whoever drives it, so where it was driven does not change its score.
+With repetitions a book holds every (route, repetition) drive as one numbered run, repetition-major
+(``run_number``); claims and scores carry that number as their ``route_index``.
 """
 
 from __future__ import annotations
@@ -104,6 +106,16 @@ class RouteBook:
             return [self._records[(acting, index)] for index in range(self.routes)]
 
 
+def run_number(index: int, repetition: int, routes: int) -> int:
+    """The book's number of route ``index`` in ``repetition`` of a suite of ``routes`` routes."""
+    return repetition * routes + index
+
+
+def run_of_number(number: int, routes: int) -> tuple[int, int]:
+    """(route index, repetition) of a book's run ``number``."""
+    return number % routes, number // routes
+
+
 def suite_tag(suite: str) -> str:
     """A short key-safe name of a suite: a helper asks only for routes of its own suite, since a run may
     have one lead evaluator per suite."""
@@ -114,7 +126,7 @@ def drive_book(book: RouteBook, acting: str, spec: DriverSpec, pool: RoutePool, 
                alive: Callable[[], Sequence[str]], wait: Callable[[float], bool],
                on_record: Callable[[dict], None]) -> list[dict]:
     """The lead's part: drive open routes of ``acting`` with ``pool`` until every route of it has a
-    record, from here or from a helper; the records in route order. ``wait(seconds)`` sleeps while
+    record, from here or from a helper; the records by route, then repetition. ``wait(seconds)`` sleeps while
     helpers drive the last routes, True when the evaluator is stopping."""
 
     def open_routes() -> Iterator[int]:
@@ -123,16 +135,17 @@ def drive_book(book: RouteBook, acting: str, spec: DriverSpec, pool: RoutePool, 
             claims = book.claim(book.lead, 1, acting)
             if not claims:
                 return
-            yield claims[0].route_index
+            yield run_of_number(claims[0].route_index, len(entries))
 
     while not book.done(acting):
         for record in pool.drive(spec, open_routes(), book.seed):
             record = suite_record(record, entries)
-            if book.record(acting, record["route_index"], book.lead, record):
+            number = run_number(record["route_index"], record["repetition"], len(entries))
+            if book.record(acting, number, book.lead, record):
                 on_record(record)
         if not book.done(acting) and wait(0.2):  # the rest is with helpers: wait for them, or for a retake
             raise Interrupted("stopped while helpers drove")
-    return book.records(acting)
+    return sorted(book.records(acting), key=lambda record: (record["route_index"], record["repetition"]))
 
 
 class ClaimDesk:
@@ -202,9 +215,11 @@ def run_helper(session: zenoh.Session, run: str, me: str, suite: str, pool: Rout
                 status.update(idle=0, scoring_step=step, acting=acting, routes_total=len(group), routes_done=0)
                 heartbeats.beat(status, force=True)
                 with heartbeats.in_background(lambda: dict(status)):
-                    for record in pool.drive(spec, [claim.route_index for claim in group], group[0].seed):
+                    runs = [run_of_number(claim.route_index, len(entries)) for claim in group]
+                    for record in pool.drive(spec, runs, group[0].seed):
                         record = suite_record(record, entries)
-                        publisher.put(encode(RouteScore(step, suite, acting, record["route_index"], me, record)))
+                        number = run_number(record["route_index"], record["repetition"], len(entries))
+                        publisher.put(encode(RouteScore(step, suite, acting, number, me, record)))
                         status.update(routes_done=int(status["routes_done"]) + 1,
                                       routes_driven=int(status["routes_driven"]) + 1)
                 log.info("drove %d route(s) of step %d (%s)", len(group), step, acting)

@@ -36,6 +36,23 @@ def test_store_keeps_the_best_within_the_budget_and_survives_restarts(tmp_path):
     assert score_of(reopened.best()) == 3.0
 
 
+def test_each_stored_result_names_its_commit_and_the_scored_bytes(tmp_path):
+    import hashlib
+    import json
+    import subprocess
+    from pathlib import Path
+
+    store = ResultStore(tmp_path / "evaluation", step_budget=1000)
+    store.add(result(100, 1.0), b"weights")
+    store.add(result(200, 0.5))
+    first, second = [json.loads(line) for line in store.path.read_text().splitlines()]
+    assert first["policy_sha256"] == hashlib.sha256(b"weights").hexdigest() and second["policy_sha256"] is None
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    assert first["commit"].removesuffix("+dirty") == commit
+    assert [r.step for r in ResultStore(tmp_path / "evaluation", step_budget=1000).all()] == [100, 200]
+
+
 def toy_policy_and_envs(count: int):
     """A seeded untrained policy of the toy env, and a maker of ``count`` of its envs in this process."""
     torch.manual_seed(0)

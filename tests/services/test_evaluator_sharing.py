@@ -35,6 +35,14 @@ def test_routes_are_claimed_once_each_mode_first_and_the_first_record_counts():
     assert routes.driven_by == {"helper-a": 2, "lead": 1}
 
 
+def test_run_numbers_name_each_route_and_repetition_once():
+    from services.evaluator.sharing import run_number, run_of_number
+
+    numbers = [run_number(index, repetition, 3) for repetition in range(2) for index in range(3)]
+    assert numbers == list(range(6))
+    assert [run_of_number(number, 3) for number in numbers] == [(i, k) for k in range(2) for i in range(3)]
+
+
 def test_claims_of_a_gone_or_slow_helper_are_taken_back_and_the_leads_never():
     routes = book(timeout=0.2)
     routes.claim("dead", 1)
@@ -71,11 +79,13 @@ def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, end
     probe.close()
     learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
     checkpoint = save_checkpoint(tmp_path / "run" / "checkpoints", learner)
-    _, alone = evaluate_suite(load_policy(checkpoint, *spaces), "PlanRL/Town-v0", env, 1, seed, in_process=True)
+    # Two repetitions: the book numbers (route, repetition) runs, lead and helpers alike.
+    _, alone = evaluate_suite(load_policy(checkpoint, *spaces), "PlanRL/Town-v0", env, 1, seed, in_process=True,
+                              repetitions=2)
 
     wire = ["--run", run, "--mode", "client", "--connect", endpoint]
     settings = ['env_id="PlanRL/Town-v0"', 'env.mode="eval"', 'env.suite="procedural_smoke"',
-                "env.evaluation_rules.blocked_time=3.0", f"seed={seed}", "num_envs=1",
+                "env.evaluation_rules.blocked_time=3.0", f"seed={seed}", "num_envs=1", "repetitions=2",
                 f'results_dir="{tmp_path / "run" / "evaluation"}"']
     sets = [argument for setting in settings for argument in ("--set", setting)]
     services.start("router", ["router", "--listen", endpoint])
@@ -106,6 +116,7 @@ def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, end
             ghost.undeclare()
         watcher.close()
     assert [dict(record) for record in result.routes] == alone
+    assert [record["repetition"] for record in alone] == [0, 1] * 3 and result.metrics["repetitions"] == 2.0
     lead_log = services.log("lead")
     assert f"route {claim.route_index} (mode) of step 1000, claimed by ghost, is taken back" in lead_log, lead_log
     assert "routes driven by evaluator" in lead_log and ", helper " in lead_log, lead_log
