@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -19,6 +20,28 @@ import numpy as np
 from common.sim.routes import LaneGraph, RoutesConfig, plan_route
 from common.sim.state import Route
 from common.sim.towns import carla_to_net
+
+
+CARLA_XODR = {"Town01": "Town01.xodr", "Town02": "Town02.xodr", "Town03": "Town03_pre0910.xodr",
+              "Town04": "Town04.xodr", "Town05": "Town05_pre0910.xodr", "Town06": "Town06.xodr"}
+"""The OpenDRIVE file of each CARLA town under ``<carla dir>/maps/xodr`` (Town03 and Town05 as of
+CARLA 0.9.10, the version Roach trained on)."""
+CARLA_DIR_VARIABLE = "PLANRL_CARLA_DIR"
+
+
+def default_carla_dir(given: str | Path | None = None) -> Path:
+    """``given``, else $PLANRL_CARLA_DIR, else ../shared/carla beside the checkout (it may not exist)."""
+    if given:
+        return Path(given)
+    if os.environ.get(CARLA_DIR_VARIABLE):
+        return Path(os.environ[CARLA_DIR_VARIABLE])
+    return Path(__file__).resolve().parents[3] / "shared" / "carla"
+
+
+def carla_maps(carla_dir: Path) -> dict[str, Path]:
+    """The CARLA towns whose map is in ``carla_dir``: name → .xodr path."""
+    found = {town: Path(carla_dir) / "maps" / "xodr" / name for town, name in CARLA_XODR.items()}
+    return {town: path for town, path in found.items() if path.is_file()}
 
 
 @dataclasses.dataclass(frozen=True)

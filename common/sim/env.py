@@ -135,7 +135,8 @@ class EnvConfig:
     """Training (random towns and traffic, endless route, training terminations) or evaluation (a suite
     route, fixed traffic, leaderboard ending)."""
     towns: tuple[str, ...] = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
-    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths)."""
+    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths); "carla":
+    CARLA's Town01-06 from ``carla_dir`` with Roach's traffic ranges (``common.sim.training_towns``)."""
     vehicles: tuple[int, int] = (0, 80)
     """Training: NPC vehicle count drawn uniformly from [low, high) per episode."""
     pedestrians: tuple[int, int] = (0, 80)
@@ -145,7 +146,8 @@ class EnvConfig:
     route_index: int = 0
     """Evaluation: entry of the suite driven when reset gives no ``route_index`` option."""
     carla_dir: str = ""
-    """Evaluation on CARLA suites (NoCrash, Leaderboard): the folder of CARLA maps and route files."""
+    """The folder of CARLA maps and route files, for CARLA suites (NoCrash, Leaderboard) and "carla"
+    training towns; empty: evaluation has none, training looks in $PLANRL_CARLA_DIR, else ../shared/carla."""
     max_episode_steps: int = 0
     """Truncate after this many steps; 0: never (training is endless, evaluation ends on the route)."""
     world: WorldConfig = WorldConfig()
@@ -272,10 +274,12 @@ class PlanRLEnv(gymnasium.Env):
 
     def _reset_training(self, rng: np.random.Generator, options: dict[str, Any]) -> Snapshot:
         """A random town, traffic and route; a seed whose random route runs into a dead end is redrawn."""
+        from common.sim.training_towns import draw_training_town, training_towns
+
+        config = self.config  # "carla" in towns: Town01-06 with Roach's traffic (common.sim.training_towns)
+        towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
         for attempt in range(_ROUTE_ATTEMPTS):
-            self._town = str(options.get("town", self.config.towns[int(rng.integers(len(self.config.towns)))]))
-            vehicles = int(rng.integers(*self.config.vehicles))
-            pedestrians = int(rng.integers(*self.config.pedestrians))
+            self._town, vehicles, pedestrians = draw_training_town(towns, rng, options.get("town"))
             try:
                 return self.world.reset(self._town, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
             except RouteError:

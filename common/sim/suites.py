@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.sim.carla import read_route_file
+from common.sim.carla import CARLA_XODR as _XODR, read_route_file
 from common.sim.towns import import_opendrive, net_offset
 from common.sim.traffic import NOCRASH_TRAFFIC
 
@@ -26,8 +26,6 @@ LEADERBOARD_TRAFFIC = {
 }
 """(vehicles, pedestrians) Roach's leaderboard env spawns per CARLA town."""
 
-_XODR = {"Town01": "Town01.xodr", "Town02": "Town02.xodr", "Town03": "Town03_pre0910.xodr",
-         "Town04": "Town04.xodr", "Town05": "Town05_pre0910.xodr", "Town06": "Town06.xodr"}
 
 
 @dataclasses.dataclass(frozen=True)

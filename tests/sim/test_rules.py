@@ -131,3 +131,27 @@ def test_a_served_stop_stays_served_until_the_line_is_approached_anew():
     # once the line is no longer near, its stop is forgotten
     rules.stop_sign(EgoState(51.0, 0, 0, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0), EgoState(52.0, 0, 0, 6, 0, 0, 0, 0, 0, 0, 0, 0, 0), [])
     assert rules.owes_stop("in")
+
+
+@pytest.mark.parametrize("stop_short_time", [20.0, None])
+def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_stop_short_time(town_cache, stop_short_time):
+    from common.sim.rules import RulesConfig
+    from common.sim.world import World, WorldConfig
+    from common.vehicle import VehicleControl
+    from tests.sim.test_world import TOWN, approach_route, lines_with_room
+
+    rules = RulesConfig(stop_short_time=stop_short_time)
+    with World(WorldConfig(cache_dir=town_cache, rules=rules)) as world:
+        world.reset(TOWN, seed=0)
+        _, stop = lines_with_room(world, "stop_sign")[0]
+        snapshot = world.reset(TOWN, seed=0, route=approach_route(world, stop, before=25.0))
+        (sign,) = [s for s in snapshot.signals if s.kind == "stop_sign" and s.affects_ego]
+        assert 15.0 < sign.distance < 30.0 and sign.state == "stop"  # where the shipped policy stands for good
+        blocked_at = None
+        while blocked_at is None and snapshot.time < 40.0:
+            snapshot = world.step(VehicleControl(brake=1.0))
+            blocked_at = snapshot.time if snapshot.events.blocked else None
+    if stop_short_time is None:
+        assert blocked_at is None  # only Roach's 90 s blockage is left
+    else:
+        assert blocked_at == pytest.approx(20.0, abs=0.15)
