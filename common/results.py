@@ -157,6 +157,14 @@ PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummar
 TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
 
 
+def _cell(metrics: dict, name: str) -> str:
+    """A metric, with its spread over repetitions where the result has one (``<name>/std``)."""
+    if name not in metrics:
+        return "-"
+    spread = metrics.get(f"{name}/std")
+    return f"{metrics[name]:.3f}" + (f"±{spread:.3f}" if spread is not None else "")
+
+
 def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
     """A fixed-width table: step, version, suite, then the paper's columns present (or the toy ones)."""
     if not results:
@@ -170,7 +178,7 @@ def format_table(results: list[EvaluationResult], best_step: int | None = None) 
         [
             str(r.step),
             str(r.version),
-            *[f"{r.metrics[name]:.3f}" if name in r.metrics else "-" for name, _ in columns],
+            *[_cell(r.metrics, name) for name, _ in columns],
             r.suite,
             "best" if r.step == best_step else "",
         ]

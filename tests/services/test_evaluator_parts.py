@@ -95,6 +95,13 @@ def test_the_results_table_shows_sampled_scores_beside_the_modes():
     assert "DS(sampled)" in header and "RC(sampled)" not in header and "41.500" in row
 
 
+def test_the_results_table_shows_the_spread_over_repetitions():
+    scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
+                              {"driving_score": 60.0, "driving_score/std": 4.5, "route_completion": 90.0}, (), 1.0)
+    _, row = format_table([scored]).splitlines()[:2]
+    assert "60.000±4.500" in row and "90.000 " in row + " "
+
+
 def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_path):
     from common.wire.codec import encode
     from common.wire.schema import CheckpointAnnouncement
