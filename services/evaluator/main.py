@@ -199,8 +199,9 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     def score_checkpoint(policy: Any, announcement: CheckpointAnnouncement) -> tuple[dict[str, float], list[dict]]:
         """Scores and records by the mode; with ``sampled``, the sampled scores as ``sampled/<name>`` too."""
         actings = ("mode", "sampled") if config.sampled else ("mode",)
-        book = (RouteBook(announcement, suite, actings, route_count * config.repetitions, config.seed, config.evaluator_id,
-                          config.claim_timeout_s) if pool is not None else None)
+        runs = route_count * config.repetitions
+        book = (RouteBook(announcement, suite, actings, runs, config.seed, config.evaluator_id, config.claim_timeout_s)
+                if pool is not None else None)
         if desk is not None:
             desk.book = book
         try:
