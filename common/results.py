@@ -1,5 +1,6 @@
 """Durable evaluation results: one JSON line per evaluated checkpoint, appended and fsync'ed.
 
+Each line also names the commit the evaluator ran on and the sha256 of the checkpoint bytes it scored.
 A restarted evaluator reads the file back and does not evaluate a checkpoint again. A torn last line
 (the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
 score among those within the env-step budget (paper: the best within 10M steps); its file is copied
@@ -11,9 +12,11 @@ The evaluator service writes the store; ``planrl serial`` keeps one too, and ``p
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
+import subprocess
 from pathlib import Path
 
 from common.atomic_file import write_atomically
@@ -24,6 +27,31 @@ log = logging.getLogger(__name__)
 SCORE_METRICS = ("driving_score", "mean_return")
 """The score that ranks checkpoints: the leaderboard's driving score where the suite reports it, else
 the mean episode return (toy envs)."""
+
+
+def code_commit() -> str:
+    """The git commit of the code running (the checkout this package lies in), "+dirty" appended when
+    tracked files differ from it; "unknown" outside a git checkout or without git."""
+    here = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        changed = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                                 capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return f"{commit}+dirty" if changed else commit or "unknown"
+
+
+def sha256_of(data: bytes | str | Path) -> str:
+    """Hex sha256 of ``data``, or of the file at a path."""
+    if isinstance(data, (str, Path)):
+        digest = hashlib.sha256()
+        with open(data, "rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                digest.update(block)
+        return digest.hexdigest()
+    return hashlib.sha256(data).hexdigest()
 
 
 def score_of(result: EvaluationResult) -> float:
@@ -45,8 +73,13 @@ def result_to_json(result: EvaluationResult) -> dict:
     }
 
 
+_PROVENANCE = ("commit", "policy_sha256")
+"""Keys of a results.jsonl line beside the EvaluationResult's own fields."""
+
+
 def result_from_json(data: dict) -> EvaluationResult:
-    return EvaluationResult(**{**data, "routes": tuple(data["routes"])})
+    fields = {key: value for key, value in data.items() if key not in _PROVENANCE}
+    return EvaluationResult(**{**fields, "routes": tuple(data["routes"])})
 
 
 class ResultStore:
@@ -58,6 +91,8 @@ class ResultStore:
         self.path = self.directory / "results.jsonl"
         self.best_path = self.directory / "best.pt"
         self.step_budget = step_budget
+        self.commit = code_commit()
+        """The commit of the code writing this store's new lines."""
         self._results: dict[int, EvaluationResult] = {}
         if self.path.exists():
             for number, line in enumerate(self.path.read_text().splitlines(), 1):
@@ -97,7 +132,9 @@ class ResultStore:
             if became_best and checkpoint is not None:
                 write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
             with self.path.open("a") as stream:
-                stream.write(json.dumps(result_to_json(result)) + "\n")
+                line = {**result_to_json(result), "commit": self.commit,
+                        "policy_sha256": sha256_of(checkpoint) if checkpoint is not None else None}
+                stream.write(json.dumps(line) + "\n")
                 stream.flush()
                 os.fsync(stream.fileno())
         except BaseException:
@@ -120,6 +157,14 @@ PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummar
 TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
 
 
+def _cell(metrics: dict, name: str) -> str:
+    """A metric, with its spread over repetitions where the result has one (``<name>/std``)."""
+    if name not in metrics:
+        return "-"
+    spread = metrics.get(f"{name}/std")
+    return f"{metrics[name]:.3f}" + (f"±{spread:.3f}" if spread is not None else "")
+
+
 def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
     """A fixed-width table: step, version, suite, then the paper's columns present (or the toy ones)."""
     if not results:
@@ -133,7 +178,7 @@ def format_table(results: list[EvaluationResult], best_step: int | None = None) 
         [
             str(r.step),
             str(r.version),
-            *[f"{r.metrics[name]:.3f}" if name in r.metrics else "-" for name, _ in columns],
+            *[_cell(r.metrics, name) for name, _ in columns],
             r.suite,
             "best" if r.step == best_step else "",
         ]

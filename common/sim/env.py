@@ -54,7 +54,8 @@ Training (``mode="train"``): a town drawn from ``towns``, vehicle and pedestrian
 from ``vehicles`` and ``pedestrians``, a random long route extended as it runs out (Roach's endless
 task); the ego stands at the route's start. ``reset(options={"town": name})`` fixes the town for one
 episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one route-suite entry
-(``suite`` and ``route_index``, or ``reset(options={"route_index": i})``); the reset seed does not change it.
+(``suite`` and ``route_index``, or ``reset(options={"route_index": i})``); the reset seed does not change it,
+``options={"repetition": k}`` drives the route with the traffic seed of repetition k.
 
 ## Episode end
 Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
@@ -149,7 +150,8 @@ class EnvConfig:
     """Training (random towns and traffic, endless route, training terminations) or evaluation (a suite
     route, fixed traffic, leaderboard ending)."""
     towns: tuple[str, ...] = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
-    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths)."""
+    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths); "carla":
+    CARLA's Town01-06 from ``carla_dir`` with Roach's traffic ranges (``common.sim.training_towns``)."""
     vehicles: tuple[int, int] = (0, 80)
     """Training: NPC vehicle count drawn uniformly from [low, high) per episode."""
     pedestrians: tuple[int, int] = (0, 80)
@@ -159,14 +161,16 @@ class EnvConfig:
     route_index: int = 0
     """Evaluation: entry of the suite driven when reset gives no ``route_index`` option."""
     carla_dir: str = ""
-    """Evaluation on CARLA suites (NoCrash, Leaderboard): the folder of CARLA maps and route files."""
+    """The folder of CARLA maps and route files, for CARLA suites (NoCrash, Leaderboard) and "carla"
+    training towns; empty: evaluation has none, training looks in $PLANRL_CARLA_DIR, else ../shared/carla."""
     max_episode_steps: int = 0
     """Truncate after this many steps; 0: never (training is endless, evaluation ends on the route)."""
     world: WorldConfig = WorldConfig()
     """The world; its rule thresholds are the training ones (3.5 m deviation, 90 s blocked, no timeout)."""
     evaluation_rules: RulesConfig = RulesConfig(route_deviation_distance=30.0, blocked_time=90.0,
-                                                route_timeout=True)
-    """Rule thresholds in evaluation mode (leaderboard deviation 30 m, Roach's 90 s blocked, route timeout)."""
+                                                route_timeout=True, stop_short_time=None)
+    """Rule thresholds in evaluation mode (leaderboard deviation 30 m, Roach's 90 s blocked, route timeout,
+    no training-only stop-short blockage)."""
     bev: BevConfig = BevConfig()
     reward: RewardConfig = RewardConfig()
     planner: PlannerConfig = PlannerConfig()
@@ -264,6 +268,7 @@ class PlanRLEnv(gymnasium.Env):
             snapshot = self._reset_training(rng, options)
         else:
             entry = self._suite_entry(int(options.get("route_index", self.config.route_index)))
+            entry = entry.repetition(int(options.get("repetition", 0)))  # another traffic seed
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
@@ -285,10 +290,12 @@ class PlanRLEnv(gymnasium.Env):
 
     def _reset_training(self, rng: np.random.Generator, options: dict[str, Any]) -> Snapshot:
         """A random town, traffic and route; a seed whose random route runs into a dead end is redrawn."""
+        from common.sim.training_towns import draw_training_town, training_towns
+
+        config = self.config  # "carla" in towns: Town01-06 with Roach's traffic (common.sim.training_towns)
+        towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
         for attempt in range(_ROUTE_ATTEMPTS):
-            self._town = str(options.get("town", self.config.towns[int(rng.integers(len(self.config.towns)))]))
-            vehicles = int(rng.integers(*self.config.vehicles))
-            pedestrians = int(rng.integers(*self.config.pedestrians))
+            self._town, vehicles, pedestrians = draw_training_town(towns, rng, options.get("town"))
             try:
                 return self.world.reset(self._town, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
             except RouteError:

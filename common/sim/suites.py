@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from common.sim.carla import read_route_file
+from common.sim.carla import CARLA_XODR as _XODR, read_route_file
 from common.sim.towns import import_opendrive, net_offset
 from common.sim.traffic import NOCRASH_TRAFFIC
 
@@ -26,8 +26,6 @@ LEADERBOARD_TRAFFIC = {
 }
 """(vehicles, pedestrians) Roach's leaderboard env spawns per CARLA town."""
 
-_XODR = {"Town01": "Town01.xodr", "Town02": "Town02.xodr", "Town03": "Town03_pre0910.xodr",
-         "Town04": "Town04.xodr", "Town05": "Town05_pre0910.xodr", "Town06": "Town06.xodr"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +38,22 @@ class SuiteEntry:
     vehicles: int
     pedestrians: int
     seed: int
+
+    def repetition(self, number: int) -> SuiteEntry:
+        """The entry as driven in repetition ``number`` (0: as written): the same route with another
+        traffic seed (the leaderboard's repetitions)."""
+        if number < 0:
+            raise ValueError(f"repetition must not be negative, got {number}")
+        return self if number == 0 else dataclasses.replace(self, seed=repetition_seed(self.seed, number))
+
+
+def repetition_seed(seed: int, number: int) -> int:
+    """Traffic seed of repetition ``number`` of a route written with ``seed``: far from the other routes'
+    seeds (suites number them 0, 1, 2, ...), within SUMO's 31-bit range."""
+    return (seed + _REPETITION_SEED_STEP * number) % (2**31 - 1)
+
+
+_REPETITION_SEED_STEP = 1_000_003
 
 
 @dataclasses.dataclass(frozen=True)

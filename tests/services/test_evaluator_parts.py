@@ -36,6 +36,23 @@ def test_store_keeps_the_best_within_the_budget_and_survives_restarts(tmp_path):
     assert score_of(reopened.best()) == 3.0
 
 
+def test_each_stored_result_names_its_commit_and_the_scored_bytes(tmp_path):
+    import hashlib
+    import json
+    import subprocess
+    from pathlib import Path
+
+    store = ResultStore(tmp_path / "evaluation", step_budget=1000)
+    store.add(result(100, 1.0), b"weights")
+    store.add(result(200, 0.5))
+    first, second = [json.loads(line) for line in store.path.read_text().splitlines()]
+    assert first["policy_sha256"] == hashlib.sha256(b"weights").hexdigest() and second["policy_sha256"] is None
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).parent).stdout.strip()
+    assert first["commit"].removesuffix("+dirty") == commit
+    assert [r.step for r in ResultStore(tmp_path / "evaluation", step_budget=1000).all()] == [100, 200]
+
+
 def toy_policy_and_envs(count: int):
     """A seeded untrained policy of the toy env, and a maker of ``count`` of its envs in this process."""
     torch.manual_seed(0)
@@ -76,6 +93,13 @@ def test_the_results_table_shows_sampled_scores_beside_the_modes():
                               {"driving_score": 12.0, "route_completion": 30.0, "sampled/driving_score": 41.5}, (), 1.0)
     header, row = format_table([scored], best_step=100).splitlines()[:2]
     assert "DS(sampled)" in header and "RC(sampled)" not in header and "41.500" in row
+
+
+def test_the_results_table_shows_the_spread_over_repetitions():
+    scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
+                              {"driving_score": 60.0, "driving_score/std": 4.5, "route_completion": 90.0}, (), 1.0)
+    _, row = format_table([scored]).splitlines()[:2]
+    assert "60.000±4.500" in row and "90.000 " in row + " "
 
 
 def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_path):
