@@ -9,6 +9,11 @@ and the collision check). ``on_road`` is true for a walker on a crossing by SUMO
 is on a car lane by position (``TownIndex.road_surface``): imported towns' walking areas overlap turning
 lanes, and SUMO's lane type would hide walkers standing there.
 
+An ego just moved to a new start (``World.replace_ego``) has no subscription results there yet: SUMO
+moves it on the next step. Its first snapshot reads the agents around its new place by a scan of every
+vehicle and person instead (``scan_agents``, the same variables; that frame cannot tell a bridge, as the
+ego's height there is not known yet).
+
 A light is shown in the colour of the link the ego's route takes through it (the straight-on link when
 the route does not pass it); a stop sign is "stop" while the ego still owes it a stop.
 """
@@ -45,15 +50,36 @@ def subscribe_agents(ego_id: str, radius: float) -> None:
     libsumo.vehicle.subscribeContext(ego_id, tc.CMD_GET_PERSON_VARIABLE, radius, _PERSON_VARS)
 
 
+def scan_agents(front: tuple[float, float], radius: float) -> dict[str, dict[int, object]]:
+    """The vehicles and persons within ``radius`` of ``front``, read one by one, in the form of
+    ``subscribe_agents``' results (for an ego whose subscription still looks around its old place)."""
+    found: dict[str, dict[int, object]] = {}
+    for domain, variables in ((libsumo.vehicle, _VEHICLE_VARS), (libsumo.person, _PERSON_VARS)):
+        for agent in domain.getIDList():
+            x, y, z = domain.getPosition3D(agent)
+            if math.hypot(x - front[0], y - front[1]) > radius:
+                continue
+            values: dict[int, object] = {tc.VAR_POSITION3D: (x, y, z), tc.VAR_ANGLE: domain.getAngle(agent),
+                                         tc.VAR_SPEED: domain.getSpeed(agent)}
+            if tc.VAR_LENGTH in variables:
+                values[tc.VAR_LENGTH], values[tc.VAR_WIDTH] = domain.getLength(agent), domain.getWidth(agent)
+            else:
+                values[tc.VAR_ROAD_ID] = domain.getRoadID(agent)
+            found[agent] = values
+    return found
+
+
 def read_agents(
     ego_id: str, town: TownIndex, held: Iterable[str], front: tuple[float, float], radius: float,
-    person_size: tuple[float, float],
+    person_size: tuple[float, float], found: dict[str, dict[int, object]] | None = None,
 ) -> tuple[Boxes, Boxes, list[Walker]]:
-    """NPC vehicles and pedestrians near the ego, sorted by id, and the walkers of SUMO's pedestrian network
-    among them (for ``WalkerYield``). ``held``: ids of held walkers, reported when within ``radius`` of
-    ``front``, the ego's front bumper; ``person_size``: (length, width) of the pedestrian type [m]."""
+    """Vehicles (NPCs and other egos) and pedestrians near the ego, sorted by id, and the walkers of SUMO's
+    pedestrian network among them (for ``WalkerYield``). ``held``: ids of held walkers, reported when within
+    ``radius`` of ``front``, the ego's front bumper; ``person_size``: (length, width) of the pedestrian type
+    [m]; ``found``: the agents as ``scan_agents`` gives them, instead of the ego's subscription results."""
     vehicle_rows, persons, walkers = [], {}, []
-    found = libsumo.vehicle.getContextSubscriptionResults(ego_id)
+    if found is None:
+        found = libsumo.vehicle.getContextSubscriptionResults(ego_id)
     ego_z = found.get(ego_id, {}).get(tc.VAR_POSITION3D, (0.0, 0.0, 0.0))[2]
     for agent, values in found.items():
         if agent == ego_id or tc.VAR_POSITION3D not in values:

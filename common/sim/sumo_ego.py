@@ -18,43 +18,50 @@ from common.sim.state import Route
 from common.vehicle import EgoState, VehicleGeometry
 
 EGO = "ego"
-"""The ego's vehicle id in SUMO."""
+"""The (first) ego's vehicle id in SUMO."""
 _TYPE = "ego_type"
 
 
-class SumoEgo:
-    """Vehicle ``EGO`` of the running simulation, in a town whose lane graph is ``graph``."""
+def ego_id(index: int) -> str:
+    """SUMO vehicle id of ego ``index`` of a town: ``EGO`` for the first, so one ego is as it always was."""
+    return EGO if index == 0 else f"{EGO}{index}"
 
-    def __init__(self, graph: LaneGraph, geometry: VehicleGeometry) -> None:
+
+class SumoEgo:
+    """Vehicle ``vehicle`` (an ego) of the running simulation, in a town whose lane graph is ``graph``."""
+
+    def __init__(self, graph: LaneGraph, geometry: VehicleGeometry, vehicle: str = EGO) -> None:
         self.graph = graph
         self.geometry = geometry
+        self.vehicle = vehicle
 
     def add(self, route: Route, lane_index: dict[str, int], ego: EgoState, max_snap_distance: float) -> None:
         """Add the ego at ``ego`` on ``route``; ``lane_index``: SUMO lane id → its index on its edge. A route
         without lane ids starts on the car lane nearest its first point (within ``max_snap_distance`` m)."""
-        libsumo.vehicletype.copy("DEFAULT_VEHTYPE", _TYPE)
-        libsumo.vehicletype.setLength(_TYPE, self.geometry.length)
-        libsumo.vehicletype.setWidth(_TYPE, self.geometry.width)
+        if _TYPE not in libsumo.vehicletype.getIDList():  # once per simulation, for all its egos
+            libsumo.vehicletype.copy("DEFAULT_VEHTYPE", _TYPE)
+            libsumo.vehicletype.setLength(_TYPE, self.geometry.length)
+            libsumo.vehicletype.setWidth(_TYPE, self.geometry.width)
         first_lane = next((lane for lane in route.lanes if not lane.startswith(":")), None)
         if first_lane is None:  # a hand-made Route without lane ids
             first_lane, _ = self.graph.locate(route.points[0], ego.yaw, max_snap_distance)
         edges = self._edges(route)
-        libsumo.route.add("ego_route", edges if edges else [self.graph.edge_of[first_lane]])
-        libsumo.vehicle.add(EGO, "ego_route", typeID=_TYPE, departLane=str(lane_index[first_lane]),
+        libsumo.route.add(f"{self.vehicle}_route", edges if edges else [self.graph.edge_of[first_lane]])
+        libsumo.vehicle.add(self.vehicle, f"{self.vehicle}_route", typeID=_TYPE, departLane=str(lane_index[first_lane]),
                             departPos="0", departSpeed="0")
-        libsumo.vehicle.setSpeedMode(EGO, 0)
-        libsumo.vehicle.setLaneChangeMode(EGO, 0)
+        libsumo.vehicle.setSpeedMode(self.vehicle, 0)
+        libsumo.vehicle.setLaneChangeMode(self.vehicle, 0)
         self.move(ego)
 
     def follow(self, route: Route) -> bool:
         """Give SUMO the ego's (extended) route; False while the ego is inside a junction or off its route,
         where SUMO takes no new route (it must start on the vehicle's edge)."""
         edges = self._edges(route)
-        current = libsumo.vehicle.getRoadID(EGO)
+        current = libsumo.vehicle.getRoadID(self.vehicle)
         if current not in edges:
             return False
         try:
-            libsumo.vehicle.setRoute(EGO, edges[edges.index(current):])
+            libsumo.vehicle.setRoute(self.vehicle, edges[edges.index(current):])
         except libsumo.TraCIException:
             return False
         return True
@@ -67,8 +74,8 @@ class SumoEgo:
     def move(self, ego: EgoState) -> None:
         front_x, front_y = self.front(ego)
         # angle clockwise from north in degrees
-        libsumo.vehicle.moveToXY(EGO, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
-        libsumo.vehicle.setSpeed(EGO, max(ego.speed, 0.0))
+        libsumo.vehicle.moveToXY(self.vehicle, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
+        libsumo.vehicle.setSpeed(self.vehicle, max(ego.speed, 0.0))
 
     def _edges(self, route: Route) -> list[str]:
         """The SUMO edges of the route's lanes, junctions left out, in order."""

@@ -20,6 +20,7 @@ import hashlib
 import math
 import os
 import tempfile
+from collections.abc import Collection
 from pathlib import Path
 from typing import Literal
 
@@ -133,12 +134,13 @@ class Traffic:
         self.pedestrians = 0
         self._next_vehicle = 0
         self._next_pedestrian = 0
-        self._avoid = np.zeros(2)
+        self._avoid = np.zeros((1, 2))
         self._frozen: dict[str, tuple[float, float, float]] = {}
         """Person → (x, y, simulation time): where it was and since when SUMO has said it walks there."""
 
-    def spawn(self, vehicles: int, pedestrians: int, avoid_xy) -> None:
-        """Fill the town up to the given counts, keeping ``clearance`` from ``avoid_xy``."""
+    def spawn(self, vehicles: int, pedestrians: int, avoid_xy, ego_ids: Collection[str] = ("ego",)) -> None:
+        """Fill the town up to the given counts, keeping ``clearance`` from ``avoid_xy``: the (2,) start of
+        the ego or the (K, 2) starts of K egos (vehicles ``ego_ids``, not counted as NPCs)."""
         if vehicles < 0 or pedestrians < 0:
             raise ValueError(f"traffic counts must be non-negative, got {vehicles} vehicles, {pedestrians} pedestrians")
         if vehicles and not self._car_lanes:
@@ -146,12 +148,14 @@ class Traffic:
         if pedestrians and not self._sidewalks:
             raise ValueError("this town has no sidewalks; ask for 0 pedestrians")
         self.vehicles, self.pedestrians = vehicles, pedestrians
-        self._avoid = np.asarray(avoid_xy, dtype=float)
-        self.replenish(ego_id="ego")
+        self._avoid = np.asarray(avoid_xy, dtype=float).reshape(-1, 2)
+        self.replenish(ego_ids)
 
-    def replenish(self, ego_id: str) -> None:
-        """Add agents for those that arrived or could not be inserted."""
-        present = libsumo.vehicle.getIDCount() - (ego_id in libsumo.vehicle.getIDList())
+    def replenish(self, ego_ids: str | Collection[str]) -> None:
+        """Add agents for those that arrived or could not be inserted; ``ego_ids``: the egos' vehicles (one id
+        or several), which are not NPCs."""
+        egos = {ego_ids} if isinstance(ego_ids, str) else set(ego_ids)
+        present = libsumo.vehicle.getIDCount() - len(egos.intersection(libsumo.vehicle.getIDList()))
         missing = self.vehicles - present - len(libsumo.simulation.getPendingVehicles())
         for _ in range(max(missing, 0) * 3):
             if missing <= 0:
@@ -163,7 +167,7 @@ class Traffic:
                 break
             missing -= self._add_pedestrian()
 
-    def remove_stuck(self, ego_id: str) -> list[str]:
+    def remove_stuck(self, ego_ids: str | Collection[str]) -> list[str]:
         """Take out the NPCs that have stood ``patience`` seconds, and the persons that SUMO has reported
         walking for as long without their moving; returns their ids.
 
@@ -172,8 +176,9 @@ class Traffic:
         its walking speed and no waiting time (Town03, on a corner the ego's right turn clips: the ego
         waited for it until it was blocked).
         """
+        egos = {ego_ids} if isinstance(ego_ids, str) else set(ego_ids)
         stuck = [vehicle for vehicle in libsumo.vehicle.getIDList()
-                 if vehicle != ego_id and libsumo.vehicle.getWaitingTime(vehicle) >= self.config.patience]
+                 if vehicle not in egos and libsumo.vehicle.getWaitingTime(vehicle) >= self.config.patience]
         for vehicle in stuck:
             libsumo.vehicle.remove(vehicle)
         now, frozen = libsumo.simulation.getTime(), {}
@@ -194,7 +199,7 @@ class Traffic:
         lane, shape, length = lanes[int(self.rng.choice(len(lanes), p=weights))]
         position = float(self.rng.uniform(margin, length - margin))
         xy = point_at(shape, position)
-        if np.linalg.norm(xy - self._avoid) < self.config.clearance:
+        if len(self._avoid) and np.linalg.norm(xy - self._avoid, axis=1).min() < self.config.clearance:
             return None
         return lane, position, xy
 

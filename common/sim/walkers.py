@@ -85,6 +85,8 @@ class WalkerYield:
         """Walkers that waited ``max_wait`` for an ego that stood all along: not paused again until it moves."""
         self._still_since = 0.0
         """When the ego last stood up from ``standing_speed``."""
+        self.resumed: list[str] = []
+        """Walkers let go by the last ``update`` (a town with several egos pauses them again for another)."""
 
     def reset(self) -> None:
         self._paused.clear()
@@ -98,6 +100,7 @@ class WalkerYield:
     def update(self, time: float, ego: EgoState, length: float, width: float, walkers: list[Walker],
                step: float = 0.1) -> None:
         """Pause the walkers that would walk into the ego (at its pose for the coming step), resume the rest."""
+        self.resumed = []
         if not self.config.enabled:
             return
         cfg = self.config
@@ -130,6 +133,7 @@ class WalkerYield:
 
     def _resume(self, person: str) -> None:
         del self._paused[person]
+        self.resumed.append(person)
         try:
             libsumo.person.setSpeed(person, -1.0)  # back to its own speed
         except libsumo.TraCIException:

@@ -20,6 +20,12 @@ why held walkers are read one by one). Walkers wait for the ego rather than walk
 (``common.sim.walkers``); NPC junction behaviour is set in a SUMO type file (``common.sim.traffic``).
 Traffic is placed before SUMO's first step, so the reset's snapshot already shows it.
 
+A town may hold several egos at once (``reset_egos``, ``step_egos``; ``common.sim.world_ego`` holds
+what is each ego's own): one SUMO step moves them all, each sees the others as vehicles (they are
+vehicles to SUMO) and has its own route, rules and episode clock; ``replace_ego`` starts a new episode
+for one ego on a new random route, away from the other egos and from traffic, while the town goes on.
+The plain ``reset``/``step`` drive one ego, as the evaluation benchmarks define an episode.
+
 libsumo holds one simulation per process and a second start silently replaces the first, so only one
 open World per process is allowed. A SUMO failure raises WorldError naming the cause; the world is then
 closed and the next reset rebuilds it.
@@ -35,17 +41,17 @@ from pathlib import Path
 import libsumo
 import numpy as np
 
-from common.sim.ego import EgoModel, EgoModelConfig
-from common.sim.perception import read_agents, read_signals, subscribe_agents
+from common.sim.ego import EgoModelConfig
 from common.sim.road_map import read_net
-from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
-from common.sim.rules import RouteTracker, RuleChecker, RulesConfig, StopLine, route_time_limit
-from common.sim.state import RoadMap, Route, Snapshot, StepEvents
-from common.sim.sumo_ego import EGO, SumoEgo
+from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, plan_route, random_route
+from common.sim.rules import RulesConfig, StopLine
+from common.sim.state import RoadMap, Route, Snapshot
+from common.sim.sumo_ego import ego_id
 from common.sim.town_index import TownIndex
 from common.sim.towns import Town, TownError, load_town
 from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
-from common.sim.walkers import Walker, WalkerYield, WalkerYieldConfig
+from common.sim.walkers import WalkerYieldConfig
+from common.sim.world_ego import WorldEgo
 from common.vehicle import VehicleControl
 
 
@@ -68,6 +74,12 @@ class WorldConfig:
     """SUMO sublane width [m]; None runs the lane model (faster, but blind to lane-straddling egos)."""
     route_extend_remaining: float = 150.0
     """A random route is extended when less than this much of it is left [m]."""
+    ego_spacing: float = 30.0
+    """With several egos in a town, a random route starts at least this far from the other egos (and
+    ``traffic.clearance`` from any vehicle) when one of ``placement_tries`` draws allows it, else at the
+    draw farthest from them [m]."""
+    placement_tries: int = 20
+    """Random routes drawn per ego placement in search of one that starts clear of the others."""
     rules: RulesConfig = RulesConfig()
     routes: RoutesConfig = RoutesConfig()
     traffic: TrafficConfig = TrafficConfig()
@@ -85,29 +97,35 @@ class WorldConfig:
             raise ValueError(f"lateral_resolution must be in [0.1, 2] m or None, got {self.lateral_resolution}")
         if self.route_extend_remaining <= 0:
             raise ValueError("route_extend_remaining must be positive")
+        if self.ego_spacing < 0 or self.placement_tries < 1:
+            raise ValueError(f"ego_spacing must be >= 0 m and placement_tries >= 1, got {self.ego_spacing}, "
+                             f"{self.placement_tries}")
 
 
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
 
+RouteWish = Route | np.ndarray | None
+"""How an ego's route is given: None for a random long route, a Route, or waypoints to route through."""
+
 
 class World:
-    """One SUMO simulation with an ego; see the module docstring."""
+    """One SUMO simulation with one or more egos; see the module docstring."""
 
     def __init__(self, config: WorldConfig = WorldConfig()) -> None:
         self.config = config
         self.road_map: RoadMap | None = None
-        self.route: Route | None = None
-        self.distance_driven = 0.0
-        """Metres the ego has driven this episode."""
         self._towns: dict[str, TownIndex] = {}
         self._data: TownIndex | None = None
         self._running = False
-        self._ego = EgoModel(config.ego)
         self._person_size = (0.0, 0.0)
         self._held: dict[str, tuple[float, float]] = {}
-        self._walkers: list[Walker] = []
-        """Walkers of the SUMO pedestrian network near the ego at the last step (held ones not)."""
+        self._all_egos = [WorldEgo(config, ego_id(0))]
+        """Every ego this World made (kept, so whoever holds one keeps it across resets)."""
+        self._egos = self._all_egos[:1]
+        """The egos of the running town."""
+        self._town_steps = 0
+        self._rng = np.random.default_rng(0)
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -117,13 +135,21 @@ class World:
         seed: int,
         vehicles: int = 0,
         pedestrians: int = 0,
-        route: Route | np.ndarray | None = None,
+        route: RouteWish = None,
     ) -> Snapshot:
-        """Start an episode in ``town`` (a shipped name, a .xodr or a .net.xml).
+        """Start an episode of one ego in ``town`` (a shipped name, a .xodr or a .net.xml).
 
         ``route``: None for a random long route that is extended as it runs out; a Route to drive as
         given; or (N, 2) x, y / (N, 3) x, y, heading waypoints to route through with A*.
         """
+        return self.reset_egos(town, seed, vehicles, pedestrians, [route])[0]
+
+    def reset_egos(
+        self, town: str | Path, seed: int, vehicles: int = 0, pedestrians: int = 0,
+        routes: list[RouteWish] | tuple[RouteWish, ...] = (None,),
+    ) -> list[Snapshot]:
+        """Start ``town`` afresh with one ego per entry of ``routes`` (each as ``reset``'s ``route``; random
+        routes start apart, ``ego_spacing``); their first snapshots, in order."""
         global _active
         holder = _active() if _active is not None else None
         if holder is not None and holder is not self and holder._running:
@@ -131,53 +157,90 @@ class World:
                 "another World in this process holds the libsumo simulation; libsumo runs one simulation "
                 "per process (close the other World, or run worlds in separate processes)"
             )
+        if not routes:
+            raise ValueError("a town needs at least one ego: give reset_egos one route (or None) per ego")
         self._shutdown()
         data = self._town(town)
         self._data, self.road_map = data, data.road_map
         rng = np.random.default_rng(seed)
-        self._pieces: list[LanePiece] | None = None
-        if route is None:
-            self.route, self._pieces = random_route(data.graph, rng, self.config.routes)
-        elif isinstance(route, Route):
-            self.route = route
-        else:
-            self.route, _ = plan_route(data.graph, route, self.config.routes)
-        if len(self.route.points) < 2:
-            raise RouteError("the route has fewer than two points")
+        while len(self._all_egos) < len(routes):
+            self._all_egos.append(WorldEgo(self.config, ego_id(len(self._all_egos))))
+        self._egos = self._all_egos[:len(routes)]
+        starts: list[np.ndarray] = []
+        for ego, wanted in zip(self._egos, routes):
+            route, pieces = self._draw_route(rng, wanted, np.array(starts).reshape(-1, 2), np.zeros((0, 2)))
+            ego.place(data, route, pieces, rng)
+            starts.append(route.points[0])
         self._rng = rng
         self._held = {}
-        start, second = self.route.points[0], self.route.points[1]
-        yaw = math.atan2(second[1] - start[1], second[0] - start[0])
-        ego = self._ego.reset(float(start[0]), float(start[1]), yaw)
-        self._sumo_ego = SumoEgo(data.graph, self.config.ego.geometry)
-        self._traffic = Traffic(
+        traffic = Traffic(
             {lane: (data.graph.shapes[lane], data.graph.lengths[lane]) for lane in data.graph.lanes},
             data.sidewalks, rng, self.config.traffic,
         )
         if vehicles < 0 or pedestrians < 0:
             raise ValueError(f"traffic counts must be non-negative, got {vehicles} vehicles, {pedestrians} pedestrians")
-        self._guard(lambda: self._start_sumo(seed, ego, vehicles, pedestrians), "starting SUMO with its traffic")
+        self._traffic = traffic
+        self._guard(lambda: self._start_sumo(seed, np.array(starts), vehicles, pedestrians),
+                    "starting SUMO with its traffic")
         _active = weakref.ref(self)
-        self._walker_yield = WalkerYield(data.crossings, self._person_size[1], self.config.walkers)
-        geometry = self.config.ego.geometry
-        self._rules = RuleChecker(self.config.rules, data.drivable, geometry.length, geometry.width)
-        self._tracker = RouteTracker(self.route, self.config.rules.progress_window)
-        self._time_limit = route_time_limit(self.config.rules, self.route.length)
-        self._steps = 0
-        self.distance_driven = self._last_driven = 0.0
-        self._previous = ego
-        return self._observe(ego, first=True)
+        self._town_steps = 0
+        return [self._guard(lambda ego=ego: ego.observe(self._held, self._person_size, first=True), "reading agents")
+                for ego in self._egos]
 
     def step(self, control: VehicleControl) -> Snapshot:
-        """Advance 0.1 s with the ego driven by ``control``."""
+        """Advance 0.1 s with the (one) ego driven by ``control``."""
+        return self.step_egos([control])[0]
+
+    def step_egos(self, controls: list[VehicleControl]) -> list[Snapshot]:
+        """Advance 0.1 s with ego k driven by ``controls[k]``; the egos' snapshots, in order."""
         if not self._running:
             raise WorldError("step() before reset(), or after close() or a SUMO failure: call reset() first")
-        ego = self._ego.step(control.clipped(), self.config.step_length)
-        self._guard(lambda: self._advance(ego), "stepping the simulation")
-        self._steps += 1
-        self._last_driven = 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
-        self.distance_driven += self._last_driven
-        return self._observe(ego)
+        if len(controls) != len(self._egos):
+            raise ValueError(f"one control per ego: the town has {len(self._egos)} egos, got {len(controls)} controls")
+        states = [ego.drive(control) for ego, control in zip(self._egos, controls)]
+        self._guard(lambda: self._advance(states), "stepping the simulation")
+        for ego, state in zip(self._egos, states):
+            ego.count(state)
+        return [self._guard(lambda ego=ego: ego.observe(self._held, self._person_size), "reading agents")
+                for ego in self._egos]
+
+    def replace_ego(self, index: int) -> Snapshot:
+        """Start a new episode for ego ``index`` on a new random route, the town going on; its first snapshot."""
+        if not self._running:
+            raise WorldError("replace_ego() before reset(), or after close() or a SUMO failure: call reset() first")
+        ego = self._egos[index]
+        others = np.array([[o.state.x, o.state.y] for o in self._egos if o is not ego]).reshape(-1, 2)
+
+        def place() -> Snapshot:
+            egos = {o.vehicle for o in self._egos}
+            traffic = np.array([libsumo.vehicle.getPosition(v) for v in libsumo.vehicle.getIDList()
+                                if v not in egos]).reshape(-1, 2)
+            route, pieces = self._draw_route(self._rng, None, others, traffic)
+            ego.move_to(route, pieces)
+            return ego.observe(self._held, self._person_size, first=True)
+
+        return self._guard(place, f"placing ego {index} on a new route")
+
+    def ego(self, index: int) -> WorldEgo:
+        """Ego ``index`` (its route, distance driven, config, road map), kept across resets."""
+        while len(self._all_egos) <= index:
+            self._all_egos.append(WorldEgo(self.config, ego_id(len(self._all_egos))))
+        return self._all_egos[index]
+
+    @property
+    def egos(self) -> tuple[WorldEgo, ...]:
+        """The egos of the running town."""
+        return tuple(self._egos)
+
+    @property
+    def route(self) -> Route | None:
+        """The (first) ego's route (replaced by a longer one when an endless route is extended)."""
+        return self._egos[0].route
+
+    @property
+    def distance_driven(self) -> float:
+        """Metres the (first) ego has driven this episode."""
+        return self._egos[0].distance_driven
 
     def hold_pedestrian(self, person: str, x: float, y: float) -> None:
         """Stand pedestrian ``person`` at (x, y), a car lane included, from now until the episode ends or
@@ -209,7 +272,8 @@ class World:
 
     @property
     def time(self) -> float:
-        return self._steps * self.config.step_length
+        """Simulated seconds since the (first) ego's episode began."""
+        return self._egos[0].time
 
     @property
     def town(self) -> Town | None:
@@ -233,7 +297,31 @@ class World:
 
     # --- SUMO ------------------------------------------------------------------------------------
 
-    def _start_sumo(self, seed: int, ego, vehicles: int, pedestrians: int) -> None:
+    def _draw_route(self, rng: np.random.Generator, wanted: RouteWish, egos: np.ndarray, traffic: np.ndarray
+                    ) -> tuple[Route, list[LanePiece] | None]:
+        """The route of an ego and, for a random one, its pieces; a random one starts ``ego_spacing`` from the
+        (K, 2) ``egos`` and ``traffic.clearance`` from the (M, 2) ``traffic`` when a draw allows it."""
+        if isinstance(wanted, Route):
+            route, pieces = wanted, None
+        elif wanted is not None:
+            route, pieces = plan_route(self._data.graph, wanted, self.config.routes)[0], None
+        else:
+            best, best_room = None, -math.inf
+            for _ in range(self.config.placement_tries if len(egos) or len(traffic) else 1):
+                route, pieces = random_route(self._data.graph, rng, self.config.routes)
+                start = route.points[0]
+                room = min(_nearest(start, egos) - self.config.ego_spacing,
+                           _nearest(start, traffic) - self.config.traffic.clearance)
+                if room > best_room:
+                    best, best_room = (route, pieces), room
+                if room >= 0:
+                    break
+            route, pieces = best
+        if len(route.points) < 2:
+            raise RouteError("the route has fewer than two points")
+        return route, pieces
+
+    def _start_sumo(self, seed: int, starts: np.ndarray, vehicles: int, pedestrians: int) -> None:
         args = [
             "sumo", "-n", str(self._data.town.net_path), "--step-length", str(self.config.step_length),
             "--seed", str(seed), "--no-step-log", "true", "--no-warnings", "true", "--collision.action", "none",
@@ -246,26 +334,33 @@ class World:
             args += ["--lateral-resolution", str(self.config.lateral_resolution)]
         libsumo.start(args)
         self._running = True
-        self._sumo_ego.add(self.route, self._data.lane_index, ego, self.config.routes.max_snap_distance)
-        self._ego_route_stale = False
+        for ego in self._egos:
+            ego.add_to_sumo(ego.state)
         pedestrian = self.config.traffic.pedestrian_type
         self._person_size = (libsumo.vehicletype.getLength(pedestrian), libsumo.vehicletype.getWidth(pedestrian))
         # Placed before the first step, so SUMO inserts them in it and the reset's snapshot shows them.
-        self._traffic.spawn(vehicles, pedestrians, self.route.points[0])
+        self._traffic.spawn(vehicles, pedestrians, starts, [ego.vehicle for ego in self._egos])
         libsumo.simulationStep()
-        subscribe_agents(EGO, self.config.perception_radius)
+        for ego in self._egos:
+            ego.started(self._person_size[1])
 
-    def _advance(self, ego) -> None:
-        self._sumo_ego.move(ego)
-        geometry = self.config.ego.geometry
-        self._walker_yield.update(self.time, ego, geometry.length, geometry.width, self._walkers,
-                                  self.config.step_length)
+    def _advance(self, states) -> None:
+        for ego, state in zip(self._egos, states):
+            ego.push(state)
+        if len(self._egos) > 1:  # a walker one ego let go that another holds back waits on
+            paused = [ego.paused for ego in self._egos]
+            for k, ego in enumerate(self._egos):
+                others = set().union(*(held for j, held in enumerate(paused) if j != k))
+                for person in ego.resumed_while_paused(others):
+                    libsumo.person.setSpeed(person, 0.0)
         for person, (x, y) in self._held.items():
             libsumo.person.moveToXY(person, "", x, y, keepRoute=2)  # else SUMO walks it on from there
         libsumo.simulationStep()
-        if self._steps % 10 == 9:  # once a simulated second
-            self._traffic.remove_stuck(EGO)
-            self._traffic.replenish(EGO)
+        if self._town_steps % 10 == 9:  # once a simulated second
+            egos = [ego.vehicle for ego in self._egos]
+            self._traffic.remove_stuck(egos)
+            self._traffic.replenish(egos)
+        self._town_steps += 1
 
     def _guard(self, action, what: str):
         try:
@@ -299,40 +394,7 @@ class World:
             self._towns[key] = TownIndex.build(built, net, self.config.rules.offroad_tolerance)
         return self._towns[key]
 
-    # --- what the step produced --------------------------------------------------------------------
 
-    def _observe(self, ego, first: bool = False) -> Snapshot:
-        data = self._data
-        time = self.time
-        vehicles, pedestrians, self._walkers = self._guard(
-            lambda: read_agents(EGO, data, self._held, self._sumo_ego.front(ego), self.config.perception_radius,
-                                self._person_size),
-            "reading agents")
-        progress = self._tracker.update(ego.x, ego.y, ego.yaw)
-        signals, red_lines, stop_lines = self._guard(
-            lambda: read_signals(data, self.route, ego, progress.distance_along, self.config.signal_radius,
-                                 self.config.ego.geometry.length, self._rules.owes_stop),
-            "reading lights")
-        if first:
-            events = StepEvents()
-        else:
-            rules, previous = self._rules, self._previous
-            events = StepEvents(
-                collision_vehicle=rules.collisions(time, ego, vehicles),
-                collision_pedestrian=rules.collisions(time, ego, pedestrians),
-                collision_static=rules.off_road(ego),
-                red_light=rules.red_light(previous, ego, red_lines),
-                stop_sign=rules.stop_sign(previous, ego, stop_lines),
-                route_deviation=rules.deviation(progress, self._last_driven, self._tracker.arc[-1]),
-                blocked=rules.blocked(time, ego),
-                route_completed=rules.completed(progress, ego, self.route),
-                timeout=rules.timeout(time, self._time_limit),
-            )
-        self._previous = ego
-        if self._pieces is not None and self._tracker.arc[-1] - progress.distance_along < self.config.route_extend_remaining:
-            self.route, self._pieces = extend_route(data.graph, self.route, self._pieces, self._rng, self.config.routes)
-            self._tracker.replace(self.route)
-            self._ego_route_stale = True
-        if self._ego_route_stale:
-            self._ego_route_stale = not self._sumo_ego.follow(self.route)
-        return Snapshot(time, ego, vehicles, pedestrians, signals, events, progress)
+def _nearest(point: np.ndarray, others: np.ndarray) -> float:
+    """Distance from ``point`` to the nearest of the (N, 2) ``others``; inf when there are none [m]."""
+    return float(np.linalg.norm(others - point, axis=1).min()) if len(others) else math.inf
