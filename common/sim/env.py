@@ -62,6 +62,9 @@ red lights are counted, not ended on.
 ``import common.sim``, which registers it), any EnvConfig field as a keyword (``action_mode="control"``),
 or ``PlanRLEnv(config, render_mode)``. One simulation per process: run parallel copies as separate
 processes (``gymnasium.vector.AsyncVectorEnv(..., context="spawn")``).
+For training, ``gymnasium.make_vec("PlanRL/Town-v0", num_envs=K, vectorization_mode="vector_entry_point")``
+drives K egos in one shared town, re-placing an ego whose episode ends while the town goes on
+(``common.sim.multi_env``, same-step autoreset); ``EnvConfig.episodes_per_town`` says when SUMO restarts.
 
 ## Info
 | key             | content                                                                          |
@@ -158,6 +161,10 @@ class EnvConfig:
     """Plan mode; its ``feasibility`` flag is overridden by ``feasibility_check``."""
     pid: PidConfig = PidConfig()
     rule: RuleBrakeConfig = RuleBrakeConfig()
+    episodes_per_town: int = 200
+    """Training with several egos in one town (the vector env, ``common.sim.multi_env``): SUMO restarts,
+    with a new town and traffic drawn, once this many episodes have ended in it (the other egos'
+    episodes are then truncated). An ego env of its own restarts SUMO on every reset, as evaluation does."""
 
     def __post_init__(self) -> None:
         if self.action_mode not in ("plan", "control"):
@@ -175,6 +182,8 @@ class EnvConfig:
                                  f"{(low, high)}")
         if self.max_episode_steps < 0 or self.route_index < 0:
             raise ValueError("max_episode_steps and route_index must not be negative")
+        if self.episodes_per_town < 1:
+            raise ValueError(f"episodes_per_town must be at least 1, got {self.episodes_per_town}")
         if not math.isclose(self.world.step_length, 0.1):
             raise ValueError("the BEV history and the planner assume 10 Hz: world.step_length must be 0.1 s")
 
@@ -236,6 +245,16 @@ class PlanRLEnv(gymnasium.Env):
                                                        0.0)
         """Seconds spent per phase since construction; the benchmark reads them."""
 
+    @classmethod
+    def sharing(cls, config: EnvConfig, ego, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
+        """An env for one ego of a town that a vector env steps (``common.sim.multi_env``): ``ego`` is that
+        ego of the shared World (``World.ego``), ``bev_maps`` the town rasters all its egos share. Only
+        ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world."""
+        env = cls(config)
+        env.world = ego
+        env._bev_maps = bev_maps
+        return env
+
     # --- gymnasium API -------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -253,7 +272,13 @@ class PlanRLEnv(gymnasium.Env):
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
             self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length)
         self.timings["world"] += time.perf_counter() - started
+        return self.begin_episode(snapshot, self._town)
 
+    def begin_episode(self, snapshot: Snapshot, town: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The first observation and info of an episode the world just placed the ego for, in ``town``: what
+        ``reset`` does once the world is reset, and what a town shared by several egos does for each
+        (``common.sim.multi_env``)."""
+        self._town = town
         if self._town not in self._bev_maps:
             self._bev_maps[self._town] = BevMap(self.world.road_map, self.config.bev)
         self.tracker.reset()
@@ -281,6 +306,15 @@ class PlanRLEnv(gymnasium.Env):
         raise AssertionError("unreachable")
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        control, fired = self.act(action)
+        started = time.perf_counter()
+        snapshot = self.world.step(control)
+        self.timings["world"] += time.perf_counter() - started
+        return self.finish_step(snapshot, control, fired)
+
+    def act(self, action: np.ndarray) -> tuple[VehicleControl, bool]:
+        """The first half of ``step``, before the world moves: the action checked, the emergency-brake rule,
+        and the control it becomes (planner and PID in plan mode); whether the rule fired."""
         if not self._history:
             raise RuntimeError("PlanRLEnv.step() called before reset()")
         action = np.asarray(action, dtype=np.float32)
@@ -296,10 +330,11 @@ class PlanRLEnv(gymnasium.Env):
         if fired:
             action = brake_action(action, self.action_space.low)
 
-        control = self._control(snapshot, action)
-        started = time.perf_counter()
-        snapshot = self.world.step(control)
-        self.timings["world"] += time.perf_counter() - started
+        return self._control(snapshot, action), fired
+
+    def finish_step(self, snapshot: Snapshot, control: VehicleControl, fired: bool
+                    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        """The second half of ``step``, once the world moved with ``control``: ``step``'s return values."""
         self._history.append(snapshot)
         self._steps += 1
         self._count_infractions(snapshot.events)

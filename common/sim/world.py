@@ -43,7 +43,7 @@ import numpy as np
 
 from common.sim.ego import EgoModelConfig
 from common.sim.road_map import read_net
-from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, plan_route, random_route
+from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, plan_route, point_at
 from common.sim.rules import RulesConfig, StopLine
 from common.sim.state import RoadMap, Route, Snapshot
 from common.sim.sumo_ego import ego_id
@@ -120,8 +120,7 @@ class World:
         self._running = False
         self._person_size = (0.0, 0.0)
         self._held: dict[str, tuple[float, float]] = {}
-        self._all_egos = [WorldEgo(config, ego_id(0))]
-        """Every ego this World made (kept, so whoever holds one keeps it across resets)."""
+        self._all_egos = [WorldEgo(config, ego_id(0))]  # kept: whoever holds one keeps it across resets
         self._egos = self._all_egos[:1]
         """The egos of the running town."""
         self._town_steps = 0
@@ -305,18 +304,19 @@ class World:
             route, pieces = wanted, None
         elif wanted is not None:
             route, pieces = plan_route(self._data.graph, wanted, self.config.routes)[0], None
-        else:
-            best, best_room = None, -math.inf
+        else:  # random_route's draws, with the start redrawn (cheaply, before the route is built) near others
+            graph, best, best_room = self._data.graph, None, -math.inf
             for _ in range(self.config.placement_tries if len(egos) or len(traffic) else 1):
-                route, pieces = random_route(self._data.graph, rng, self.config.routes)
-                start = route.points[0]
-                room = min(_nearest(start, egos) - self.config.ego_spacing,
-                           _nearest(start, traffic) - self.config.traffic.clearance)
+                start = graph.random_start(rng)
+                xy = point_at(graph.shapes[start[0]], start[1])
+                room = min(_nearest(xy, egos) - self.config.ego_spacing,
+                           _nearest(xy, traffic) - self.config.traffic.clearance)
                 if room > best_room:
-                    best, best_room = (route, pieces), room
+                    best, best_room = start, room
                 if room >= 0:
                     break
-            route, pieces = best
+            pieces = graph.random_pieces(best, self.config.routes.random_route_length, rng)
+            route = graph.route(pieces, self.config.routes.spacing)
         if len(route.points) < 2:
             raise RouteError("the route has fewer than two points")
         return route, pieces
