@@ -10,6 +10,12 @@ Each mode is driven by the scripted driver (so the ego moves through traffic as 
 that end are reset outside the timed region. Printed per mode: median and p99 of env.step, steps/s from
 the mean, and the share of step time spent in the world (ego model + SUMO + rules), the BEV raster, the
 planner, the PID controller, the reward, and everything else (bookkeeping, observation copies, info).
+``--egos 1 4 8 16`` measures instead per-ego steps/s with K egos sharing one town, resets included
+(``benchmarks/ego_rates.py``):
+
+    python -m benchmarks.bench_env --egos 1 4 8 16 --presets compact --town grid_two_lane --steps 2000 \
+        --warmup 150 --baseline-tree /tmp/planrl-main    # after: git archive main | tar -x -C /tmp/planrl-main
+
 Target: 500 env steps/s per process (ISSUE 4); the paper's planning 1.100 ms and control 0.568 ms per
 step were measured on an RTX 3090 box. Timings on a shared 2-core machine are noisy: rerun and compare.
 """
@@ -134,8 +140,8 @@ def measure(name: str, fields: dict, args: argparse.Namespace) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--steps", type=int, default=1000, help="timed steps per mode")
-    parser.add_argument("--warmup", type=int, default=100, help="untimed steps first")
+    parser.add_argument("--steps", type=int, default=1000, help="timed steps per mode (--egos: ego steps per row)")
+    parser.add_argument("--warmup", type=int, default=100, help="untimed steps first (--egos: town steps)")
     parser.add_argument("--town", default="grid_small")
     parser.add_argument("--vehicles", type=int, default=80)
     parser.add_argument("--pedestrians", type=int, default=80)
@@ -143,7 +149,16 @@ def main() -> None:
     parser.add_argument("--modes", nargs="*", default=list(MODES), choices=list(MODES))
     parser.add_argument("--presets", nargs="+", default=["paper", "compact"], choices=list(PRESETS),
                         help="presets whose BEV settings are compared (default: paper compact)")
+    parser.add_argument("--egos", type=int, nargs="*", default=None,
+                        help="per-ego steps/s of K egos in one town (and one ego per town) instead, for each K given")
+    parser.add_argument("--chunk", type=int, default=300, help="--egos: ego steps per turn of each row")
+    parser.add_argument("--baseline-tree", default="", help="--egos: run the one-ego-per-town row from this checkout")
     args = parser.parse_args()
+    if args.egos is not None:
+        from benchmarks.ego_rates import measure as measure_egos
+
+        measure_egos(argparse.Namespace(**{**vars(args), "preset": args.presets[0], "episodes_per_town": 0}))
+        return
     print(f"town {args.town}, {args.vehicles} vehicles, {args.pedestrians} pedestrians; target >= 500 steps/s")
     for name in args.modes:
         measure(name, MODES[name], args)

@@ -71,6 +71,9 @@ class Topology:
     """Actor processes (on 2 cores one actor already outruns the learner; add actors with cores)."""
     envs_per_actor: int = dataclasses.field(default=2, metadata=flag("--envs-per-actor"))
     """Env processes per actor."""
+    egos_per_env: int = dataclasses.field(default=0, metadata=flag("--egos-per-env"))
+    """Egos sharing one town in each env process (envs per process for other envs); 1: a town per ego;
+    0: 8 for PlanRL/Town-v0 (measured, ``common.ppo.vector_env.DEFAULT_EGOS_PER_ENV``), 1 for other envs."""
     port: int = dataclasses.field(default=7447, metadata=flag("--port"))
     """Loopback port of the zenoh router."""
     in_process_envs: bool = dataclasses.field(default=False, metadata=flag("--in-process-envs"))
@@ -80,6 +83,8 @@ class Topology:
         for name in ("actors", "envs_per_actor"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"topology.{name} must be at least 1, got {getattr(self, name)}")
+        if self.egos_per_env < 0:
+            raise ConfigError(f"topology.egos_per_env must not be negative, got {self.egos_per_env}")
         if not 0 < self.port < 65536:
             raise ConfigError(f"topology.port must be a TCP port, got {self.port}")
 

@@ -88,6 +88,7 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     share = -(-learner.ppo.samples_per_update // run.topology.actors)
     for index in range(run.topology.actors):
         actor = {**shared, "actor_id": f"actor-{index}", "num_envs": run.topology.envs_per_actor,
+                 "egos_per_env": run.topology.egos_per_env,
                  "in_process": run.topology.in_process_envs, "steps_per_version": share, "policy": to_dict(run.policy)}
         configs[f"actor-{index}"] = from_dict(ActorConfig, merged(actor, run.actor), where="actor")
     evaluation = run.evaluation

@@ -3,7 +3,8 @@
 The vector env must reset finished envs in the same step (``AutoresetMode.SAME_STEP``): the step that
 ends an episode then carries the final observation and info in ``infos["final_obs"]`` /
 ``infos["final_info"]``, which is what the truncation bootstrap and the event tag need.
-``common.ppo.vector_env.make_vector_env`` builds such an env.
+``common.ppo.vector_env.make_vector_env`` builds such an env; with ``egos_per_env=K`` its P processes each
+step K egos of one town and the collector sees P·K envs, one Segment each (``env_index`` p·K + k).
 """
 
 from __future__ import annotations

@@ -27,6 +27,12 @@ from gymnasium.vector.utils import batch_space, create_shared_memory, read_from_
 
 PLANRL_ENV_MODULE = "common.sim.env"
 """Importing it registers the PlanRL/... env ids (needed inside freshly spawned env processes)."""
+DEFAULT_EGOS_PER_ENV = 8
+"""Envs per env process for an env with a vector entry point (PlanRL/Town-v0: egos sharing one town):
+``python -m benchmarks.bench_env --egos 1 4 8 16`` measured 3.0x, 3.2x and 3.7x the per-ego steps/s of a
+town per ego for K = 4, 8, 16 (grid_two_lane, 80 vehicles, 80 walkers, random actions, resets included);
+8 gains most of it, and 2 processes x 8 egos x 128-step segments fill the compact preset's 2048-sample
+update in one collect."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,15 +81,27 @@ def make_vector_env(
     return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
-def make_env_batch(env_id: str, count: int, env_kwargs: Mapping[str, Any] | None = None) -> gym.vector.VectorEnv:
-    """``count`` envs stepped in this process, same-step autoreset: through the env's vector entry point
-    when it has one (``gymnasium.make_vec``), else as a SyncVectorEnv of copies."""
+def egos_per_env(env_id: str, wanted: int = 0) -> int:
+    """``wanted`` envs per env process, or when 0, ``DEFAULT_EGOS_PER_ENV`` for an env with a vector entry
+    point and 1 (a process each) for any other: copies of such an env gain nothing by sharing a process."""
+    if wanted:
+        return wanted
+    return DEFAULT_EGOS_PER_ENV if _spec(env_id).vector_entry_point is not None else 1
+
+
+def _spec(env_id: str):
     register_env(env_id)
-    kwargs = dict(env_kwargs or {})
     module, _, name = env_id.rpartition(":")
     if module:  # gymnasium's "module:id": gym.spec takes the bare id once the module registered it
         importlib.import_module(module)
-    if gym.spec(name).vector_entry_point is not None:
+    return gym.spec(name)
+
+
+def make_env_batch(env_id: str, count: int, env_kwargs: Mapping[str, Any] | None = None) -> gym.vector.VectorEnv:
+    """``count`` envs stepped in this process, same-step autoreset: through the env's vector entry point
+    when it has one (``gymnasium.make_vec``), else as a SyncVectorEnv of copies."""
+    kwargs = dict(env_kwargs or {})
+    if _spec(env_id).vector_entry_point is not None:
         return gym.make_vec(env_id, num_envs=count, vectorization_mode="vector_entry_point", **kwargs)
     return gym.vector.SyncVectorEnv([EnvFactory(env_id, kwargs)] * count, autoreset_mode=AutoresetMode.SAME_STEP)
 

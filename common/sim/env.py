@@ -110,6 +110,7 @@ from common.sim.rules import RulesConfig
 from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
 from common.sim.suites import Suite, SuiteEntry, load_suite
 from common.sim.world import World, WorldConfig
+from common.sim.world_ego import WorldEgo
 from common.vehicle import VehicleControl
 
 INFRACTION_KEYS = ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "stop_sign",
@@ -246,7 +247,7 @@ class PlanRLEnv(gymnasium.Env):
         """Seconds spent per phase since construction; the benchmark reads them."""
 
     @classmethod
-    def sharing(cls, config: EnvConfig, ego, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
+    def sharing(cls, config: EnvConfig, ego: WorldEgo, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
         """An env for one ego of a town that a vector env steps (``common.sim.multi_env``): ``ego`` is that
         ego of the shared World (``World.ego``), ``bev_maps`` the town rasters all its egos share. Only
         ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world."""

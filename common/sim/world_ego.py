@@ -68,7 +68,8 @@ class WorldEgo:
         self._town, self.road_map = town, town.road_map
         self.route, self._pieces, self._rng = route, pieces, rng
         start, second = route.points[0], route.points[1]
-        ego = self._model.reset(float(start[0]), float(start[1]), math.atan2(second[1] - start[1], second[0] - start[0]))
+        yaw = math.atan2(second[1] - start[1], second[0] - start[0])
+        ego = self._model.reset(float(start[0]), float(start[1]), yaw)
         geometry = self.config.ego.geometry
         self._rules = RuleChecker(self.config.rules, town.drivable, geometry.length, geometry.width)
         self._tracker = RouteTracker(route, self.config.rules.progress_window)

@@ -31,7 +31,7 @@ from common.config import ConfigError
 from common.env_id import DEFAULT_ENV_ID
 from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
-from common.ppo.vector_env import make_vector_env
+from common.ppo.vector_env import egos_per_env, make_vector_env
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import Rollout, Weights, WireError
@@ -61,6 +61,10 @@ class ActorConfig:
     """Keyword arguments for the env (e.g. EnvConfig fields of PlanRL/Town-v0)."""
     num_envs: int = 2
     """Env processes of this actor."""
+    egos_per_env: int = 0
+    """Envs each env process steps: for PlanRL/Town-v0, egos sharing one SUMO town (``common.sim.multi_env``);
+    the policy acts for num_envs × egos_per_env at once. 1: a town per ego; 0: 8 for an env with a vector
+    entry point (PlanRL/Town-v0), 1 for others (``common.ppo.vector_env.egos_per_env``)."""
     segment_length: int = 128
     """Steps per published segment [env steps]."""
     seed: int | None = None
@@ -93,7 +97,7 @@ class ActorConfig:
         for name in ("num_envs", "segment_length", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("max_segments", "steps_per_version", "version_wait_s"):
+        for name in ("egos_per_env", "max_segments", "steps_per_version", "version_wait_s"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
 
@@ -179,7 +183,8 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         heartbeats = Heartbeats(session, run, "actor", config.actor_id)
         inbox = WeightsInbox(session, run)
         learners = AlivePeers(session, run, "learner")
-        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
+        egos = egos_per_env(config.env_id, config.egos_per_env)
+        envs = make_vector_env(config.env_id, config.num_envs, config.env, not config.in_process, egos)
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         policy.eval()
         restarts = published = steps_before_restarts = 0
@@ -220,7 +225,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                                     config.actor_id, type(error).__name__, error, restarts)
                         steps_before_restarts += collector.env_steps
                         envs.close(terminate=True)
-                        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
+                        envs = make_vector_env(config.env_id, config.num_envs, config.env, not config.in_process, egos)
                         collector = _collector(config, envs, policy, session, restarts, inbox.version)
                         continue
                 with timer.phase("publish"):

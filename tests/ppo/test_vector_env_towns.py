@@ -12,7 +12,14 @@ from gymnasium.vector import AutoresetMode
 from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import event_code
-from common.ppo.vector_env import ProcessVectorEnv, concat_infos, make_env_batch, make_vector_env
+from common.ppo.vector_env import (
+    DEFAULT_EGOS_PER_ENV,
+    ProcessVectorEnv,
+    concat_infos,
+    egos_per_env,
+    make_env_batch,
+    make_vector_env,
+)
 from tests.toy_envs import TARGET_REACH_ID
 
 TOY = f"tests.toy_envs:{TARGET_REACH_ID}"
@@ -98,3 +105,9 @@ def test_the_collector_cuts_a_town_of_egos_into_one_segment_per_ego():
             if t + 1 < s.length:
                 assert s.observations["measurements"][t + 1][4] == 0.0
     assert isinstance(gym.spec("PlanRL/Town-v0").vector_entry_point, str)
+
+
+def test_envs_per_process_default_to_the_measured_count_only_for_shared_towns():
+    assert egos_per_env("PlanRL/Town-v0") == DEFAULT_EGOS_PER_ENV == 8
+    assert egos_per_env(TOY) == 1  # copies of an env without a vector entry point gain nothing together
+    assert egos_per_env(TOY, 3) == 3 and egos_per_env("PlanRL/Town-v0", 1) == 1
