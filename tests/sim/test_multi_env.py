@@ -8,6 +8,7 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.utils.passive_env_checker import check_obs, check_space
 from gymnasium.vector import AutoresetMode
+from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
 import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
 from common.sim.multi_env import TownVectorEnv
@@ -51,17 +52,19 @@ def test_make_vec_builds_a_town_of_egos_that_meets_the_gymnasium_contract():
 
 
 def test_an_ended_episode_restarts_in_the_same_step_while_the_others_go_on():
-    envs = make(egos=3, episodes_per_town=1000)
+    # gymnasium's own episode statistics read the autoreset mode and agree with the egos' episode lengths
+    envs = RecordEpisodeStatistics(make(egos=3, episodes_per_town=1000))
     try:
         envs.reset(seed=1)
         previous_steps = [0, 0, 0]
         seen_end = False
         for _, (observations, _, terminated, truncated, infos) in random_steps(envs, 120, seed=2):
             ended = terminated | truncated
-            steps = [ego._steps for ego in envs.egos]
+            steps = [ego._steps for ego in envs.unwrapped.egos]
             for k in range(3):
                 if ended[k]:
                     seen_end = True
+                    assert infos["_episode"][k] and infos["episode"]["l"][k] == previous_steps[k] + 1
                     assert infos["_final_obs"][k] and infos["final_info"]["_event"][k]
                     assert infos["final_info"]["event"][k] is not None  # training ends on an event only
                     final = infos["final_obs"][k]
@@ -75,7 +78,7 @@ def test_an_ended_episode_restarts_in_the_same_step_while_the_others_go_on():
                     assert steps[k] == previous_steps[k] + 1  # its episode went on
             previous_steps = steps
         assert seen_end, "random actions should end some episodes within 120 steps"
-        assert envs.town_restarts == 1  # nothing restarted SUMO
+        assert envs.unwrapped.town_restarts == 1  # nothing restarted SUMO
     finally:
         envs.close()
 
