@@ -60,8 +60,9 @@ class Row:
         self.seed = args.seed
         self.seconds = self.resets = 0.0
         self.ego_steps = self.episodes = 0
-        self.restarts = 0
         self.before = self._phases()
+        self.restarts_before = 0 if self.single else self.env.town_restarts
+        self.timings_before = {} if self.single else dict(self.env.timings)
 
     def _phases(self) -> dict[str, float]:
         timings = [self.env.timings] if self.single else [ego.timings for ego in self.env.egos]

@@ -29,10 +29,10 @@ PLANRL_ENV_MODULE = "common.sim.env"
 """Importing it registers the PlanRL/... env ids (needed inside freshly spawned env processes)."""
 DEFAULT_EGOS_PER_ENV = 8
 """Envs per env process for an env with a vector entry point (PlanRL/Town-v0: egos sharing one town):
-``python -m benchmarks.bench_env --egos 1 4 8 16`` measured 3.0x, 3.2x and 3.7x the per-ego steps/s of a
-town per ego for K = 4, 8, 16 (grid_two_lane, 80 vehicles, 80 walkers, random actions, resets included);
-8 gains most of it, and 2 processes x 8 egos x 128-step segments fill the compact preset's 2048-sample
-update in one collect."""
+``python -m benchmarks.bench_env --egos 1 4 8 16`` measured 2.3-3.0x, 2.8-3.2x and 2.8-3.7x the per-ego
+steps/s of a town per ego for K = 4, 8, 16 in two runs (grid_two_lane, 80 vehicles, 80 walkers, random
+actions, resets included); 8 gains most of it, and 2 processes x 8 egos x 128-step segments fill the
+compact preset's 2048-sample update in one collect."""
 
 
 @dataclasses.dataclass(frozen=True)
