@@ -20,6 +20,14 @@ on that step (their ``final_obs`` is that step's observation, so a truncation bo
 from the same generator at each restart); ``options={"town": name}`` fixes the town until the next reset.
 Evaluation keeps one ego per town (``PlanRLEnv``), as the benchmarks define it: ``mode="eval"`` is refused.
 A SUMO failure raises WorldError from ``step``; the next ``reset`` starts afresh.
+
+Speed (``python -m benchmarks.bench_env --egos 1 4 8 16``): SUMO's step costs about the same for one ego
+or sixteen, so the world's share per ego falls from ~11-13 ms to ~3 ms (K = 8, loaded 2-core machine),
+and no ego waits for a SUMO restart. What stays per ego is per-ego work: its ``moveToXY`` into SUMO
+(~0.4 ms), its rules, its BEV (~1.3 ms: its own crop of the town raster and its own agents and history),
+planner and PID (~0.3 ms together). None of it is batched over the egos: the raster shares nothing but
+the town raster (already shared), and planner plus PID are under 5 % of an ego step, so one call over
+K egos could not gain measurably. Policy inference is batched over all slots by the rollout collector.
 """
 
 from __future__ import annotations
