@@ -46,6 +46,7 @@ from common.config import from_dict, to_dict
 from common.sim.bev import BevMap
 from common.sim.env import EnvConfig, PlanRLEnv
 from common.sim.routes import RouteError
+from common.sim.training_towns import draw_training_town, training_towns
 from common.sim.world import World
 
 _TOWN_ATTEMPTS = 5
@@ -145,9 +146,9 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
         """Start SUMO with a town and traffic drawn from the env's generator; each ego's first step."""
         started = time.perf_counter()
         rng, config = self._np_random, self.config
+        towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
         for attempt in range(_TOWN_ATTEMPTS):
-            town = str(self._fixed_town or config.towns[int(rng.integers(len(config.towns)))])
-            vehicles, pedestrians = int(rng.integers(*config.vehicles)), int(rng.integers(*config.pedestrians))
+            town, vehicles, pedestrians = draw_training_town(towns, rng, self._fixed_town or None)
             try:
                 snapshots = self.world.reset_egos(town, int(rng.integers(2**31 - 1)), vehicles, pedestrians,
                                                   [None] * self.num_envs)

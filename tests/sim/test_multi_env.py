@@ -14,7 +14,7 @@ import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
 from common.sim.multi_env import TownVectorEnv
 from common.sim.sumo_ego import ego_id
 
-SMALL = dict(towns=["grid_small"], vehicles=[6, 7], pedestrians=[4, 5], bev={"size_px": 64})
+SMALL = dict(towns=["grid_small"], vehicles=[6, 7], pedestrians=[4, 5], bev={"size_px": 48})
 
 
 def make(egos=3, **fields):
@@ -34,7 +34,7 @@ def test_make_vec_builds_a_town_of_egos_that_meets_the_gymnasium_contract():
         assert isinstance(envs, TownVectorEnv) and envs.num_envs == 3
         assert envs.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
         check_space(envs.single_observation_space, "observation", lambda space: True)
-        assert envs.observation_space["bev"].shape == (3, 15, 64, 64)
+        assert envs.observation_space["bev"].shape == (3, 15, 48, 48)
         assert envs.action_space.shape == (3, 2)
         observations, infos = envs.reset(seed=4)
         check_obs(observations, envs.observation_space, "reset")
@@ -123,3 +123,13 @@ def test_evaluation_and_next_step_autoreset_are_refused():
         TownVectorEnv(2, mode="eval", suite="procedural_smoke")
     with pytest.raises(ValueError, match="SAME_STEP"):
         TownVectorEnv(2, autoreset_mode=AutoresetMode.NEXT_STEP)
+
+
+def test_a_town_of_egos_draws_its_towns_as_a_single_ego_env_does(tmp_path):
+    """towns = ["carla"] goes through the same draw (common.sim.training_towns): without the maps, the same error."""
+    envs = make(egos=2, towns=["carla"], carla_dir=str(tmp_path))
+    try:
+        with pytest.raises(ValueError, match='training towns "carla" need the CARLA maps'):
+            envs.reset(seed=0)
+    finally:
+        envs.close()
