@@ -8,6 +8,8 @@ import collections
 import contextlib
 import dataclasses
 import logging
+import math
+import numbers
 import threading
 import time
 import sys
@@ -21,7 +23,7 @@ from common.config import ConfigError, apply_overrides, from_dict, read_file
 from common.stop import StopSignal
 from common.wire import keys
 from common.wire.codec import encode
-from common.wire.schema import Heartbeat
+from common.wire.schema import Heartbeat, WireError
 from common.wire.session import declare_publisher
 
 
@@ -100,12 +102,25 @@ class Heartbeats:
         self.service, self.instance, self.period = service, instance, period
         self._publisher = declare_publisher(session, keys.heartbeat(run, service, instance), "heartbeat")
         self._last = 0.0
+        self._unencodable = False
 
     def beat(self, status: dict[str, float | int | str], force: bool = False) -> None:
+        """Publish ``status``; never raises: a figure that is not a finite number goes as text (an extreme
+        episode return must not crash the service that reports it), and one that does not encode at
+        all is left out, said once in the log."""
         now = time.time()
         if force or now - self._last >= self.period:
             self._last = now
-            self._publisher.put(encode(Heartbeat(self.service, self.instance, now, status)))
+            sane = {name: _reportable(value) for name, value in status.items()}
+            try:
+                payload = encode(Heartbeat(self.service, self.instance, now, sane))
+            except (WireError, TypeError, ValueError, OverflowError) as error:
+                if not self._unencodable:
+                    logging.getLogger("planrl.heartbeat").warning("heartbeat not sent (%s); further ones that "
+                                                                   "fail are not logged", error)
+                self._unencodable = True
+                return
+            self._publisher.put(payload)
 
     @contextlib.contextmanager
     def in_background(self, status: Callable[[], dict[str, float | int | str]]) -> Iterator[None]:
@@ -124,6 +139,18 @@ class Heartbeats:
         finally:
             done.set()
             thread.join()
+
+
+def _reportable(value: object) -> object:
+    """A heartbeat figure as it can travel: numbers that are not finite, or too large for msgpack's 64 bits,
+    as text ("inf", "nan"); anything else as it is."""
+    if isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, numbers.Integral) and not -2**63 <= int(value) < 2**64:
+        return str(value)
+    if isinstance(value, numbers.Real) and not math.isfinite(float(value)):
+        return str(value)
+    return value
 
 
 def configure_logging(verbose: bool = False) -> None:

@@ -78,17 +78,22 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
 
     run_dir = Path(run.run_dir)
     shared = {"env_id": run.env_id, "env": run.env}
+    # The learner refuses rollouts longer than the actors make.
+    segment_length = run.actor.get("segment_length", ActorConfig.__dataclass_fields__["segment_length"].default)
     learner = from_dict(LearnerConfig, merged({**shared, "run_dir": str(run_dir), "total_steps": run.total_steps,
                                                "policy": to_dict(run.policy), "ppo": to_dict(run.ppo),
-                                               "preset": run.preset, "run_config": to_dict(run)}, run.learner),
+                                               "preset": run.preset, "run_config": to_dict(run),
+                                               "segment_length": segment_length}, run.learner),
                         where="learner")
     configs: dict[str, Any] = {"learner": learner}
     # On one machine actors and learner share the cores: each actor collects its share of the learner's
-    # next update, then waits for the new weights instead of producing experience that would go stale.
+    # next update, then waits for the new weights instead of producing experience that would go stale. The
+    # share is the update divided among the actors alive at the time, so one that hangs or dies costs no stall.
     share = -(-learner.ppo.samples_per_update // run.topology.actors)
     for index in range(run.topology.actors):
         actor = {**shared, "actor_id": f"actor-{index}", "num_envs": run.topology.envs_per_actor,
-                 "in_process": run.topology.in_process_envs, "steps_per_version": share, "policy": to_dict(run.policy)}
+                 "in_process": run.topology.in_process_envs, "steps_per_version": share,
+                 "samples_per_update": learner.ppo.samples_per_update, "policy": to_dict(run.policy)}
         configs[f"actor-{index}"] = from_dict(ActorConfig, merged(actor, run.actor), where="actor")
     evaluation = run.evaluation
     env = {**run.env, "mode": "eval", "suite": evaluation.suite} if run.env_id.startswith("PlanRL/") else run.env

@@ -7,14 +7,20 @@ settings that shape the observation (``observation_settings``: the BEV table; em
 the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
 dict (e.g. the run configuration). It is written to a temporary file in the same directory, flushed to
 disk and renamed over the final name, so a crash leaves either the old set of files or the new one.
-Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers.
+Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers; a
+file that cannot be read that way (cut short, overwritten, not a torch file, a learner state with parts
+missing) raises CheckpointReadError naming the file and why, in words of ours: torch's own text (which may
+advise unsafe loading) never reaches the user.
 """
 
 from __future__ import annotations
 
+import copy
 import io
+import pickle
 import random
 import re
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +38,46 @@ CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
 
 class CheckpointWriteError(OSError):
     """A checkpoint could not be written; the message names the file and the reason."""
+
+
+class CheckpointReadError(ValueError):
+    """A file that is not a readable checkpoint; the message names it and says why."""
+
+
+def _why_unreadable(error: BaseException, size: int | None) -> str:
+    """Why torch could not load a file, in our words (torch's text may suggest weights_only=False)."""
+    if size == 0:
+        return "the file is empty"
+    if isinstance(error, pickle.UnpicklingError):
+        return ("it holds Python objects other than tensors and plain data, which are never loaded (overwritten "
+                "by another program, or not a PlanRL checkpoint)")
+    if isinstance(error, (EOFError, zipfile.BadZipFile)) or "PytorchStreamReader" in str(error) \
+            or "zip archive" in str(error):
+        return "it is cut short or damaged (not a complete torch file: a write that did not finish?)"
+    return f"it is not a torch checkpoint, or is damaged ({type(error).__name__} while reading it)"
+
+
+def read_payload(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:
+    """(name, contents) of a checkpoint file or its bytes, loaded without running code; CheckpointReadError
+    naming it and why when it is not a readable checkpoint of this format."""
+    name = "checkpoint bytes" if isinstance(source, bytes) else str(source)
+    size = len(source) if isinstance(source, bytes) else None
+    try:
+        if size is None:
+            size = Path(source).stat().st_size
+        payload = torch.load(io.BytesIO(source) if isinstance(source, bytes) else Path(source), map_location="cpu",
+                             weights_only=True)
+    except FileNotFoundError:
+        raise CheckpointReadError(f"{name}: no such file") from None
+    except OSError as error:
+        raise CheckpointReadError(f"{name}: cannot be read: {error.strerror or error}") from None
+    except Exception as error:  # noqa: BLE001 - torch raises many kinds for a file that is not a checkpoint
+        raise CheckpointReadError(f"{name}: {_why_unreadable(error, size)}") from None
+    if not isinstance(payload, dict) or not isinstance(payload.get("learner"), dict):
+        raise CheckpointReadError(f"{name}: not a PlanRL checkpoint (no learner state in it)")
+    if payload.get("format") != FORMAT_VERSION:
+        raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+    return name, payload
 
 
 def checkpoint_path(directory: str | Path, update_count: int) -> Path:
@@ -126,16 +172,24 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     """Restore ``learner`` (and the global RNGs) from ``path``; returns the saved ``extra`` dict."""
     # Loaded on the CPU: the policy and optimiser copy their tensors to their own device, and the RNG and
     # generator states must be CPU byte tensors.
-    payload = torch.load(Path(path), map_location="cpu", weights_only=True)
-    if payload.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{path}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
+    _, payload = read_payload(Path(path))
     if "optimizer" not in payload["learner"]:
         raise ValueError(f"{path}: an exported policy (planrl export) holds no optimizer state; training "
                          "resumes only from a training checkpoint")
-    learner.load_state_dict(payload["learner"])
-    if restore_rng:
-        _restore_rng(payload["rng"])
-    return payload["extra"]
+    before = copy.deepcopy(learner.state_dict())
+    try:
+        learner.load_state_dict(payload["learner"])
+        if restore_rng:
+            _restore_rng(payload["rng"])
+        extra = payload["extra"]
+        if not isinstance(extra, dict):
+            raise TypeError("extra is not a table")
+    except (KeyError, TypeError, RuntimeError, IndexError, AttributeError) as error:
+        # A state that loads part-way must not leave the learner half restored.
+        learner.load_state_dict(before)
+        what = f"no {error.args[0]!r}" if isinstance(error, KeyError) else str(error).splitlines()[0]
+        raise CheckpointReadError(f"{path}: its learner state is incomplete or of another network ({what})") from None
+    return extra
 
 
 POLICY_ONLY = ("policy", "update_count", "env_steps", "config")
@@ -147,7 +201,7 @@ def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", o
     needs (optimizer, RNG states): about a third of the file, and read by everything that drives
     (``load_policy``, evaluate, render, collect). ``note`` (e.g. how it scored) and ``origin`` (where it
     came from; default the source's path) are kept in the file's extra."""
-    name, payload = _read(source)
+    name, payload = read_payload(source)
     learner = payload["learner"]
     missing = [key for key in POLICY_ONLY if key not in learner]
     if missing:
@@ -162,13 +216,6 @@ def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", o
     return out
 
 
-def _read(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:
-    name = "checkpoint bytes" if isinstance(source, bytes) else str(source)
-    payload = torch.load(io.BytesIO(source) if isinstance(source, bytes) else Path(source), map_location="cpu",
-                         weights_only=True)
-    if payload.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
-    return name, payload
 
 
 def _observation_settings(payload: dict[str, Any]) -> dict[str, Any]:
@@ -188,18 +235,18 @@ def observation_settings(source: str | Path | bytes | dict[str, Any]) -> dict[st
     paper's 192 px BEV, ``{"bev": {...}}`` otherwise (e.g. the compact preset's 96 px). Pass them to the
     env (``gymnasium.make(env_id, **settings)``) to evaluate or render the policy. ``source`` may also be a
     checkpoint already loaded with torch.load, so a reader need not load it twice."""
-    return _observation_settings(source if isinstance(source, dict) else _read(source)[1])
+    return _observation_settings(source if isinstance(source, dict) else read_payload(source)[1])
 
 
 def checkpoint_preset(source: str | Path | bytes) -> str:
     """The preset the checkpoint was trained with; "" for one written before presets were recorded."""
-    return str(_read(source)[1].get("preset", ""))
+    return str(read_payload(source)[1].get("preset", ""))
 
 
 def load_policy(source: str | Path | bytes, observation_space: Any, action_space: Any) -> Policy:
     """The policy alone, in eval mode, from a checkpoint file or its bytes (for evaluation, rendering and
     distillation; bytes let a reader keep exactly what it scored while the learner prunes old files)."""
-    name, payload = _read(source)
+    name, payload = read_payload(source)
     config = from_dict(PolicyConfig, payload["policy_config"])
     try:
         policy = Policy.build(config, observation_space, action_space)

@@ -7,7 +7,11 @@ decoded only when a batch is assembled, so the zenoh callback stays cheap and ex
 during a long update costs little memory; the callback never blocks, so BLOCK publishers on the actors
 never stall on a learner that is busy updating. At assembly, each segment is
 
-- rejected (counted per actor) when it does not decode or does not fit the observation and action spaces;
+- rejected (counted per actor) when it does not decode, does not fit the observation and action spaces,
+  is longer than the actors' segment length, or holds numbers no env or policy of the run produces
+  (``IntakeLimits``' bounds on rewards, values, log-probs and episode returns);
+- dropped as a duplicate (counted) when a segment of the same (actor, env, sequence) was taken before: a
+  message sent twice must not enter a batch twice;
 - dropped as stale (counted) when its policy version lags the learner's by more than ``max_policy_lag``,
   or is ahead of it (weights of a learner incarnation that crashed before checkpointing);
 - otherwise kept, until the kept segments hold ``samples_per_update`` env steps;
@@ -60,6 +64,24 @@ class IntakeLimits:
     """Burst allowed per source above the rate [bytes]."""
     max_sources: int = 10_000
     """Sources whose rate is tracked; the longest quiet ones are forgotten first."""
+    max_segment_steps: int = 4096
+    """Longest rollout accepted [env steps]: the actors' segment_length (the learner sets it). A longer one
+    would count more env steps toward the budget than any actor collects at once."""
+    max_abs_reward: float = 1000.0
+    """Largest |reward| of one step accepted. PlanRL's reward lies within [-32, 2] per step (eqs. 1-6: the
+    terminal penalty is -1 - speed [m/s]), the toy envs' within [-2, 2]; a user's env with larger rewards
+    raises it (learner setting max_abs_reward)."""
+    max_abs_value: float = 1e6
+    """Largest |value estimate| accepted (values, truncation and bootstrap values): 1000 steps of the
+    largest reward, a discounted return with gamma = 0.999 (anything a value head trained on bounded
+    rewards reaches, with room)."""
+    max_abs_log_prob: float = 1e6
+    """Largest |log-prob| of a step accepted: the policy's Beta heads, with concentrations within
+    [1e-3, 1e4] and unit actions within [1e-6, 1 - 1e-6], give at most about 1.4e5 per action dimension."""
+    max_abs_episode_return: float = 1e9
+    """Largest |episode return| accepted (the largest reward over a million-step episode)."""
+    duplicates_remembered: int = 1_000_000
+    """(actor, env, sequence) keys of taken segments remembered to drop duplicates (about 100 bytes each)."""
 
 
 class SegmentIntake:
@@ -91,6 +113,9 @@ class SegmentIntake:
         self.stale_steps = 0
         self.surplus_segments = 0
         """Fresh segments dropped, oldest first, because more arrived than the next update uses."""
+        self.duplicate_segments = 0
+        """Segments dropped because one of the same (actor, env, sequence) was taken already."""
+        self._seen: collections.OrderedDict[tuple[str, int, int], None] = collections.OrderedDict()
         self.accepted_steps = 0
         self.steps_by_actor: collections.Counter[str] = collections.Counter()
         """Fresh env steps received per actor (the actor id of the rollout key)."""
@@ -140,13 +165,15 @@ class SegmentIntake:
         # far more during one update than it can use, and a decoded step weighs 0.55 MB (the BEV).
         arrivals: list[Segment] = []
         needed = samples
+        holding = {_identity(segment) for segment in fresh}
         for index in range(len(arrived) - 1, -1, -1):
             if needed <= 0:
                 self.surplus_segments += index + 1
                 break
             source, payload = arrived[index]
-            segment = self._keep(source, payload, policy_version)
+            segment = self._keep(source, payload, policy_version, holding)
             if segment is not None:
+                holding.add(_identity(segment))
                 arrivals.append(segment)
                 needed -= segment.length
         self._kept = fresh + arrivals[::-1]
@@ -161,6 +188,10 @@ class SegmentIntake:
             batch.append(segment)
             total += segment.length
         self.accepted_steps += total
+        for segment in batch:
+            self._seen[_identity(segment)] = None
+        while len(self._seen) > self.limits.duplicates_remembered:
+            self._seen.popitem(last=False)
         return batch
 
     @property
@@ -170,14 +201,21 @@ class SegmentIntake:
     def _is_fresh(self, segment_version: int, policy_version: int) -> bool:
         return 0 <= policy_version - segment_version <= self.max_policy_lag
 
-    def _keep(self, source: str, payload: bytes, policy_version: int) -> Segment | None:
-        """The payload's segment if it is valid and fresh; otherwise None, with the reason counted."""
+    def _keep(self, source: str, payload: bytes, policy_version: int,
+              holding: set[tuple[str, int, int]]) -> Segment | None:
+        """The payload's segment if it is valid, fresh and neither taken before nor among ``holding``;
+        otherwise None, with the reason counted."""
         try:
             rollout = decode(payload, Rollout)
             check_spec(rollout, self.observation_spec, self.action_dim)
+            check_bounds(rollout, self.limits)
             segment = Segment(**rollout.to_dict())
         except (WireError, ValueError) as error:
             self.rejections.record(source, error)
+            return None
+        identity = _identity(segment)
+        if identity in self._seen or identity in holding:
+            self.duplicate_segments += 1
             return None
         if not self._is_fresh(segment.policy_version, policy_version):
             self.stale_segments += 1
@@ -185,3 +223,23 @@ class SegmentIntake:
             return None
         self.steps_by_actor[source] += segment.length
         return segment
+
+
+def _identity(segment: Segment) -> tuple[str, int, int]:
+    return segment.actor_id, segment.env_index, segment.sequence
+
+
+def check_bounds(rollout: Rollout, limits: IntakeLimits) -> None:
+    """WireError unless the rollout is at most ``max_segment_steps`` long and its numbers lie within the
+    limits' bounds (the schema has already checked that they are finite)."""
+    if len(rollout.rewards) > limits.max_segment_steps:
+        raise WireError(f"{len(rollout.rewards)} steps, more than the segment length {limits.max_segment_steps}")
+    bounded = (("rewards", rollout.rewards, limits.max_abs_reward),
+               ("values", rollout.values, limits.max_abs_value),
+               ("truncation_values", rollout.truncation_values, limits.max_abs_value),
+               ("bootstrap_value", np.asarray([rollout.bootstrap_value]), limits.max_abs_value),
+               ("log_probs", rollout.log_probs, limits.max_abs_log_prob),
+               ("episode_returns", rollout.episode_returns, limits.max_abs_episode_return))
+    for name, values, bound in bounded:
+        if values.size and float(np.abs(values).max()) > bound:
+            raise WireError(f"{name}: |value| up to {float(np.abs(values).max()):.3g}, beyond the bound {bound:g}")

@@ -13,7 +13,11 @@ with ``save_first`` at the start, unless one already holds that version.
 
 Stopping: ``stop`` is checked between turns, and a stop inside the take or the update arrives there at once
 (``StopSignal.interrupting``). An update cut short is dropped: the learner goes back to the last finished
-version, so no checkpoint ever holds half-updated weights.
+version, so no checkpoint ever holds half-updated weights. So is an update whose weights or optimiser state
+come out NaN or infinite (counted in ``nonfinite_updates``): they are never published or saved.
+
+Resuming tries the newest checkpoint first; one that cannot be read (cut short, overwritten) is named with
+the reason and skipped for the next older one.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import collections
 import contextlib
 import copy
 import dataclasses
+import logging
 import random
 import time
 from collections.abc import Callable, Iterable
@@ -33,11 +38,19 @@ import numpy as np
 import torch
 
 from common.ppo.batch import batch_from_segments, episode_statistics
-from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from common.ppo.checkpoint import (
+    CheckpointReadError,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
 from common.ppo.update import Learner
 from common.stop import Interrupted
+
+log = logging.getLogger("planrl.training")
 
 RECENT_EPISODES = 100
 """Episode returns kept for the running mean a driver shows (and checkpoints carry over a resume)."""
@@ -166,30 +179,59 @@ class ResumeError(ValueError):
     """The newest checkpoint does not fit this run (other PPO settings or format); the message names it."""
 
 
+class NoReadableCheckpoint(ResumeError):
+    """Checkpoints are there but none can be read; the message names each and why."""
+
+
+def nonfinite_state(learner: Learner) -> str | None:
+    """The first weight or optimiser tensor holding NaN or infinity, by name; None when all are finite."""
+    for name, tensor in learner.policy.state_dict().items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            return f"policy.{name}"
+    for index, state in learner.optimizer.state_dict()["state"].items():
+        for name, tensor in state.items():
+            if torch.is_tensor(tensor) and tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                return f"optimizer state {index}.{name}"
+    return None
+
+
 class Training:
     """The learner, its checkpoints and the env-step budget; ``run`` trains until the budget or a stop."""
 
     def __init__(self, learner: Learner, checkpoints: Checkpoints, total_steps: int) -> None:
         self.learner, self.checkpoints, self.total_steps = learner, checkpoints, total_steps
         self.recent_returns: collections.deque[float] = collections.deque(maxlen=RECENT_EPISODES)
+        self.nonfinite_updates = 0
+        """Updates dropped because they made weights or optimiser state non-finite."""
+        self.unreadable: list[str] = []
+        """Why each checkpoint the resume skipped could not be read."""
 
     @property
     def mean_return(self) -> float | None:
         return float(np.mean(self.recent_returns)) if self.recent_returns else None
 
     def resume(self) -> Path | None:
-        """Continue from the newest checkpoint (weights, optimiser, counters, RNGs, recent returns);
-        returns it, or None when there is none. ResumeError when it does not fit."""
-        path = self.checkpoints.newest()
-        if path is None:
-            return None
-        try:
-            extra = load_checkpoint(path, self.learner)
-        except ValueError as error:
-            raise ResumeError(f"cannot resume from {path}: {error}") from None
-        self.checkpoints.saved_version = self.learner.update_count
-        self.recent_returns.extend(float(value) for value in extra.get("recent_returns", []))
-        return path
+        """Continue from the newest readable checkpoint (weights, optimiser, counters, RNGs, recent returns);
+        returns it, or None when there is none. A checkpoint that cannot be read is logged, named with the
+        reason, and the next older one is tried. ResumeError when the one read does not fit this run;
+        NoReadableCheckpoint when none can be read."""
+        found = list_checkpoints(self.checkpoints.directory)
+        for path in reversed(found):
+            try:
+                extra = load_checkpoint(path, self.learner)
+            except CheckpointReadError as error:
+                self.unreadable.append(str(error))
+                log.warning("cannot resume from %s; trying the next older checkpoint", error)
+                continue
+            except ValueError as error:
+                raise ResumeError(f"cannot resume from {path}: {error}") from None
+            self.checkpoints.saved_version = self.learner.update_count
+            self.recent_returns.extend(float(value) for value in extra.get("recent_returns", []))
+            return path
+        if found:
+            raise NoReadableCheckpoint(f"none of the {len(found)} checkpoints in {self.checkpoints.directory} can be "
+                                       f"read: {'; '.join(self.unreadable)}")
+        return None
 
     def run(self, source: ExperienceSource, hooks: Hooks | None = None, stop: Stop | None = None,
             save_first: bool = False) -> bool:
@@ -212,7 +254,9 @@ class Training:
             segments = experience.segments
             metrics = self._update(segments, hooks, stop)
             if metrics is None:
-                break
+                if stop.is_set():
+                    break
+                continue  # a non-finite update, dropped: collect again with the weights of before
             for segment in segments:
                 self.recent_returns.extend(segment.episode_returns.tolist())
             metrics.update(episode_statistics(segments))
@@ -226,23 +270,31 @@ class Training:
         return stop.is_set()
 
     def _update(self, segments: list[Segment], hooks: Hooks, stop: Stop) -> dict[str, float] | None:
-        """One PPO update on ``segments``; None when a stop cut it short (the learner is then as before)."""
+        """One PPO update on ``segments``; None when a stop cut it short or its result is not finite (the
+        learner is then as before)."""
         learner = self.learner
         version = learner.update_count
-        # Only a checkpoint on disk survives a stop inside the update: keep the finished state where no
-        # checkpoint holds it yet (checkpoint_every > 1, or a failed write).
-        finished = copy.deepcopy(learner.state_dict()) if self.checkpoints.saved_version != version else None
+        steps = sum(segment.length for segment in segments)
+        # The finished state, to go back to: a stop may cut the update short, and its result may not be finite.
+        finished = copy.deepcopy(learner.state_dict())
         try:
             with hooks.learning(segments), stop.interrupting():
                 with hooks.phase("batch"):
                     batch = batch_from_segments(segments, learner.config)
                 with hooks.phase("update"):
-                    return learner.update(batch)
+                    metrics = learner.update(batch)
         except Interrupted as stopped:
-            if finished is not None:
-                learner.load_state_dict(finished)
-            hooks.dropped(version, sum(segment.length for segment in segments), str(stopped))
+            learner.load_state_dict(finished)
+            hooks.dropped(version, steps, str(stopped))
             return None
+        broken = nonfinite_state(learner)
+        if broken is not None:
+            learner.load_state_dict(finished)
+            self.nonfinite_updates += 1
+            hooks.dropped(version, steps, f"NaN or infinity in {broken} (non-finite update "
+                                          f"{self.nonfinite_updates}, never published or saved)")
+            return None
+        return metrics
 
     def _save(self, hooks: Hooks) -> None:
         with hooks.phase("checkpoint"):

@@ -3,11 +3,16 @@
 The CSV (``progress.csv``) has one row per update and one column per metric, ``step`` first; a metric
 that first appears later (e.g. the first finished episode) widens the file, earlier rows leave it empty.
 Opening an existing directory appends, so a resumed run continues the same files.
+
+A full or read-only disk never stops training here: TensorBoard's writer is dropped at its first failure
+(creating, writing or closing it), said once in the log, and the CSV write raises the OSError for the
+caller to report.
 """
 
 from __future__ import annotations
 
 import csv
+import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -15,6 +20,8 @@ from pathlib import Path
 from torch.utils.tensorboard import SummaryWriter
 
 CSV_NAME = "progress.csv"
+
+log = logging.getLogger("planrl.training_log")
 
 
 class TrainingLog:
@@ -28,13 +35,27 @@ class TrainingLog:
                 header = next(csv.reader(stream), None)
             if header:
                 self._columns = header
-        self._writer = SummaryWriter(log_dir=str(self.directory / "tensorboard"))
+        self._writer: SummaryWriter | None = None
+        try:
+            self._writer = SummaryWriter(log_dir=str(self.directory / "tensorboard"))
+        except OSError as error:
+            self._tensorboard_failed("started", error)
+
+    def _tensorboard_failed(self, doing: str, error: OSError) -> None:
+        log.error("TensorBoard files in %s not %s (%s): metrics go to %s only", self.directory / "tensorboard",
+                  doing, error.strerror or error, self.csv_path)
+        self._writer = None
 
     def write(self, step: int, metrics: Mapping[str, float]) -> None:
-        """Log one update's metrics at env step ``step``."""
-        for name, value in metrics.items():
-            if math.isfinite(value):
-                self._writer.add_scalar(name, value, step)
+        """Log one update's metrics at env step ``step``; OSError when the CSV row cannot be written."""
+        if self._writer is not None:
+            try:
+                for name, value in metrics.items():
+                    if math.isfinite(value):
+                        self._writer.add_scalar(name, value, step)
+                self._writer.flush()
+            except OSError as error:
+                self._tensorboard_failed("written", error)
         new = [name for name in metrics if name not in self._columns]
         if new:
             self._widen(new)
@@ -44,7 +65,6 @@ class TrainingLog:
             if stream.tell() == 0:
                 writer.writeheader()
             writer.writerow(row)
-        self._writer.flush()
 
     def _widen(self, new_columns: list[str]) -> None:
         rows = []
@@ -60,7 +80,11 @@ class TrainingLog:
         temporary.replace(self.csv_path)
 
     def close(self) -> None:
-        self._writer.close()
+        if self._writer is not None:
+            try:
+                self._writer.close()
+            except OSError as error:  # a full disk must not turn a clean stop into a crash
+                self._tensorboard_failed("closed", error)
 
     def __enter__(self) -> TrainingLog:
         return self

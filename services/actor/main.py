@@ -36,7 +36,7 @@ from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import Rollout, Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
-from common.wire.tensors import state_dict_from_weights
+from common.wire.tensors import fitting_state_dict
 from services.lifecycle import (
     AlivePeers,
     Heartbeats,
@@ -79,6 +79,10 @@ class ActorConfig:
     version_wait_s: float = 120.0
     """Longest pause for newer weights [s]: if another actor died, the learner may need more steps than the
     others would send, and waiting for ever would stall the run."""
+    samples_per_update: int = 0
+    """The learner's ppo.samples_per_update (planrl up sets it): where given, each version's share is it
+    divided among the actors alive now (by liveliness), so when one dies or hangs the others collect its
+    part instead of pausing for weights that wait on it; 0: the share is steps_per_version."""
     policy: PolicyConfig = PolicyConfig()
     wire: WireConfig = WireConfig()
 
@@ -93,7 +97,7 @@ class ActorConfig:
         for name in ("num_envs", "segment_length", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("max_segments", "steps_per_version", "version_wait_s"):
+        for name in ("max_segments", "steps_per_version", "version_wait_s", "samples_per_update"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
 
@@ -133,9 +137,18 @@ class WeightsInbox:
 
 
 def load_weights(policy: Policy, weights: Weights, inbox: WeightsInbox) -> bool:
+    """Swap the weights in when every tensor fits (checked whole first); otherwise count the message as
+    rejected and keep acting with the weights and version of before."""
     try:
-        policy.load_state_dict(state_dict_from_weights(weights))
-    except RuntimeError as error:  # names or shapes of another network
+        state = fitting_state_dict(weights, policy.state_dict())
+    except ValueError as error:
+        inbox.rejections.record("weights", error)
+        return False
+    previous = {name: tensor.clone() for name, tensor in policy.state_dict().items()}
+    try:
+        policy.load_state_dict(state)
+    except RuntimeError as error:  # after the check above only a torch fault: go back to the old weights
+        policy.load_state_dict(previous)
         inbox.rejections.record("weights", error)
         return False
     inbox.version = weights.version
@@ -147,10 +160,11 @@ QUERY_BACKOFF_S = (1.0, 8.0)
 
 
 def wait_for_new_weights(
-    inbox: WeightsInbox, learners: AlivePeers, timeout: float, stop: StopSignal, beat: Callable[[], None]
+    inbox: WeightsInbox, learners: AlivePeers, timeout: float, stop: StopSignal, beat: Callable[[], None],
+    more_wanted: Callable[[], bool] = lambda: False,
 ) -> Weights | None:
-    """Newer weights (broadcast or queried), or None once ``timeout`` [s] passed, a learner (re)joined, or
-    the actor is stopping."""
+    """Newer weights (broadcast or queried), or None once ``timeout`` [s] passed, a learner (re)joined,
+    ``more_wanted()`` (the share grew: another actor left), or the actor is stopping."""
     started = time.monotonic()
     joins = learners.joins
     wait, next_query = QUERY_BACKOFF_S[0], started + QUERY_BACKOFF_S[0]
@@ -166,6 +180,9 @@ def wait_for_new_weights(
         if learners.joins != joins:
             log.info("a learner (re)joined: collecting a share for it")
             return None
+        if more_wanted():
+            log.info("fewer actors alive: collecting a larger share")
+            return None
     return None
 
 
@@ -179,6 +196,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         heartbeats = Heartbeats(session, run, "actor", config.actor_id)
         inbox = WeightsInbox(session, run)
         learners = AlivePeers(session, run, "learner")
+        actors = AlivePeers(session, run, "actor")
         envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not config.in_process)
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         policy.eval()
@@ -198,14 +216,22 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         "env_steps": steps_before_restarts + collector.env_steps, "env_restarts": restarts,
                         "weights_rejected": inbox.rejections.total, **timer.mean_ms()}
 
+            def share() -> int:
+                """Env steps to collect with one version (this actor's part of the learner's next update)."""
+                if not config.samples_per_update:
+                    return config.steps_per_version
+                return -(-config.samples_per_update // max(1, len(actors)))
+
             version_steps = 0  # env steps collected with the current weights
             while not stop.is_set() and (config.max_segments == 0 or published < config.max_segments):
                 with timer.phase("weights"):
                     weights = inbox.poll()
-                    if weights is None and 0 < config.steps_per_version <= version_steps:
+                    if weights is None and config.steps_per_version > 0 and share() <= version_steps:
                         weights = wait_for_new_weights(inbox, learners, config.version_wait_s, stop,
-                                                       lambda: heartbeats.beat(status(waiting=1)))
-                        version_steps = 0  # new weights, or waited long enough: collect another share
+                                                       lambda: heartbeats.beat(status(waiting=1)),
+                                                       lambda: share() > version_steps)
+                        if weights is not None or share() <= version_steps:
+                            version_steps = 0  # new weights, or waited long enough: collect another share
                     if weights is not None and load_weights(policy, weights, inbox):
                         collector.policy_version = inbox.version
                         version_steps = 0
@@ -232,6 +258,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         finally:
             envs.close(terminate=True)
             learners.undeclare()
+            actors.undeclare()
             token.undeclare()
     log.info("%s stopped (%s) after %d segments per env, %d env restarts",
              config.actor_id, stop.reason or "done", published, restarts)

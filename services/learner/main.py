@@ -39,7 +39,7 @@ from common.env_id import DEFAULT_ENV_ID
 from common.policy import Policy, PolicyConfig
 from common.ppo.intake import MIB, IntakeLimits, SegmentIntake, observation_spec
 from common.ppo.segment import Segment
-from common.ppo.training import Hooks, ResumeError, Training, seed_everything
+from common.ppo.training import Hooks, NoReadableCheckpoint, ResumeError, Training, seed_everything
 from common.ppo.training_log import TrainingLog
 from common.ppo.update import Learner, PpoConfig
 from common.ppo.vector_env import EnvFactory
@@ -98,6 +98,12 @@ class LearnerConfig:
     """Rollout payloads held undecoded at most [MiB]; beyond it the oldest are dropped and counted."""
     intake_source_mib_per_s: float = 64.0
     """Rollout bytes one source may send per second (4x that as a burst) [MiB/s]; the excess is dropped."""
+    segment_length: int = 128
+    """The actors' segment_length [env steps] (planrl up sets it): a longer rollout is rejected, since it
+    would count more env steps toward the budget than any actor collects at once."""
+    max_abs_reward: float = 1000.0
+    """Largest |reward| per step a rollout may hold (PlanRL's lie within [-32, 2]); values, log-probs and
+    episode returns have bounds of their own (common/ppo/intake.py IntakeLimits)."""
     policy: PolicyConfig = PolicyConfig()
     ppo: PpoConfig = PpoConfig()
     preset: str = ""
@@ -109,7 +115,7 @@ class LearnerConfig:
 
     def __post_init__(self) -> None:
         for name in ("total_steps", "checkpoint_every", "keep_checkpoints", "max_checkpoint_failures",
-                     "intake_max_mib", "intake_source_mib_per_s"):
+                     "intake_max_mib", "intake_source_mib_per_s", "segment_length", "max_abs_reward"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.max_policy_lag < 0 or self.torch_threads < 0:
@@ -171,6 +177,7 @@ class ServiceHooks(Hooks):
             "env_steps": learner.env_steps, "total_steps": self.config.total_steps, "actors": len(self.actors),
             "pending_steps": intake.pending_steps + self.learning_steps, "stale_segments": intake.stale_segments,
             "surplus_segments": intake.surplus_segments, "rejected": intake.rejections.total,
+            "duplicate_segments": intake.duplicate_segments, "nonfinite_updates": self.training.nonfinite_updates,
             "checkpoint_failures": self.checkpoints.write_failures, "dropped_payloads": sum(intake.dropped.values()),
             "dropped_mib": intake.dropped_bytes / MIB, "episode_return": self.training.mean_return or 0.0,
             **self.timer.mean_ms(),
@@ -214,9 +221,10 @@ class ServiceHooks(Hooks):
             log.error("metrics of version %d not written to %s: %s", learner.update_count,
                       self.training_log.csv_path, error.strerror or error)
         self.heartbeats.beat(current, force=True)
-        log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  dropped %d  update %.1f s",
-                 learner.update_count, learner.env_steps, current["episode_return"], len(self.actors),
-                 intake.stale_segments, intake.rejections.total, current["dropped_payloads"], metrics["update_seconds"])
+        log.info("version %d  env steps %d  return %.2f  actors %d  stale %d  rejected %d  duplicates %d  dropped %d  "
+                 "update %.1f s", learner.update_count, learner.env_steps, current["episode_return"], len(self.actors),
+                 intake.stale_segments, intake.rejections.total, intake.duplicate_segments,
+                 current["dropped_payloads"], metrics["update_seconds"])
 
     def close(self) -> None:
         self.training_log.close()
@@ -234,12 +242,16 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     learner = Learner(policy, config.ppo, config.device, seed=config.seed)
     limits = IntakeLimits(max_pending_bytes=config.intake_max_mib * MIB,
                           source_bytes_per_s=config.intake_source_mib_per_s * MIB,
-                          source_burst_bytes=int(4 * config.intake_source_mib_per_s * MIB))
+                          source_burst_bytes=int(4 * config.intake_source_mib_per_s * MIB),
+                          max_segment_steps=config.segment_length, max_abs_reward=config.max_abs_reward)
     intake = SegmentIntake(observation_spec(observation_space), action_space.shape[0], config.max_policy_lag, limits)
     checkpoints = AnnouncedCheckpoints(config)
     training = Training(learner, checkpoints, config.total_steps)
     try:
         resumed = training.resume() if config.resume else None
+    except NoReadableCheckpoint as error:  # a restart would meet them again
+        log.error("%s. Move them out of %s to start over, or start a new run_dir", error, config.checkpoint_dir)
+        return EXIT_FATAL
     except ResumeError as error:  # other PPO settings or format: a restart would refuse it again
         log.error("%s (or start a new run_dir)", error)
         return EXIT_CONFIG

@@ -2,12 +2,19 @@ import subprocess
 import sys
 import textwrap
 
+import numpy as np
 import pytest
 import torch
 
 from common.ppo import checkpoint
 from common.ppo.batch import batch_from_segments
-from common.ppo.checkpoint import latest_checkpoint, list_checkpoints, load_checkpoint, save_checkpoint
+from common.ppo.checkpoint import (
+    CheckpointReadError,
+    latest_checkpoint,
+    list_checkpoints,
+    load_checkpoint,
+    save_checkpoint,
+)
 from common.ppo.update import Learner, PpoConfig
 from tests.ppo.segment_factory import make_segment
 from tests.ppo.test_ppo_learner import ACTIONS, OBSERVATIONS, small_policy
@@ -96,8 +103,36 @@ def test_a_crash_while_writing_leaves_the_previous_checkpoints_intact(tmp_path, 
 def test_loading_refuses_arbitrary_objects(tmp_path):
     path = tmp_path / "checkpoint_000000001.pt"
     torch.save({"format": 1, "learner": {}, "rng": {}, "extra": {"evil": Learner}}, path)
-    with pytest.raises(Exception, match="[Ww]eights only load failed|Unsupported global"):
+    with pytest.raises(CheckpointReadError, match="objects other than tensors and plain data") as refused:
         load_checkpoint(path, Learner(small_policy(), CONFIG, "cpu"))
+    assert str(path) in str(refused.value) and "weights_only" not in str(refused.value)
+
+
+@pytest.mark.parametrize("damage", ["truncated", "random", "empty", "no_learner", "half_learner"])
+def test_a_damaged_checkpoint_is_named_with_the_reason_and_never_with_torch_advice(tmp_path, damage):
+    learner = Learner(small_policy(), CONFIG, "cpu")
+    path = save_checkpoint(tmp_path, learner)
+    data = path.read_bytes()
+    if damage == "truncated":
+        path.write_bytes(data[: len(data) // 2])
+    elif damage == "random":
+        path.write_bytes(np.random.default_rng(0).bytes(len(data)))
+    elif damage == "empty":
+        path.write_bytes(b"")
+    elif damage == "no_learner":
+        torch.save({"format": 1, "extra": {}}, path)
+    else:
+        payload = torch.load(path, weights_only=True)
+        del payload["learner"]["policy"]
+        torch.save(payload, path)
+    fresh = Learner(small_policy(), CONFIG, "cpu")
+    before = {name: value.clone() for name, value in fresh.policy.state_dict().items()}
+    with pytest.raises(CheckpointReadError) as refused:
+        load_checkpoint(path, fresh)
+    message = str(refused.value)
+    assert message.startswith(f"{path}: ") and "\n" not in message, message
+    assert "weights_only" not in message and "KeyError: " not in message, message
+    assert all(torch.equal(before[name], value) for name, value in fresh.policy.state_dict().items())
 
 
 def test_other_ppo_settings_are_refused_on_resume(tmp_path):

@@ -7,6 +7,7 @@ import os
 import signal
 import sys
 
+import numpy as np
 import pytest
 import torch
 
@@ -153,3 +154,54 @@ def test_sigterm_inside_an_update_drops_it_and_saves_the_last_finished_one(tmp_p
         assert resumed.learner.update_count == 2
         for name, value in resumed.learner.policy.state_dict().items():
             torch.testing.assert_close(value, record.finished[name], rtol=0, atol=0)
+
+
+def test_an_update_with_non_finite_results_is_dropped_and_the_previous_weights_stay(tmp_path):
+    with local_training(tmp_path, updates=3, every=1) as (training, source):
+        poisoned = {"left": 1}
+
+        def poisoning(version):
+            experience = source(version)
+            if version == 1 and poisoned["left"]:
+                poisoned["left"] -= 1
+                # Finite, but beyond what float32 returns hold: the batch's returns overflow to infinity.
+                experience.segments[0].rewards[:] = 3e38
+            return experience
+
+        class Drops(Record):
+            drops: list[tuple[int, int, str]] = []
+
+            def dropped(self, version, steps, reason) -> None:
+                self.drops.append((version, steps, reason))
+                self.kept = {name: value.clone() for name, value in training.learner.policy.state_dict().items()}
+
+        record = Drops(training)
+        with np.errstate(over="ignore", invalid="ignore"):  # the overflow is the point
+            training.run(poisoning, record, save_first=True)
+        assert training.nonfinite_updates == 1 and len(record.drops) == 1
+        version, steps, reason = record.drops[0]
+        assert (version, steps) == (1, SAMPLES) and "NaN or infinity in " in reason, reason
+        assert [event for event in record.events if event[0] == "update"] == [("update", 1), ("update", 2),
+                                                                              ("update", 3)]
+    for path in list_checkpoints(tmp_path):
+        payload = torch.load(path, weights_only=True)
+        assert all(bool(torch.isfinite(value).all()) for value in payload["learner"]["policy"].values()), path
+
+
+def test_resume_skips_an_unreadable_newest_checkpoint_for_the_next_older(tmp_path):
+    from common.ppo.training import NoReadableCheckpoint
+
+    with local_training(tmp_path, updates=3, every=1) as (training, source):
+        training.run(source, Record(training))
+    newest = list_checkpoints(tmp_path)[-1]
+    newest.write_bytes(newest.read_bytes()[:1000])  # a write cut short
+    with local_training(tmp_path, updates=3, every=1) as (training, _):
+        assert training.learner.update_count == 2
+        assert len(training.unreadable) == 1 and str(newest) in training.unreadable[0]
+        assert "cut short" in training.unreadable[0]
+    for path in list_checkpoints(tmp_path):
+        path.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(NoReadableCheckpoint, match="none of the 3 checkpoints") as refused:
+        with local_training(tmp_path, updates=3, every=1):
+            pass
+    assert "weights_only" not in str(refused.value)

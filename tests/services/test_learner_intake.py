@@ -106,3 +106,52 @@ def test_arrivals_are_capped_in_bytes_and_per_source_rate(toy):
     assert intake.dropped["full"] == 2
     batch = intake.take(policy_version=0, samples=16, timeout=0.01)
     assert batch is not None and intake.received == 14
+
+
+def test_a_rollout_longer_than_the_segment_length_is_rejected(toy):
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1, limits=IntakeLimits(max_segment_steps=16))
+    long = dataclasses.replace(segments[0], **{name: np.concatenate([getattr(segments[0], name)] * 100) for name in (
+        "unit_actions", "log_probs", "values", "rewards", "terminated", "truncated", "events", "truncation_values")},
+        observations={"obs": np.concatenate([segments[0].observations["obs"]] * 100)})
+    intake.offer("actor-a", payload(long))
+    intake.offer("actor-a", payload(segments[1]))
+    assert intake.take(policy_version=0, samples=17, timeout=0.01) is None  # the 1600 steps never count
+    assert intake.pending_steps == 16 and intake.rejections.counts == {"actor-a": 1}
+
+
+@pytest.mark.parametrize("field,value", [("rewards", 1e30), ("values", -1e12), ("log_probs", -1e9),
+                                         ("truncation_values", 1e9), ("bootstrap_value", 3e38),
+                                         ("episode_returns", 1e300)])
+def test_numbers_beyond_what_env_and_policy_produce_are_rejected(toy, field, value):
+    segments, spec = toy
+    segment = segments[0]
+    if field == "bootstrap_value":
+        changed = dataclasses.replace(segment, bootstrap_value=value)
+    elif field == "episode_returns":
+        changed = dataclasses.replace(segment, episode_returns=np.array([value]), episode_lengths=np.array([5]))
+    else:
+        array = getattr(segment, field).copy()
+        array[3] = value
+        changed = dataclasses.replace(segment, **{field: array})
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    intake.offer("actor-a", payload(changed))
+    assert intake.take(policy_version=0, samples=1, timeout=0.01) is None
+    assert intake.rejections.counts == {"actor-a": 1}
+
+
+def test_a_segment_sent_twice_is_dropped_and_counted_never_raised(toy):
+    from common.ppo.batch import batch_from_segments
+    from common.ppo.update import PpoConfig
+
+    segments, spec = toy
+    intake = SegmentIntake(spec, action_dim=2, max_policy_lag=1)
+    for segment in (segments[0], segments[0]):  # twice within one batch
+        intake.offer("actor-a", payload(segment))
+    assert intake.take(policy_version=0, samples=32, timeout=0.01) is None
+    assert intake.duplicate_segments == 1 and intake.pending_steps == 16
+    intake.offer("actor-a", payload(segments[1]))
+    batch = intake.take(policy_version=0, samples=32, timeout=0.01)
+    batch_from_segments(batch, PpoConfig(samples_per_update=32, minibatch_size=16))
+    intake.offer("actor-a", payload(segments[1]))  # again, after it was taken
+    assert intake.take(policy_version=0, samples=1, timeout=0.01) is None and intake.duplicate_segments == 2
