@@ -121,10 +121,15 @@ class Restarts:
     """Restarts of one crashed service allowed within window_s; one more crash stops the run."""
     window_s: float = dataclasses.field(default=600.0, metadata=flag("--restart-window"))
     """Window of max_restarts [s]."""
+    heartbeat_timeout_s: float = dataclasses.field(default=60.0, metadata=flag("--heartbeat-timeout"))
+    """A service that sent heartbeats and then none for this long is taken as hung (stopped, deadlocked):
+    it is said on the terminal and in its log, killed and restarted like a crashed one [s]; 0: never."""
 
     def __post_init__(self) -> None:
         if self.max_restarts < 0 or self.window_s <= 0:
             raise ConfigError("restarts.max_restarts must not be negative and restarts.window_s must be positive")
+        if self.heartbeat_timeout_s < 0:
+            raise ConfigError(f"restarts.heartbeat_timeout_s must not be negative, got {self.heartbeat_timeout_s}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -39,21 +39,18 @@ class Checkpoint:
 
 def read_checkpoint(path: str | Path) -> Checkpoint:
     """A checkpoint file's bytes and its run's env settings, or a DriverError saying what is wrong."""
-    import io
-
-    import torch
-
-    from common.ppo.checkpoint import observation_settings
+    from common.ppo.checkpoint import observation_settings, read_payload
 
     path = Path(path)
     if not path.is_file():
         raise DriverError(f"checkpoint {path} not found (give a checkpoint file or 'scripted')")
     try:
         data = path.read_bytes()
-        payload = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
-    except Exception as error:  # noqa: BLE001 - torch raises many kinds for a file that is not a checkpoint
-        raise DriverError(f"cannot read checkpoint {path}: {type(error).__name__}: {error}".splitlines()[0]) \
-            from None
+        _, payload = read_payload(data)
+    except OSError as error:
+        raise DriverError(f"cannot read checkpoint {path}: {error.strerror or error}") from None
+    except ValueError as error:  # says why in its own words: torch's may advise unsafe loading
+        raise DriverError(f"cannot read checkpoint {path}: {str(error).removeprefix('checkpoint bytes: ')}") from None
     if not isinstance(payload, dict) or "learner" not in payload or "policy_config" not in payload:
         raise DriverError(f"{path} is not a PlanRL checkpoint (no policy weights and settings in it)")
     extra = payload.get("extra") or {}

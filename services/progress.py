@@ -42,6 +42,10 @@ class Progress:
                         disable=not self.interactive)
         self._shown_version, self._shown_at = -1, time.monotonic()
         self._baseline_set = False
+        self._heard: dict[str, float] = {}
+        """instance -> when its latest sane heartbeat arrived (time.monotonic; kept when its token goes)."""
+        self.silent: dict[str, float] = {}
+        """Service name -> seconds without a heartbeat, for those quiet a while (planrl up sets it)."""
 
     def on_alive(self, sample: Any) -> None:
         """A liveliness change on planrl/<run>/alive/<service>/<instance>."""
@@ -65,6 +69,17 @@ class Progress:
                 self.rejected += 1
                 return
             self.latest[name] = beat
+            self._heard[name] = time.monotonic()
+
+    def last_heard(self, instance: str) -> float | None:
+        """When the latest sane heartbeat of ``instance`` ("learner/learner") arrived (time.monotonic)."""
+        with self._lock:
+            return self._heard.get(instance)
+
+    def is_alive(self, instance: str) -> bool:
+        """Whether ``instance`` holds its liveliness token."""
+        with self._lock:
+            return instance in self.alive
 
     def _sane(self, name: str, beat: Heartbeat) -> bool:
         if name != f"{beat.service}/{beat.instance}" or name not in self.alive:
@@ -108,6 +123,8 @@ class Progress:
         waiting = self.waiting_actors()
         if waiting:
             postfix["waiting for weights"] = waiting
+        if self.silent:
+            postfix["silent"] = ",".join(f"{name} {seconds:.0f}s" for name, seconds in sorted(self.silent.items()))
         if evaluator is not None and int(evaluator.status.get("best_step", -1)) >= 0:
             postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
         if self.interactive:

@@ -9,6 +9,9 @@ Each child leads its own process group, so Ctrl-C reaches only ``up`` and a serv
 - anything else, a crash (an exception, ``kill -9``, the OOM killer): what is left of its group is
   killed, and it is restarted after a backoff (1 s, doubling to 30 s) — at most ``max_restarts`` times
   within ``window_s``; one more death inside the window and the run stops, saying so.
+
+A child that hangs (stopped, deadlocked) does not exit: its caller, which watches heartbeats, kills it
+with ``kill_hung`` and it is then judged as a crash.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import os
+import shutil
 import signal
 import subprocess
 import time
@@ -64,6 +68,8 @@ class Services:
         self._crashes: dict[str, collections.deque[float]] = {name: collections.deque() for name in commands}
         self._log_start: dict[str, int] = {}
         self._due: dict[str, float] = {}
+        self.started_at: dict[str, float] = {}
+        """name -> when its current process started (time.monotonic)."""
         log_dir.mkdir(parents=True, exist_ok=True)
 
     def log_path(self, name: str) -> Path:
@@ -72,6 +78,7 @@ class Services:
     def start(self, name: str) -> None:
         path = self.log_path(name)
         self._log_start[name] = path.stat().st_size if path.exists() else 0
+        self.started_at[name] = time.monotonic()
         with path.open("a") as log:
             self.processes[name] = subprocess.Popen(
                 self.commands[name], stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
@@ -84,9 +91,14 @@ class Services:
             with self.log_path(name).open("rb") as stream:
                 stream.seek(self._log_start.get(name, 0))
                 text = stream.read().decode(errors="replace")
-        except OSError:
-            return ""
-        return "\n".join(text.rstrip().splitlines()[-lines:])
+        except OSError as error:
+            return f"(its log {self.log_path(name)} cannot be read: {error.strerror or error})"
+        tail = "\n".join(text.rstrip().splitlines()[-lines:])
+        if tail:
+            return tail
+        free = log_space(self.log_dir)
+        full = f"; the disk of {self.log_dir} has {free} bytes free, so its lines were lost" if free < LOW_SPACE else ""
+        return f"(it wrote nothing to {self.log_path(name)} since it started{full})"
 
     def poll(self) -> list[Exit]:
         """Children that exited since the last call (each reported once), and due restarts started."""
@@ -121,6 +133,13 @@ class Services:
         self._due[name] = now + wait
         return Exit(name, code, "restarting", restart_in=wait, crashes=len(crashes))
 
+    def kill_hung(self, name: str) -> None:
+        """SIGKILL a child that stopped answering (SIGTERM would wait on a stopped process); the next
+        ``poll`` reports it as killed, and it is restarted as after a crash."""
+        process = self.processes.get(name)
+        if process is not None:
+            _kill_group(process)
+
     def restart_now(self, name: str) -> None:
         """Start ``name`` again at once (an actor or evaluator that exited 0 was stopped from outside)."""
         self._due[name] = time.monotonic()
@@ -143,6 +162,18 @@ class Services:
                 pass
             _kill_group(process)
             process.wait()
+
+
+LOW_SPACE = 64 * 1024
+"""Free bytes under which a disk counts as full for log lines [bytes]."""
+
+
+def log_space(folder: Path) -> int:
+    """Free bytes on the disk of ``folder`` (a large number when it cannot be told)."""
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return 2**62
 
 
 def _kill_group(process: subprocess.Popen) -> None:

@@ -8,17 +8,23 @@ evaluator as separate processes wired over zenoh on loopback, with one progress 
 
 The run's settings are one RunConfig (common/run_config.py): a TOML file (``--config``), then the options
 (made from RunConfig's fields), then ``--set``, over the preset's, checked once before anything starts. The
-effective settings go to ``<run-dir>/run.toml``; run again with the same ``--run-dir`` to resume from the
+effective settings go to ``<run-dir>/run.toml`` once the learner has accepted them (it refuses to resume
+checkpoints trained with other settings); run again with the same ``--run-dir`` to resume from the
 newest checkpoint, with that file under any new options. A resumed run may change its budget, processes
 or evaluation, not its env, preset, network or PPO settings: up refuses, naming them. Each service gets its
 own typed config built from the run's, as ``<run-dir>/services/<name>.toml`` (``--config``), and the
 learner records the run's settings in every checkpoint.
 
+One run folder holds one run: a second ``planrl up`` on it is refused, naming the one running
+(services/run_lock.py).
+
 The services are the same programs that run on several machines (``planrl router|learner|actor|
 evaluator``); their logs go to ``<run-dir>/logs``. A service that crashes is restarted (the learner resumes
-from its newest checkpoint; services/supervisor.py says how often); one that refuses its settings stops
-the run with its message on the terminal. When the learner has spent the step budget, the evaluator
-finishes the last checkpoints and the table of results is printed. Ctrl-C (or SIGTERM) stops everything:
+from its newest checkpoint; services/supervisor.py says how often), the router too (zenoh clients
+reconnect); so is one that hangs: a service that sent heartbeats and then none for
+``restarts.heartbeat_timeout_s`` is said to be silent, killed and restarted. One that refuses its settings
+stops the run with its message on the terminal. A full log disk is said once. When the learner has spent
+the step budget, the evaluator finishes the last checkpoints and the table of results is printed. Ctrl-C (or SIGTERM) stops everything:
 each service gets SIGTERM, then, after a grace period, its whole process group (env processes, SUMO) is
 killed, so nothing is left behind.
 """
@@ -41,7 +47,8 @@ from common.wire.session import WireConfig, open_session
 from services.lifecycle import EXIT_CONFIG, StopSignal, check_folder
 from services.progress import Progress
 from services.results import query_results
-from services.supervisor import Exit, RestartPolicy, Services
+from services.run_lock import RunLock
+from services.supervisor import LOW_SPACE, Exit, RestartPolicy, Services, log_space
 
 
 RUN_FILE = "run.toml"
@@ -109,12 +116,23 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
 
 
 def write_run(run: RunConfig) -> dict[str, Path]:
-    """run.toml and each service's config file (``<run_dir>/services/<name>.toml``), each written atomically;
-    name -> its file. The wire settings up gives as flags stay off the files; files of services this run
-    no longer has (an earlier run with more actors) are deleted."""
+    """run.toml and each service's config file; name -> its file (``write_service_files``)."""
+    files = write_service_files(run)
+    save_run_file(run)
+    return files
+
+
+def save_run_file(run: RunConfig) -> None:
+    """``<run_dir>/run.toml``, written atomically: what a resumed run reads again."""
+    _write_toml(Path(run.run_dir) / RUN_FILE, to_dict(run))
+
+
+def write_service_files(run: RunConfig) -> dict[str, Path]:
+    """Each service's config file (``<run_dir>/services/<name>.toml``), each written atomically; name -> its
+    file. The wire settings up gives as flags stay off the files; files of services this run no longer has
+    (an earlier run with more actors) are deleted."""
     folder = Path(run.run_dir) / "services"
     folder.mkdir(parents=True, exist_ok=True)
-    _write_toml(Path(run.run_dir) / RUN_FILE, to_dict(run))
     files = {}
     for name, config in service_configs(run).items():
         files[name] = folder / f"{name}.toml"
@@ -141,10 +159,19 @@ def service_commands(run: RunConfig, files: dict[str, Path]) -> dict[str, list[s
     return commands
 
 
+def heartbeat_instances(run: RunConfig) -> dict[str, str]:
+    """Service name -> the "<service>/<instance>" its heartbeats name (the router sends none)."""
+    instances = {}
+    for name, config in service_configs(run).items():
+        kind = name.split("-")[0]
+        instances[name] = f"{kind}/{getattr(config, f'{kind}_id')}"
+    return instances
+
+
 def up(config: RunConfig) -> int:
     run_dir = Path(config.run_dir)
     policy = RestartPolicy(config.restarts.max_restarts, config.restarts.window_s)
-    services = Services(service_commands(config, write_run(config)), run_dir / "logs", policy)
+    services = Services(service_commands(config, write_service_files(config)), run_dir / "logs", policy)
     stop = StopSignal()
     print(f"planrl up: run {config.run!r} in {run_dir}, router {config.endpoint}, logs in {run_dir / 'logs'}",
           file=sys.stderr)
@@ -155,6 +182,8 @@ def up(config: RunConfig) -> int:
         services.start(name)
     status = 0
     progress = Progress(config.total_steps)
+    instances = heartbeat_instances(config)
+    watch = Watch(services, progress, instances, config.restarts.heartbeat_timeout_s)
     try:
         wire = WireConfig(run=config.run, mode="client", connect=(config.endpoint,), client_wait_s=30.0)
         with open_session(wire) as session:
@@ -162,6 +191,7 @@ def up(config: RunConfig) -> int:
                                                             history=True)
             heartbeats = session.declare_subscriber(keys.heartbeats(config.run), progress.on_sample)
             learner_done_at = None
+            run_saved = False
             while not stop.wait(0.5):
                 progress.render()
                 for gone in services.poll():
@@ -170,6 +200,10 @@ def up(config: RunConfig) -> int:
                         learner_done_at = time.time()
                 if stop.is_set():
                     break
+                if not run_saved and progress.is_alive(instances["learner"]):
+                    save_run_file(config)  # the learner resumed (or started) with these settings
+                    run_saved = True
+                watch.check()
                 if learner_done_at is not None and (
                     progress.evaluator_idle_since(learner_done_at + 1.0)
                     or time.time() - learner_done_at > config.evaluation.wait_s
@@ -193,16 +227,65 @@ def up(config: RunConfig) -> int:
     return 130 if stop.is_set() and stop.reason.startswith("SIG") else 0
 
 
+class Watch:
+    """What up checks each turn besides exits: services gone silent (hung) and a full log disk."""
+
+    def __init__(self, services: Services, progress: Progress, instances: dict[str, str], timeout_s: float) -> None:
+        self.services, self.progress, self.instances, self.timeout_s = services, progress, instances, timeout_s
+        self._log_full = False
+        self._space_checked = 0.0
+
+    def check(self) -> None:
+        self._silent_services()
+        if time.monotonic() - self._space_checked > 2.0:
+            self._space_checked = time.monotonic()
+            self._log_space()
+
+    def _silent_services(self) -> None:
+        """Say which services are quiet on the bar; kill (to restart) one quiet past the timeout. Only a
+        service that has sent a heartbeat since it (re)started is judged: starting may take long."""
+        if self.timeout_s <= 0:
+            return
+        now, silent = time.monotonic(), {}
+        for name, instance in self.instances.items():
+            heard = self.progress.last_heard(instance)
+            if name not in self.services.processes or heard is None or heard < self.services.started_at[name]:
+                continue
+            quiet = now - heard
+            if quiet > min(10.0, self.timeout_s / 2):
+                silent[name] = quiet
+            if quiet > self.timeout_s:
+                message = (f"planrl up: {name} sent no heartbeat for {quiet:.0f} s (hung or stopped?); killing it "
+                           f"to restart it")
+                self.progress.say(message)
+                _append(self.services.log_path(name), message)
+                self.services.kill_hung(name)
+        self.progress.silent = silent
+
+    def _log_space(self) -> None:
+        free = log_space(self.services.log_dir)
+        if free < LOW_SPACE and not self._log_full:
+            self.progress.say(f"planrl up: the disk of {self.services.log_dir} is full ({free} bytes free): the "
+                              f"services' log lines are lost until space is freed")
+        elif free >= LOW_SPACE and self._log_full:
+            self.progress.say(f"planrl up: {self.services.log_dir} has space again; log lines are kept")
+        self._log_full = free < LOW_SPACE
+
+
+def _append(path: Path, line: str) -> None:
+    try:
+        with path.open("a") as stream:
+            stream.write(f"{time.strftime('%H:%M:%S')} {line}\n")
+    except OSError:
+        pass  # a full log disk is said on the terminal
+
+
 def _on_exit(gone: Exit, services: Services, progress: Progress, stop: StopSignal, status: int) -> int:
     """Say what happened to a child that exited, restart or stop the run; the run's exit status so far."""
     log = services.log_path(gone.name)
     if gone.name == "learner" and gone.verdict == "done":
         return status
-    if gone.name == "router":
-        progress.say(f"planrl up: the router {gone.describe()}; stopping\n{services.log_tail(gone.name)}")
-        stop.set("router exited")
-        return status or 1
-    if gone.verdict == "done":  # an actor or the evaluator stopped from outside: it is still needed
+    if gone.verdict == "done":  # the router, an actor or the evaluator stopped from outside: still needed
         progress.say(f"planrl up: {gone.name} {gone.describe()}; starting it again")
         services.restart_now(gone.name)
         return status
@@ -233,6 +316,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = load_run_config(args.config, [*given_overrides(args), *args.set])
+        lock = RunLock(config.run_dir, f"router {config.endpoint}")
+        lock.acquire()
     except ConfigError as error:
         print(f"planrl up: {error}", file=sys.stderr)
         return 2
@@ -241,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C while stopping; the services die with this process
         print("\nplanrl up: interrupted again; stopped at once (the newest checkpoint is kept)", file=sys.stderr)
         return 130
+    finally:
+        lock.release()
 
 
 if __name__ == "__main__":

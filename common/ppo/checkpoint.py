@@ -48,13 +48,13 @@ def _why_unreadable(error: BaseException, size: int | None) -> str:
     """Why torch could not load a file, in our words (torch's text may suggest weights_only=False)."""
     if size == 0:
         return "the file is empty"
-    if isinstance(error, pickle.UnpicklingError):
+    if isinstance(error, pickle.UnpicklingError) and "Unsupported global" in str(error):
         return ("it holds Python objects other than tensors and plain data, which are never loaded (overwritten "
                 "by another program, or not a PlanRL checkpoint)")
     if isinstance(error, (EOFError, zipfile.BadZipFile)) or "PytorchStreamReader" in str(error) \
             or "zip archive" in str(error):
         return "it is cut short or damaged (not a complete torch file: a write that did not finish?)"
-    return f"it is not a torch checkpoint, or is damaged ({type(error).__name__} while reading it)"
+    return "it is not a torch checkpoint file, or it is damaged (cut short or overwritten)"
 
 
 def read_payload(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:

@@ -163,3 +163,14 @@ def test_an_exported_policy_acts_the_same_is_smaller_and_cannot_resume(tmp_path)
         load_checkpoint(exported, Learner(small_policy(seed=1), CONFIG, "cpu", seed=7))
     assert export.main([str(tmp_path / "missing.pt"), str(tmp_path / "x.pt")]) == 2
     assert export_policy(saved, tmp_path / "again.pt").exists()
+
+
+def test_a_driver_names_a_corrupt_checkpoint_and_why(tmp_path):
+    from services.drivers import DriverError, read_checkpoint
+
+    path = tmp_path / "model.pt"
+    path.write_bytes(np.random.default_rng(29).bytes(4096))
+    with pytest.raises(DriverError) as refused:
+        read_checkpoint(path)
+    assert str(refused.value) == (f"cannot read checkpoint {path}: it is not a torch checkpoint file, or it is "
+                                  "damaged (cut short or overwritten)"), refused.value
