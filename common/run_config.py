@@ -121,7 +121,7 @@ class Restarts:
     """Restarts of one crashed service allowed within window_s; one more crash stops the run."""
     window_s: float = dataclasses.field(default=600.0, metadata=flag("--restart-window"))
     """Window of max_restarts [s]."""
-    heartbeat_timeout_s: float = dataclasses.field(default=60.0, metadata=flag("--heartbeat-timeout"))
+    heartbeat_timeout_s: float = dataclasses.field(default=30.0, metadata=flag("--heartbeat-timeout"))
     """A service that sent heartbeats and then none for this long is taken as hung (stopped, deadlocked):
     it is said on the terminal and in its log, killed and restarted like a crashed one [s]; 0: never."""
 

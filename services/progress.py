@@ -24,6 +24,26 @@ LEARNER = "learner/learner"
 EVALUATOR = "evaluator/evaluator"
 
 
+def evaluator_doing(status: dict[str, Any]) -> str:
+    """What the evaluator's heartbeat says it does: "idle", or the step it scores and its routes done."""
+    if int(status.get("idle", 0)) == 1 or "scoring_step" not in status:
+        return "idle"
+    done, total = status.get("routes_done"), status.get("routes_total")
+    routes = f" {done}/{total} routes" if done is not None and total else ""
+    acting = f" {status['acting']}" if status.get("acting") else ""
+    return f"scoring step {status['scoring_step']}{acting}{routes}"
+
+
+def rate_and_eta(steps: float, seconds: float, remaining: float) -> str:
+    """"812 steps/s, 1:23:45 left" for ``steps`` env steps in ``seconds`` with ``remaining`` to go."""
+    from tqdm import tqdm
+
+    if seconds <= 0 or steps <= 0:
+        return "? steps/s"
+    rate = steps / seconds
+    return f"{rate:.0f} steps/s, {tqdm.format_interval(max(0.0, remaining) / rate)} left"
+
+
 class Progress:
     """Latest sane heartbeat per service instance; a tqdm bar on a terminal, else a line per new version
     (and every 30 s)."""
@@ -125,15 +145,19 @@ class Progress:
             postfix["waiting for weights"] = waiting
         if self.silent:
             postfix["silent"] = ",".join(f"{name} {seconds:.0f}s" for name, seconds in sorted(self.silent.items()))
-        if evaluator is not None and int(evaluator.status.get("best_step", -1)) >= 0:
-            postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
+        if evaluator is not None:
+            postfix["eval"] = evaluator_doing(evaluator.status)
+            if int(evaluator.status.get("best_step", -1)) >= 0:
+                postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
         if self.interactive:
             self.bar.set_postfix(postfix, refresh=False)
             self.bar.refresh()
         elif status.get("version") != self._shown_version or time.monotonic() - self._shown_at > 30:
             self._shown_version, self._shown_at = status.get("version"), time.monotonic()
             fields = "  ".join(f"{key} {value}" for key, value in postfix.items())
-            print(f"env steps {self.bar.n}/{self.bar.total}  {fields}", file=sys.stderr, flush=True)
+            meter = self.bar.format_dict
+            pace = rate_and_eta(meter["n"] - meter["initial"], meter["elapsed"], meter["total"] - meter["n"])
+            print(f"env steps {self.bar.n}/{self.bar.total}  {pace}  {fields}", file=sys.stderr, flush=True)
 
     def evaluator_idle_since(self, moment: float) -> bool:
         with self._lock:

@@ -24,9 +24,9 @@ from its newest checkpoint; services/supervisor.py says how often), the router t
 reconnect); so is one that hangs: a service that sent heartbeats and then none for
 ``restarts.heartbeat_timeout_s`` is said to be silent, killed and restarted. One that refuses its settings
 stops the run with its message on the terminal. A full log disk is said once. When the learner has spent
-the step budget, the evaluator finishes the last checkpoints and the table of results is printed. Ctrl-C (or SIGTERM) stops everything:
-each service gets SIGTERM, then, after a grace period, its whole process group (env processes, SUMO) is
-killed, so nothing is left behind.
+the step budget, the evaluator finishes the last checkpoints and the table of results is printed. Ctrl-C
+(or SIGTERM) stops everything: each service gets SIGTERM, then, after a grace period, its whole process
+group (env processes, SUMO) is killed, so nothing is left behind.
 """
 from __future__ import annotations
 

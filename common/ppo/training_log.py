@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import logging
 import math
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -22,6 +23,21 @@ from torch.utils.tensorboard import SummaryWriter
 CSV_NAME = "progress.csv"
 
 log = logging.getLogger("planrl.training_log")
+
+def _quiet_tensorboard_threads() -> None:
+    """TensorBoard writes from a thread of its own, which dies with a traceback on a full disk; the same
+    error reaches TrainingLog at its next write or close, where it is said once in a line. Other threads'
+    errors go to the hook there was before."""
+    previous = threading.excepthook
+    if getattr(previous, "quiets_tensorboard", False):
+        return
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if not (isinstance(args.exc_value, OSError) and type(args.thread).__name__ == "_AsyncWriterThread"):
+            previous(args)
+
+    hook.quiets_tensorboard = True  # type: ignore[attr-defined]
+    threading.excepthook = hook
 
 
 class TrainingLog:
@@ -36,6 +52,7 @@ class TrainingLog:
             if header:
                 self._columns = header
         self._writer: SummaryWriter | None = None
+        _quiet_tensorboard_threads()
         try:
             self._writer = SummaryWriter(log_dir=str(self.directory / "tensorboard"))
         except OSError as error:

@@ -237,7 +237,8 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         version_steps = 0
                 if stop.is_set():
                     break
-                with timer.phase("collect"):
+                # Beats go on while a segment of slow envs is collected: planrl up takes a silent actor as hung.
+                with timer.phase("collect"), heartbeats.in_background(lambda: status(waiting=0)):
                     try:
                         segments = collector.collect()
                     except Exception as error:  # noqa: BLE001 - a simulator crash must not stop the actor

@@ -145,3 +145,27 @@ def test_resuming_with_other_ppo_settings_is_refused_not_crashed(services, endpo
     learner.wait(60)
     log = services.log("learner")
     assert learner.returncode == 2 and "cannot resume from" in log and "Traceback" not in log, log
+
+
+@pytest.mark.slow
+def test_a_full_run_folder_stops_the_learner_with_exit_3_not_a_crash(services, endpoint, tmp_path):
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("nsenter"):
+        pytest.skip("a private tmpfs needs root, unshare and nsenter")
+    run_dir = tmp_path / "run"
+    probe = subprocess.run([*in_small_tmpfs(tmp_path / "probe"), "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs in a mount namespace here: {probe.stderr.strip()}")
+    services.start("router", ["router", "--listen", endpoint])
+    # TensorBoard files, progress.csv and checkpoints all on the one small disk.
+    learner = services.start("learner", learner_argv(endpoint, run_dir, *TINY_PPO), prefix=in_small_tmpfs(run_dir))
+    services.start("actor-0", actor_argv(endpoint))
+    watcher = Watcher(RUN, endpoint)
+    try:
+        wait_until(lambda: watcher.status("learner/learner").get("version", 0) >= 2, 60, "two updates", services.logs)
+        inside(learner, "dd", "if=/dev/zero", f"of={run_dir}/filler", "bs=64k")
+        learner.wait(90)
+    finally:
+        watcher.close()
+    log = services.log("learner")
+    assert learner.returncode == 3, log
+    assert "3 checkpoint writes in a row failed" in log and "Traceback" not in log, log

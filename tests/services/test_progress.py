@@ -96,3 +96,13 @@ def test_results_name_what_each_evaluator_is_scoring(services, endpoint):
             thread.join()
     assert lines == ["evaluator eval-a: scoring step 40960 (sampled), 7 of 24 routes",
                      "evaluator eval-b: idle, 5 checkpoints scored"]
+
+
+def test_the_line_says_the_pace_the_time_left_and_what_the_evaluator_does():
+    from services.progress import evaluator_doing, rate_and_eta
+
+    assert rate_and_eta(8_120, 10.0, 812_000) == "812 steps/s, 16:40 left"
+    assert rate_and_eta(0, 10.0, 1000) == "? steps/s"
+    assert evaluator_doing({"idle": 1, "evaluated": 3}) == "idle"
+    scoring = {"idle": 0, "scoring_step": 40960, "acting": "mode", "routes_done": 5, "routes_total": 24}
+    assert evaluator_doing(scoring) == "scoring step 40960 mode 5/24 routes"
