@@ -62,6 +62,7 @@ class Progress:
                         disable=not self.interactive)
         self._shown_version, self._shown_at = -1, time.monotonic()
         self._baseline_set = False
+        self._base_step, self._base_time = 0, time.monotonic()
         self._heard: dict[str, float] = {}
         """instance -> when its latest sane heartbeat arrived (time.monotonic; kept when its token goes)."""
         self.silent: dict[str, float] = {}
@@ -137,6 +138,7 @@ class Progress:
             self._baseline_set = True
             self.bar.reset(total=self.total_steps)
             self.bar.initial = self.bar.n = self.bar.last_print_n = int(status.get("env_steps", 0))
+            self._base_step, self._base_time = self.bar.n, time.monotonic()
         self.bar.n = steps
         postfix = {"v": status.get("version"), "learner": status.get("phase"), "actors": status.get("actors"),
                    "ret": f"{float(status.get('episode_return', 0.0)):.2f}", "stale": status.get("stale_segments")}
@@ -155,8 +157,7 @@ class Progress:
         elif status.get("version") != self._shown_version or time.monotonic() - self._shown_at > 30:
             self._shown_version, self._shown_at = status.get("version"), time.monotonic()
             fields = "  ".join(f"{key} {value}" for key, value in postfix.items())
-            meter = self.bar.format_dict
-            pace = rate_and_eta(meter["n"] - meter["initial"], meter["elapsed"], meter["total"] - meter["n"])
+            pace = rate_and_eta(steps - self._base_step, time.monotonic() - self._base_time, self.total_steps - steps)
             print(f"env steps {self.bar.n}/{self.bar.total}  {pace}  {fields}", file=sys.stderr, flush=True)
 
     def evaluator_idle_since(self, moment: float) -> bool:

@@ -106,3 +106,19 @@ def test_the_line_says_the_pace_the_time_left_and_what_the_evaluator_does():
     assert evaluator_doing({"idle": 1, "evaluated": 3}) == "idle"
     scoring = {"idle": 0, "scoring_step": 40960, "acting": "mode", "routes_done": 5, "routes_total": 24}
     assert evaluator_doing(scoring) == "scoring step 40960 mode 5/24 routes"
+
+
+def test_off_a_terminal_a_line_per_version_says_the_pace(capsys):
+    progress = Progress(1_000_000)
+    assert not progress.interactive
+    progress.latest["learner/learner"] = Heartbeat("learner", "learner", time.time(),
+                                                   {"version": 3, "env_steps": 4096, "pending_steps": 0})
+    progress.render()
+    progress.latest["evaluator/evaluator"] = Heartbeat("evaluator", "evaluator", time.time(), {"idle": 1})
+    progress.latest["learner/learner"] = Heartbeat("learner", "learner", time.time(),
+                                                   {"version": 4, "env_steps": 8192, "pending_steps": 0})
+    progress.render()
+    progress.close()
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[0].startswith("env steps 4096/1000000  ? steps/s"), lines
+    assert re.match(r"env steps 8192/1000000  \d+ steps/s, [\d:]+ left  .*eval idle", lines[1]), lines

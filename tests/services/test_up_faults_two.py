@@ -5,13 +5,16 @@ from __future__ import annotations
 
 import os
 import re
+import shutil
 import signal
+import subprocess
 import time
 from pathlib import Path
 
 import pytest
 
 from tests.services.conftest import TOY_ENV, UpProcess, wait_until
+from tests.services.test_learner_faults import in_small_tmpfs, inside
 from tests.services.test_up_faults import run_up, service_pid, up_argv
 
 
@@ -116,3 +119,20 @@ def test_a_hung_actor_costs_no_stall(tmp_path, endpoint):
         print(f"actor hung at version {at}: version {at + 3} {took:.1f} s later")
         up.interrupt()
     assert took < 60
+
+
+@pytest.mark.slow
+def test_a_full_log_disk_is_said_once(tmp_path, endpoint):
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("nsenter"):
+        pytest.skip("a private tmpfs needs root, unshare and nsenter")
+    logs = tmp_path / "run" / "logs"
+    probe = subprocess.run([*in_small_tmpfs(tmp_path / "probe"), "true"], capture_output=True, text=True)
+    if probe.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs in a mount namespace here: {probe.stderr.strip()}")
+    with UpProcess([*in_small_tmpfs(logs), *up_argv(tmp_path / "run", endpoint)], tmp_path / "run") as up:
+        learner_log = lambda: inside(up.process, "cat", str(logs / "learner.log")).stdout  # noqa: E731
+        wait_until(lambda: "version 1 " in learner_log(), 120, "an update")
+        inside(up.process, "dd", "if=/dev/zero", f"of={logs}/filler", "bs=64k")
+        time.sleep(6.0)  # up looks at the disk every 2 s: three looks at a full disk
+        out = up.interrupt()
+    assert out.count("is full") == 1 and f"the disk of {logs} is full" in out, out
