@@ -13,7 +13,7 @@ Faults: router_kill (kill -9 of the router), learner_hang (SIGSTOP of the learne
 actor_hang (SIGSTOP of one of two actors for --hang s; recover: seconds to three more updates),
 corrupt_checkpoint (the newest checkpoint overwritten with random bytes, then kill -9 of the learner),
 long_rollout, extreme_rewards, duplicate_rollout, extreme_return (one forged rollout each on the run's
-router: 100000 steps; rewards of 1e30; one valid rollout twice; two episode returns of 1e308, whose mean overflows).
+router: 100000 steps; rewards of 3e38; one valid rollout twice; two episode returns of 1e308, whose mean overflows).
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def forged_rollouts(fault: str, port: int) -> None:
                       events=np.zeros(steps, np.int8), truncation_values=np.zeros(steps, np.float32),
                       bootstrap_value=0.0, policy_version=0, actor_id="mallory", env_index=0, sequence=0)
     if fault == "extreme_rewards":
-        segment.rewards[:] = 1e30
+        segment.rewards[:] = 3e38  # finite in float32; the returns overflow
     if fault == "extreme_return":
         segment.episode_returns, segment.episode_lengths = np.array([1e308, 1e308]), np.array([5, 5])
     wire = WireConfig(run="default", mode="client", connect=(f"tcp/127.0.0.1:{port}",))

@@ -177,19 +177,38 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
         raise ValueError(f"{path}: an exported policy (planrl export) holds no optimizer state; training "
                          "resumes only from a training checkpoint")
     before = copy.deepcopy(learner.state_dict())
+    rng = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+
+    def restore_before() -> None:
+        # A state that loads part-way must never leave the learner (or the RNGs) half restored.
+        learner.load_state_dict(before)
+        torch.set_rng_state(rng["torch"])
+        np.random.set_state(rng["numpy"])
+        random.setstate(rng["python"])
+
     try:
         learner.load_state_dict(payload["learner"])
+    except ValueError:  # other PPO settings, or an optimiser of another network: the caller refuses it
+        restore_before()
+        raise
+    except Exception as error:  # noqa: BLE001 - anything else is a damaged file
+        restore_before()
+        raise _damaged(path, error) from None
+    try:
         if restore_rng:
             _restore_rng(payload["rng"])
         extra = payload["extra"]
         if not isinstance(extra, dict):
             raise TypeError("extra is not a table")
-    except (KeyError, TypeError, RuntimeError, IndexError, AttributeError) as error:
-        # A state that loads part-way must not leave the learner half restored.
-        learner.load_state_dict(before)
-        what = f"no {error.args[0]!r}" if isinstance(error, KeyError) else str(error).splitlines()[0]
-        raise CheckpointReadError(f"{path}: its learner state is incomplete or of another network ({what})") from None
+    except Exception as error:  # noqa: BLE001 - a damaged file
+        restore_before()
+        raise _damaged(path, error) from None
     return extra
+
+
+def _damaged(path: str | Path, error: BaseException) -> CheckpointReadError:
+    what = f"no {error.args[0]!r}" if isinstance(error, KeyError) else str(error).splitlines()[0]
+    return CheckpointReadError(f"{path}: its learner state is incomplete or of another network ({what})")
 
 
 POLICY_ONLY = ("policy", "update_count", "env_steps", "config")
