@@ -63,6 +63,7 @@ class Progress:
         self._shown_version, self._shown_at = -1, time.monotonic()
         self._baseline_set = False
         self._base_step, self._base_time = 0, time.monotonic()
+        self._joined: set[str] = set()
         self._heard: dict[str, float] = {}
         """instance -> when its latest sane heartbeat arrived (time.monotonic; kept when its token goes)."""
         self.silent: dict[str, float] = {}
@@ -74,6 +75,7 @@ class Progress:
         with self._lock:
             if str(sample.kind).endswith("PUT"):
                 self.alive.add(name)
+                self._joined.add(name)
             else:
                 self.alive.discard(name)
                 self.latest.pop(name, None)
@@ -97,10 +99,10 @@ class Progress:
         with self._lock:
             return self._heard.get(instance)
 
-    def is_alive(self, instance: str) -> bool:
-        """Whether ``instance`` holds its liveliness token."""
+    def has_joined(self, instance: str) -> bool:
+        """Whether ``instance`` has held its liveliness token at any time."""
         with self._lock:
-            return instance in self.alive
+            return instance in self._joined
 
     def _sane(self, name: str, beat: Heartbeat) -> bool:
         if name != f"{beat.service}/{beat.instance}" or name not in self.alive:

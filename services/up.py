@@ -200,9 +200,8 @@ def up(config: RunConfig) -> int:
                         learner_done_at = time.time()
                 if stop.is_set():
                     break
-                if not run_saved and progress.is_alive(instances["learner"]):
-                    save_run_file(config)  # the learner resumed (or started) with these settings
-                    run_saved = True
+                if not run_saved and (progress.has_joined(instances["learner"]) or learner_done_at is not None):
+                    run_saved = _save_accepted(config, progress)  # the learner resumed (or started) with them
                 watch.check()
                 if learner_done_at is not None and (
                     progress.evaluator_idle_since(learner_done_at + 1.0)
@@ -270,6 +269,16 @@ class Watch:
         elif free >= LOW_SPACE and self._log_full:
             self.progress.say(f"planrl up: {self.services.log_dir} has space again; log lines are kept")
         self._log_full = free < LOW_SPACE
+
+
+def _save_accepted(config: RunConfig, progress: Progress) -> bool:
+    """run.toml of a run the learner accepted; True once written (a full disk is said, and the run goes on)."""
+    try:
+        save_run_file(config)
+    except OSError as error:
+        progress.say(f"planrl up: {Path(config.run_dir) / RUN_FILE} not written ({error.strerror or error}); a "
+                     f"resumed run takes its settings from the options alone")
+    return True
 
 
 def _append(path: Path, line: str) -> None:
