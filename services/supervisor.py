@@ -139,6 +139,10 @@ class Services:
         process = self.processes.get(name)
         if process is not None:
             _kill_group(process)
+            try:
+                process.wait(5.0)  # reaped before the next look, so it is killed (and said) once
+            except subprocess.TimeoutExpired:
+                pass
 
     def restart_now(self, name: str) -> None:
         """Start ``name`` again at once (an actor or evaluator that exited 0 was stopped from outside)."""
