@@ -24,6 +24,26 @@ LEARNER = "learner/learner"
 EVALUATOR = "evaluator/evaluator"
 
 
+def evaluator_doing(status: dict[str, Any]) -> str:
+    """What the evaluator's heartbeat says it does: "idle", or the step it scores and its routes done."""
+    if int(status.get("idle", 0)) == 1 or "scoring_step" not in status:
+        return "idle"
+    done, total = status.get("routes_done"), status.get("routes_total")
+    routes = f" {done}/{total} routes" if done is not None and total else ""
+    acting = f" {status['acting']}" if status.get("acting") else ""
+    return f"scoring step {status['scoring_step']}{acting}{routes}"
+
+
+def rate_and_eta(steps: float, seconds: float, remaining: float) -> str:
+    """"812 steps/s, 1:23:45 left" for ``steps`` env steps in ``seconds`` with ``remaining`` to go."""
+    from tqdm import tqdm
+
+    if seconds <= 0 or steps <= 0:
+        return "? steps/s"
+    rate = steps / seconds
+    return f"{rate:.0f} steps/s, {tqdm.format_interval(max(0.0, remaining) / rate)} left"
+
+
 class Progress:
     """Latest sane heartbeat per service instance; a tqdm bar on a terminal, else a line per new version
     (and every 30 s)."""
@@ -42,6 +62,12 @@ class Progress:
                         disable=not self.interactive)
         self._shown_version, self._shown_at = -1, time.monotonic()
         self._baseline_set = False
+        self._base_step, self._base_time = 0, time.monotonic()
+        self._joined: set[str] = set()
+        self._heard: dict[str, float] = {}
+        """instance -> when its latest sane heartbeat arrived (time.monotonic; kept when its token goes)."""
+        self.silent: dict[str, float] = {}
+        """Service name -> seconds without a heartbeat, for those quiet a while (planrl up sets it)."""
 
     def on_alive(self, sample: Any) -> None:
         """A liveliness change on planrl/<run>/alive/<service>/<instance>."""
@@ -49,6 +75,7 @@ class Progress:
         with self._lock:
             if str(sample.kind).endswith("PUT"):
                 self.alive.add(name)
+                self._joined.add(name)
             else:
                 self.alive.discard(name)
                 self.latest.pop(name, None)
@@ -65,6 +92,17 @@ class Progress:
                 self.rejected += 1
                 return
             self.latest[name] = beat
+            self._heard[name] = time.monotonic()
+
+    def last_heard(self, instance: str) -> float | None:
+        """When the latest sane heartbeat of ``instance`` ("learner/learner") arrived (time.monotonic)."""
+        with self._lock:
+            return self._heard.get(instance)
+
+    def has_joined(self, instance: str) -> bool:
+        """Whether ``instance`` has held its liveliness token at any time."""
+        with self._lock:
+            return instance in self._joined
 
     def _sane(self, name: str, beat: Heartbeat) -> bool:
         if name != f"{beat.service}/{beat.instance}" or name not in self.alive:
@@ -102,21 +140,27 @@ class Progress:
             self._baseline_set = True
             self.bar.reset(total=self.total_steps)
             self.bar.initial = self.bar.n = self.bar.last_print_n = int(status.get("env_steps", 0))
+            self._base_step, self._base_time = self.bar.n, time.monotonic()
         self.bar.n = steps
         postfix = {"v": status.get("version"), "learner": status.get("phase"), "actors": status.get("actors"),
                    "ret": f"{float(status.get('episode_return', 0.0)):.2f}", "stale": status.get("stale_segments")}
         waiting = self.waiting_actors()
         if waiting:
             postfix["waiting for weights"] = waiting
-        if evaluator is not None and int(evaluator.status.get("best_step", -1)) >= 0:
-            postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
+        if self.silent:
+            postfix["silent"] = ",".join(f"{name} {seconds:.0f}s" for name, seconds in sorted(self.silent.items()))
+        if evaluator is not None:
+            postfix["eval"] = evaluator_doing(evaluator.status)
+            if int(evaluator.status.get("best_step", -1)) >= 0:
+                postfix["best"] = f"{float(evaluator.status['best_score']):.2f}@{evaluator.status['best_step']}"
         if self.interactive:
             self.bar.set_postfix(postfix, refresh=False)
             self.bar.refresh()
         elif status.get("version") != self._shown_version or time.monotonic() - self._shown_at > 30:
             self._shown_version, self._shown_at = status.get("version"), time.monotonic()
             fields = "  ".join(f"{key} {value}" for key, value in postfix.items())
-            print(f"env steps {self.bar.n}/{self.bar.total}  {fields}", file=sys.stderr, flush=True)
+            pace = rate_and_eta(steps - self._base_step, time.monotonic() - self._base_time, self.total_steps - steps)
+            print(f"env steps {self.bar.n}/{self.bar.total}  {pace}  {fields}", file=sys.stderr, flush=True)
 
     def evaluator_idle_since(self, moment: float) -> bool:
         with self._lock:
