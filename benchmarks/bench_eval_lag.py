@@ -6,7 +6,7 @@
 A 10M-step run of the paper preset writes a checkpoint per 12288-sample update, 813 of them; no
 machine here runs one, so the run is replayed: checkpoint k is announced at k × the update time, and
 the evaluator takes the score time for every checkpoint it scores. "queue" is the evaluator before its
-schedule (every checkpoint, oldest first); "schedule" is today's (``services.evaluator.schedule.Pending``,
+schedule (every checkpoint, oldest first); "schedule" is today's (``common.evaluator.schedule.Pending``,
 the real class, with ``--every``). Defaults: Roach's 6 and 10 minutes per update
 (``shared/notes/roach_facts.md``), and the scripted expert's wall time on the 76 Leaderboard routes on
 this 2-core machine (15 min in plan mode with 2 env processes, 62 min in control mode with 1, when
@@ -26,7 +26,7 @@ from common.results import ResultStore
 from common.run_config import Evaluation
 from common.wire.codec import encode
 from common.wire.schema import CheckpointAnnouncement, EvaluationResult
-from services.evaluator.schedule import Pending
+from common.evaluator.schedule import Pending
 
 
 class Queue:

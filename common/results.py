@@ -12,6 +12,7 @@ The evaluator service writes the store; ``planrl serial`` keeps one too, and ``p
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -119,6 +120,22 @@ class ResultStore:
         """Highest score within the step budget; the earlier checkpoint wins a tie."""
         within = [r for r in self.all() if r.step <= self.step_budget]
         return max(within, key=score_of) if within else None
+
+    def select(self, best: bool = False, step: str | None = None) -> list[EvaluationResult]:
+        """A results query's answer: the best result (naming best.pt where it is on disk), the result of
+        ``step``, or every result. ValueError when ``step`` is not an integer."""
+        if best:
+            found = self.best()
+            if found is not None and self.best_path.is_file():
+                found = dataclasses.replace(found, checkpoint=str(self.best_path.absolute()))
+        elif step is not None:
+            try:
+                found = self.get(int(step))
+            except ValueError:
+                raise ValueError(f"step must be an integer, got {step!r}") from None
+        else:
+            return self.all()
+        return [found] if found is not None else []
 
     def add(self, result: EvaluationResult, checkpoint: bytes | None = None) -> bool:
         """Store ``result`` durably; True when it became the best, and then ``checkpoint`` (the bytes that

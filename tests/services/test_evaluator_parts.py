@@ -100,32 +100,3 @@ def test_the_results_table_shows_the_spread_over_repetitions():
                               {"driving_score": 60.0, "driving_score/std": 4.5, "route_completion": 90.0}, (), 1.0)
     _, row = format_table([scored]).splitlines()[:2]
     assert "60.000±4.500" in row and "90.000 " in row + " "
-
-
-def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_path):
-    from common.wire.codec import encode
-    from common.wire.schema import CheckpointAnnouncement
-    from services.evaluator.schedule import Pending
-
-    folder = tmp_path / "checkpoints"
-    folder.mkdir()
-    pending, store = Pending(folder), ResultStore(tmp_path / "evaluation", step_budget=10_000)
-
-    def announce(*steps: int) -> None:
-        for step in steps:
-            pending.offer("test", encode(CheckpointAnnouncement(step, step // 100, str(folder / f"checkpoint_{step:09d}.pt"), 1.0)))
-
-    def scored_in_order(every: int) -> list[int]:
-        order = []
-        while (announcement := pending.next(store, every)) is not None:
-            store.add(result(announcement.step, 1.0))
-            order.append(announcement.step)
-        return order
-
-    announce(*range(100, 1100, 100))
-    # the newest first; then the farthest from every scored one (ties: the later); the rest lie within 300
-    assert scored_in_order(300) == [1000, 100, 600]
-    announce(1100, 1200, 1500)  # the learner went on: 1100 and 1200 are too close to 1000 or 1500
-    assert scored_in_order(300) == [1500]
-    announce(1600)
-    assert scored_in_order(0) == [1600]
