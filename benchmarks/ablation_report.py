@@ -17,14 +17,14 @@ from typing import Any
 
 import numpy as np
 
+from common.results import paper_columns
+
 SMOOTHING = 5
 """Updates in the trailing mean of the training curves."""
 RETURN, COMPLETION, DISTANCE = "episode_return", "episode_route_completion", "episode_distance_driven"
-EVALUATION_COLUMNS = (  # (summary key, header, format): the paper's Table I columns the evaluator gives
-    ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
-    ("success_rate", "SR %", "{:.1f}"), ("infraction_penalty", "IP", "{:.3f}"),
-)
-SAMPLED_COLUMNS = (("sampled_driving_score", "DS % sampled", "{:.1f}"), ("sampled_route_completion", "RC % sampled", "{:.1f}"))
+EVALUATION_COLUMNS = paper_columns("driving_score", "route_completion", "success_rate", "infraction_penalty")
+"""The paper's Table I columns the evaluator gives."""
+SAMPLED_COLUMNS = tuple(column.sampled(f"sampled_{column.key}") for column in EVALUATION_COLUMNS[:2])
 """The same scores with sampled actions (``--sampled``)."""
 
 

@@ -18,6 +18,7 @@ from collections import Counter
 from pathlib import Path
 
 from common.evaluation import summarize_suite
+from common.results import PAPER_COLUMNS
 
 ROWS = (
     ("procedural_eval (24)", ("procedural_eval",)),
@@ -33,13 +34,6 @@ TAGS = ("control", "plan")
 """The scripted expert's files: its action modes."""
 CAUSES = {"collisions_vehicle": "vehicle collision", "collisions_pedestrian": "pedestrian collision",
           "collisions_static": "off-road", "red_lights": "red light", "stop_signs": "stop sign"}
-COLUMNS = (("success_rate", "SR %", "{:.0f}"), ("driving_score", "DS %", "{:.1f}"),
-           ("route_completion", "RC %", "{:.1f}"), ("infraction_penalty", "IP", "{:.2f}"),
-           ("collisions_others_per_km", "coll. others/km", "{:.2f}"),
-           ("collisions_pedestrian_per_km", "coll. ped./km", "{:.2f}"),
-           ("collisions_vehicle_per_km", "coll. veh./km", "{:.2f}"),
-           ("red_lights_per_km", "red light/km", "{:.2f}"), ("agent_blocked_per_km", "blocked/km", "{:.2f}"))
-
 
 def failure_categories(records: list[dict]) -> str:
     """'vehicle collision 4, timeout 1': per failed route, what failed it, most frequent first."""
@@ -51,8 +45,8 @@ def failure_categories(records: list[dict]) -> str:
 
 
 def table(folder: Path, tags: tuple[str, ...] = TAGS) -> str:
-    lines = ["| suite | driver | " + " | ".join(header for _, header, _ in COLUMNS) + " | failure categories |",
-             "|---|---|" + "---|" * (len(COLUMNS) + 1)]
+    lines = ["| suite | driver | " + " | ".join(header for _, header, _ in PAPER_COLUMNS) + " | failure categories |",
+             "|---|---|" + "---|" * (len(PAPER_COLUMNS) + 1)]
     for label, suites in ROWS:
         for tag in tags:
             paths = [folder / f"{suite}_{tag}.json" for suite in suites]
@@ -60,7 +54,7 @@ def table(folder: Path, tags: tuple[str, ...] = TAGS) -> str:
                 continue
             records = [record for path in paths for record in json.loads(path.read_text())["routes"]]
             summary = summarize_suite(records)
-            cells = [fmt.format(summary[key]) for key, _, fmt in COLUMNS]
+            cells = [fmt.format(summary[key]) for key, _, fmt in PAPER_COLUMNS]
             lines.append(f"| {label} | {tag} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
     return "\n".join(lines)
 

@@ -19,6 +19,7 @@ import logging
 import os
 import subprocess
 from pathlib import Path
+from typing import NamedTuple
 
 from common.atomic_file import write_atomically
 from common.wire.schema import EvaluationResult, WireError
@@ -160,26 +161,49 @@ class ResultStore:
         return became_best
 
 
-PAPER_COLUMNS: tuple[tuple[str, str], ...] = (  # common.sim.metrics.SuiteSummary fields
-    ("driving_score", "DS"),
-    ("route_completion", "RC"),
-    ("infraction_penalty", "IP"),
-    ("success_rate", "SR"),
-    ("collisions_others_per_km", "Col.others/km"),
-    ("collisions_pedestrian_per_km", "Col.ped/km"),
-    ("collisions_vehicle_per_km", "Col.veh/km"),
-    ("red_lights_per_km", "Red/km"),
-    ("agent_blocked_per_km", "Blocked/km"),
+class Column(NamedTuple):
+    """One column of a results table: a summary or metric key, its header, its number format."""
+
+    key: str
+    header: str
+    format: str
+
+    def sampled(self, key: str) -> Column:
+        """The same score by sampled actions, stored under ``key``."""
+        return Column(key, f"{self.header} sampled", self.format)
+
+
+PAPER_COLUMNS: tuple[Column, ...] = (  # common.sim.metrics.SuiteSummary fields, in the paper's Table I order
+    Column("success_rate", "SR %", "{:.0f}"),
+    Column("driving_score", "DS %", "{:.1f}"),
+    Column("route_completion", "RC %", "{:.1f}"),
+    Column("infraction_penalty", "IP", "{:.2f}"),
+    Column("collisions_others_per_km", "coll. others/km", "{:.2f}"),
+    Column("collisions_pedestrian_per_km", "coll. ped./km", "{:.2f}"),
+    Column("collisions_vehicle_per_km", "coll. veh./km", "{:.2f}"),
+    Column("red_lights_per_km", "red light/km", "{:.2f}"),
+    Column("agent_blocked_per_km", "blocked/km", "{:.2f}"),
 )
-TOY_COLUMNS: tuple[tuple[str, str], ...] = (("mean_return", "return"), ("mean_length", "length"), ("episodes", "episodes"))
+"""The paper's Table I columns: every table of suite scores (planrl evaluate, planrl results, the README's
+baselines, the ablation) prints these headers and formats."""
+HEADLINE = ("driving_score", "route_completion")
+"""The columns shown by sampled actions too, where a result has them."""
+TOY_COLUMNS: tuple[Column, ...] = (Column("mean_return", "return", "{:.3f}"), Column("mean_length", "length", "{:.3f}"),
+                                   Column("episodes", "episodes", "{:.3f}"))
 
 
-def _cell(metrics: dict, name: str) -> str:
+def paper_columns(*keys: str) -> tuple[Column, ...]:
+    """The paper's columns of ``keys``, in that order."""
+    by_key = {column.key: column for column in PAPER_COLUMNS}
+    return tuple(by_key[key] for key in keys)
+
+
+def _cell(metrics: dict, column: Column) -> str:
     """A metric, with its spread over repetitions where the result has one (``<name>/std``)."""
-    if name not in metrics:
+    if column.key not in metrics:
         return "-"
-    spread = metrics.get(f"{name}/std")
-    return f"{metrics[name]:.3f}" + (f"±{spread:.3f}" if spread is not None else "")
+    spread = metrics.get(f"{column.key}/std")
+    return column.format.format(metrics[column.key]) + (f"±{column.format.format(spread)}" if spread is not None else "")
 
 
 def format_table(results: list[EvaluationResult], best_step: int | None = None) -> str:
@@ -187,15 +211,16 @@ def format_table(results: list[EvaluationResult], best_step: int | None = None) 
     if not results:
         return "no results yet"
     present = {name for result in results for name in result.metrics}
-    columns = [c for c in PAPER_COLUMNS if c[0] in present] or [c for c in TOY_COLUMNS if c[0] in present]
+    columns = [c for c in PAPER_COLUMNS if c.key in present] or [c for c in TOY_COLUMNS if c.key in present]
     # The evaluator's sampled-action scores (EvaluatorConfig.sampled) of the headline columns, beside them.
-    columns += [(f"sampled/{name}", f"{title}(sampled)") for name, title in columns[:2] if f"sampled/{name}" in present]
-    header = ["step", "version", *[title for _, title in columns], "suite", ""]
+    headline = [c for c in columns if c.key in HEADLINE] or columns[:2]  # toy envs: return and length
+    columns += [c.sampled(f"sampled/{c.key}") for c in headline if f"sampled/{c.key}" in present]
+    header = ["step", "version", *[column.header for column in columns], "suite", ""]
     rows = [
         [
             str(r.step),
             str(r.version),
-            *[_cell(r.metrics, name) for name, _ in columns],
+            *[_cell(r.metrics, column) for column in columns],
             r.suite,
             "best" if r.step == best_step else "",
         ]

@@ -27,15 +27,8 @@ from pathlib import Path
 from typing import Any
 
 from common.env_id import DEFAULT_ENV_ID
+from common.results import PAPER_COLUMNS
 from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite, parse_routes
-
-COLUMNS = (  # (summary key, header, format)
-    ("success_rate", "SR %", "{:.1f}"), ("driving_score", "DS %", "{:.1f}"), ("route_completion", "RC %", "{:.1f}"),
-    ("infraction_penalty", "IP", "{:.3f}"), ("collisions_others_per_km", "Coll. others/km", "{:.3f}"),
-    ("collisions_pedestrian_per_km", "Coll. ped./km", "{:.3f}"),
-    ("collisions_vehicle_per_km", "Coll. veh./km", "{:.3f}"), ("red_lights_per_km", "Red light/km", "{:.3f}"),
-    ("agent_blocked_per_km", "Blocked/km", "{:.3f}"),
-)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -109,9 +102,9 @@ def _env_line(env: dict[str, Any]) -> str:
 
 def table(summary: dict[str, float]) -> str:
     """The paper's Table I columns as a two-line text table, then the failure categories."""
-    headers = [header for _, header, _ in COLUMNS]
+    headers = [column.header for column in PAPER_COLUMNS]
     values = [fmt.format(summary[key]) + (f" ± {fmt.format(summary[key + '/std'])}" if key + "/std" in summary else "")
-              for key, _, fmt in COLUMNS]
+              for key, _, fmt in PAPER_COLUMNS]
     widths = [max(len(h), len(v)) for h, v in zip(headers, values)]
     lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths)),
              "  ".join(v.rjust(w) for v, w in zip(values, widths))]
@@ -218,7 +211,7 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
     from common.evaluation import expand_record
     from common.results import code_commit, sha256_of
 
-    table_keys = {key for key, _, _ in COLUMNS} | {f"{key}/std" for key, _, _ in COLUMNS} | {
+    table_keys = {c.key for c in PAPER_COLUMNS} | {f"{c.key}/std" for c in PAPER_COLUMNS} | {
         "routes", "km_driven", "repetitions"}
     report = {
         "suite": args.suite,

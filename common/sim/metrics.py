@@ -151,7 +151,7 @@ class RouteRecorder:
 
 @dataclasses.dataclass(frozen=True)
 class SuiteSummary:
-    """The paper's table columns over a suite of routes."""
+    """The paper's table columns over a suite of routes (headers and formats: common.results.PAPER_COLUMNS)."""
 
     routes: int
     success_rate: float

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import subprocess
 from pathlib import Path
 
@@ -43,7 +44,7 @@ def test_an_unplannable_route_scores_zero_and_the_suite_goes_on(tmp_path, capsys
     status, printed, _ = run(capsys, "--policy", "scripted", "--suite", str(suite), "--action-mode", "control",
                              "--out", str(out))
     assert status == 0
-    assert "SR %" in printed and "DS %" in printed and "Blocked/km" in printed
+    assert "SR %" in printed and "DS %" in printed and "blocked/km" in printed
     assert "nowhere: not driven (RouteError" in printed
     report = json.loads(out.read_text())
     failed, driven = report["routes"]
@@ -185,3 +186,15 @@ def test_route_selections():
     for bad in ("1-x", "a", "3-1", "5", "0,7-"):
         with pytest.raises(ValueError, match="--routes"):
             parse_routes(bad, 5)
+
+
+def test_the_evaluate_and_readme_tables_print_the_papers_columns_alike():
+    from benchmarks.baselines_table import table as baselines_table
+    from common.results import PAPER_COLUMNS
+
+    summary = {**{column.key: 12.345 for column in PAPER_COLUMNS}, "routes": 1, "km_driven": 1.0}
+    header, values = command.table(summary).splitlines()[:2]
+    assert re.split(r"\s{2,}", header.strip()) == [column.header for column in PAPER_COLUMNS]
+    assert values.split() == [column.format.format(12.345) for column in PAPER_COLUMNS]
+    readme_header = baselines_table(Path("/nowhere")).splitlines()[0]
+    assert readme_header == "| suite | driver | " + " | ".join(c.header for c in PAPER_COLUMNS) + " | failure categories |"

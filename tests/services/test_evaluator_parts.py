@@ -92,11 +92,11 @@ def test_the_results_table_shows_sampled_scores_beside_the_modes():
     scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
                               {"driving_score": 12.0, "route_completion": 30.0, "sampled/driving_score": 41.5}, (), 1.0)
     header, row = format_table([scored], best_step=100).splitlines()[:2]
-    assert "DS(sampled)" in header and "RC(sampled)" not in header and "41.500" in row
+    assert "DS % sampled" in header and "RC % sampled" not in header and "41.5" in row
 
 
 def test_the_results_table_shows_the_spread_over_repetitions():
     scored = EvaluationResult(100, 1, "/c.pt", "procedural_eval",
                               {"driving_score": 60.0, "driving_score/std": 4.5, "route_completion": 90.0}, (), 1.0)
     _, row = format_table([scored]).splitlines()[:2]
-    assert "60.000±4.500" in row and "90.000 " in row + " "
+    assert "60.0±4.5" in row and "90.0 " in row + " "
