@@ -42,7 +42,7 @@ from common.data.index import (
     settings_differences,
     write_index,
 )
-from services.drivers import DriverError, carla_dir, parse_routes, read_checkpoint
+from services.drivers import DriverError, add_driver_options, carla_dir, driver_env, parse_routes, read_checkpoint
 
 
 class InputError(Exception):
@@ -62,12 +62,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, help="most steps per episode (default 1000 with --town, none with --suite)")
     parser.add_argument("--routes", help='subset of routes or episodes, e.g. "0-9" or "0-4,10,20-" (default all)')
     parser.add_argument("--envs", type=int, default=1, help="env processes driving in parallel (default %(default)s)")
-    parser.add_argument("--sample", action="store_true", help="sample the learned policy's actions (default: the Beta mode)")
     parser.add_argument("--seed", type=int, default=0, help="--town: episode k is seeded SEED + k (default %(default)s)")
     parser.add_argument("--preset", help="whose BEV to record (common/presets.py: paper 192 px, compact 96 px); "
                                          "default: the checkpoint's, paper for scripted")
-    parser.add_argument("--mode", choices=("plan", "control"),
-                        help="action mode (default: the checkpoint's run config, else plan)")
+    add_driver_options(parser, old_mode_alias=True)
     parser.add_argument("--carla-dir", type=Path, help="CARLA maps and routes (default $PLANRL_CARLA_DIR, else "
                                                        "../shared/carla beside the checkout)")
     parser.add_argument("--out", type=Path, help="collection folder (created; an existing one is resumed)")
@@ -138,9 +136,10 @@ def plan_jobs(args: argparse.Namespace) -> tuple[dict[str, Any], dict[str, dict[
         raise InputError("--envs, --episodes and --steps must be at least 1")
     carla = carla_dir(args.carla_dir)
     policy_settings, env = read_policy(args.policy)
-    if args.mode:
-        env["action_mode"] = args.mode
-    env.setdefault("action_mode", "plan")
+    try:
+        env.update(driver_env(args, None if policy_settings["policy"] == "scripted" else env, args.policy))
+    except DriverError as error:
+        raise InputError(str(error)) from None
     preset, bev = choose_bev(args.preset, policy_settings, env)
     steps = args.steps or (0 if args.suite else 1000)
     env["max_episode_steps"] = steps

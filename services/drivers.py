@@ -1,5 +1,5 @@
-"""What ``planrl evaluate``, ``collect`` and ``render`` share: reading a checkpoint as a driver, finding CARLA
-data, choosing routes.
+"""What ``planrl evaluate``, ``collect`` and ``render`` share: the driver options, reading a checkpoint as a
+driver, finding CARLA data, choosing routes.
 
 A checkpoint stores the run's configuration beside the weights (``train_config`` from ``planrl train``,
 ``learner_config`` from the learner service); its ``env`` settings say how the policy's actions are
@@ -9,8 +9,11 @@ over to the evaluation env. Settings that only choose the training task are not.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import os
+import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +25,46 @@ TRAINING_ONLY = ("mode", "towns", "vehicles", "pedestrians", "suite", "route_ind
 """EnvConfig fields of a training run that an evaluation sets itself."""
 
 
+ACTION_MODES = ("plan", "control")
+
+
 class DriverError(ValueError):
     """A checkpoint or data folder the user named cannot be used; the message says why."""
+
+
+def add_driver_options(parser: argparse.ArgumentParser, *, old_mode_alias: bool = False) -> None:
+    """How the driver acts: --action-mode, --no-feasibility, --rule-brake, --sample (read by ``driver_env``).
+    ``old_mode_alias``: also take the deprecated ``--mode`` of render and collect (elsewhere ``--mode`` is
+    zenoh's)."""
+    group = parser.add_argument_group("driver")
+    group.add_argument("--action-mode", choices=ACTION_MODES,
+                       help="plan (trajectory planner + PID; the scripted driver's default) or control (Roach's "
+                            "direct control); a checkpoint drives in the mode it was trained in")
+    if old_mode_alias:
+        group.add_argument("--mode", choices=ACTION_MODES, dest="old_mode", help=argparse.SUPPRESS)
+    group.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
+    group.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
+    group.add_argument("--sample", action="store_true",
+                       help="a checkpoint acts by sampling its Beta distribution (seeded; as it trained) instead "
+                            "of taking its mode")
+
+
+def driver_env(args: argparse.Namespace, trained: Mapping[str, Any] | None, name: str = "the checkpoint") -> dict[str, Any]:
+    """The env settings the driver options give (action mode, feasibility check, rule brake). ``trained``:
+    the checkpoint's env settings, None for a scripted driver; a checkpoint keeps its action mode, and an
+    --action-mode other than it is a DriverError."""
+    mode = args.action_mode
+    if getattr(args, "old_mode", None):
+        print("--mode is deprecated here: use --action-mode", file=sys.stderr)
+        mode = mode or args.old_mode
+    settings: dict[str, Any] = {"feasibility_check": False} if args.no_feasibility else {}
+    settings.update({"rule_brake": True} if args.rule_brake else {})
+    if trained is None:
+        return {**settings, "action_mode": mode or "plan"}
+    saved = trained.get("action_mode", "plan")
+    if mode and mode != saved:
+        raise DriverError(f"{name} was trained in {saved} mode; --action-mode {mode} does not fit its actions")
+    return {**settings, "action_mode": saved}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -28,7 +28,15 @@ from typing import Any
 
 from common.env_id import DEFAULT_ENV_ID
 from common.results import PAPER_COLUMNS
-from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite, parse_routes
+from services.drivers import (
+    CARLA_DIR_VARIABLE,
+    DriverError,
+    add_driver_options,
+    carla_dir,
+    driver_env,
+    is_carla_suite,
+    parse_routes,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,13 +52,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="drive each route this many times, each with other traffic seeds (default 1)")
     parser.add_argument("--carla-dir", help=f"CARLA maps and routes (default ${CARLA_DIR_VARIABLE}, else "
                                             "../shared/carla beside the checkout)")
-    parser.add_argument("--action-mode", choices=("plan", "control"),
-                        help="scripted driver: plan (planner + PID, default) or control (direct control)")
-    parser.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
-    parser.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
-    parser.add_argument("--sample", action="store_true",
-                        help="a checkpoint acts by sampling its Beta distribution (seeded per route) instead of "
-                        "taking its mode; how the policy drives while it trains")
+    add_driver_options(parser)
     parser.add_argument("--out", type=Path, help="JSON file for the summary and one record per route")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -58,15 +60,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, str, dict[str, Any], str]:
     """(driver for evaluate_suite, env id, env kwargs, a line saying who drives how)."""
-    overrides: dict[str, Any] = {}
-    if args.rule_brake:
-        overrides["rule_brake"] = True
-    if args.no_feasibility:
-        overrides["feasibility_check"] = False
     if args.policy == "scripted":
         if args.sample:
             raise DriverError("--sample is for a checkpoint; the scripted driver has no distribution to sample")
-        env = {**base_env, "action_mode": args.action_mode or "plan", **overrides}
+        env = {**base_env, **driver_env(args, None)}
         return "scripted", DEFAULT_ENV_ID, env, f"scripted driver, {_env_line(env)}"
     from services.drivers import load_checkpoint_policy, read_checkpoint
 
@@ -74,11 +71,7 @@ def _driver(args: argparse.Namespace, base_env: dict[str, Any]) -> tuple[Any, st
     if checkpoint.env_id != DEFAULT_ENV_ID:
         raise DriverError(f"{args.policy} was trained on env {checkpoint.env_id}; evaluate scores "
                           f"{DEFAULT_ENV_ID} route suites")
-    saved_mode = checkpoint.env.get("action_mode", "plan")
-    if args.action_mode and args.action_mode != saved_mode:
-        raise DriverError(f"{args.policy} was trained in {saved_mode} mode; --action-mode {args.action_mode} "
-                          "does not fit its actions")
-    env = {**checkpoint.env, **base_env, **overrides}
+    env = {**checkpoint.env, **base_env, **driver_env(args, checkpoint.env, args.policy)}
     from common.ppo.vector_env import EnvFactory
 
     try:

@@ -1,7 +1,7 @@
 """planrl render: record one episode of the driving env as an MP4 or GIF (the paper's Fig. 3 view).
 
     planrl render --town grid_small --policy scripted --steps 300 --out episode.mp4
-    planrl render --mode control --policy random --vehicles 40 --out random.gif
+    planrl render --action-mode control --policy random --vehicles 40 --out random.gif
     planrl render --policy runs/x/checkpoints/latest.pt --out expert.mp4
     planrl render --suite nocrash_dense_Town02 --route 3 --policy scripted --out t02_3.mp4
 
@@ -23,7 +23,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from services.drivers import CARLA_DIR_VARIABLE, DriverError, carla_dir, is_carla_suite
+from services.drivers import CARLA_DIR_VARIABLE, DriverError, add_driver_options, carla_dir, driver_env, is_carla_suite
 
 TOWN_STEPS = 300
 """Steps recorded on a town (an endless training route) when --steps is not given: 30 s."""
@@ -39,17 +39,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--route", type=int, default=0, help="with --suite: the route's index (default 0)")
     parser.add_argument("--carla-dir", help=f"CARLA data for CARLA suites (default ${CARLA_DIR_VARIABLE}, else "
                                             "../shared/carla beside the checkout)")
-    parser.add_argument("--mode", choices=("plan", "control"),
-                        help="action mode: plan (trajectory planner + PID; default) or control (Roach's direct "
-                             "control); a checkpoint's is the one it was trained in")
-    parser.add_argument("--no-feasibility", action="store_true", help="plan mode without the feasibility check")
-    parser.add_argument("--rule-brake", action="store_true", help="add the emergency-brake rule ('+ Rule')")
+    add_driver_options(parser, old_mode_alias=True)
     parser.add_argument("--policy", default="scripted",
                         help="who drives: scripted (the route-following script), random, a checkpoint file, or "
                              "'checkpoint' with --checkpoint")
     parser.add_argument("--checkpoint", type=Path, help="checkpoint file for --policy checkpoint")
-    parser.add_argument("--sample", action="store_true",
-                        help="a checkpoint acts by sampling its Beta distribution (as it trained), not by its mode")
     parser.add_argument("--steps", type=int,
                         help=f"most steps to record, 10 per second (default: a --suite route to its end, "
                              f"{TOWN_STEPS} on a town; a .gif holds every frame in memory, so use .mp4 for long ones)")
@@ -74,17 +68,12 @@ def _env_settings(args: argparse.Namespace) -> tuple[dict[str, Any], Any]:
     else:
         place = {"towns": (args.town,), "vehicles": (args.vehicles, args.vehicles + 1),
                  "pedestrians": (args.pedestrians, args.pedestrians + 1)}
-    flags: dict[str, Any] = {"feasibility_check": False} if args.no_feasibility else {}
-    flags.update({"rule_brake": True} if args.rule_brake else {})
     if args.policy in ("scripted", "random"):
-        return {**place, **flags, "action_mode": args.mode or "plan"}, None
+        return {**place, **driver_env(args, None)}, None
     from services.drivers import read_checkpoint
 
     checkpoint = read_checkpoint(args.checkpoint if args.policy == "checkpoint" else args.policy)
-    saved = checkpoint.env.get("action_mode", "plan")
-    if args.mode and args.mode != saved:
-        raise DriverError(f"{checkpoint.path} was trained in {saved} mode; --mode {args.mode} does not fit it")
-    return {**checkpoint.env, **place, **flags, "action_mode": saved}, checkpoint
+    return {**checkpoint.env, **place, **driver_env(args, checkpoint.env, str(checkpoint.path))}, checkpoint
 
 
 def main(argv: Sequence[str] | None = None) -> int:
