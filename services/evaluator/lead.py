@@ -6,7 +6,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import zenoh
 
@@ -22,13 +23,16 @@ from common.wire.session import put, query
 from services.evaluator.sharing import ClaimDesk
 from services.lifecycle import AlivePeers, Heartbeats, PhaseTimer, StopSignal
 
+if TYPE_CHECKING:  # main imports this module
+    from services.evaluator.main import EvaluatorConfig
+
 log = logging.getLogger("planrl.evaluator")
 
 
 class Lead:
-    """One run's lead evaluator on an open session (``config`` is the service's EvaluatorConfig)."""
+    """One run's lead evaluator on an open session."""
 
-    def __init__(self, config: Any, session: zenoh.Session, scorer: Scorer, store: ResultStore,
+    def __init__(self, config: EvaluatorConfig, session: zenoh.Session, scorer: Scorer, store: ResultStore,
                  stop: StopSignal, heartbeats: Heartbeats) -> None:
         self.config, self.session, self.scorer, self.store = config, session, scorer, store
         self.stop, self.heartbeats = stop, heartbeats
@@ -76,7 +80,7 @@ class Lead:
                               "best_score": score_of(best) if best else 0.0, **self.timer.mean_ms()})
         self.stop.wait(0.2)
 
-    def _score(self, announcement: CheckpointAnnouncement, alive: Any) -> None:
+    def _score(self, announcement: CheckpointAnnouncement, alive: Callable[[], Sequence[str]]) -> None:
         """Score, store and announce one checkpoint; a failure is logged and counted, never raised."""
         try:  # checked again: a symlink may have appeared since the announcement
             path = checkpoint_inside(announcement.path, self.config.checkpoint_folder)
