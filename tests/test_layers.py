@@ -75,3 +75,14 @@ def test_services_import_common_and_shared_helpers_only():
         others = services_imported_by(path) - SERVICE_HELPERS - {own}
         crossings += [f"{path.relative_to(SERVICES.parent)} imports services.{name}" for name in sorted(others)]
     assert crossings == [], "domain logic shared by services belongs in common/: " + "; ".join(crossings)
+
+
+ENV_SIDE = ("common.sim.env", "common.sim.reward", "common.sim.bev", "common.sim.rules", "common.sim.backend")
+"""The env and what it scores and draws with: a world backend plugs in behind ``common.sim.backend``."""
+
+
+def test_env_side_loads_no_simulator_package():
+    probe = f"import json, sys\nimport {', '.join(ENV_SIDE)}\nprint(json.dumps(sorted(sys.modules)))"
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    loaded = [name for name in json.loads(result.stdout) if name.split(".")[0] in SIMULATOR[1:]]
+    assert loaded == [], f"the env side loads {loaded[:8]}"

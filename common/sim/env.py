@@ -108,7 +108,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import gymnasium
 import numpy as np
@@ -121,13 +121,15 @@ from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_
 from common.sim.reward import REWARD_KEYS, RewardConfig, compute_reward
 from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
 from common.sim.metrics import RouteRecorder, town_label
-from common.sim.routes import RouteError
+from common.sim.backend import EgoView, WorldBackend, sumo_world
+from common.sim.lane_search import RouteError
 from common.sim.rules import RulesConfig
 from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
-from common.sim.suites import Suite, SuiteEntry, load_suite
-from common.sim.world import World, WorldConfig
-from common.sim.world_ego import WorldEgo
-from common.vehicle import VehicleControl
+from common.sim.world_config import WorldConfig
+from common.vehicle import VehicleControl, VehicleGeometry
+
+if TYPE_CHECKING:
+    from common.sim.suites import Suite, SuiteEntry
 
 INFRACTION_KEYS = ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "stop_sign",
                    "route_deviation", "blocked")
@@ -213,9 +215,11 @@ class PlanRLEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, **settings: Any) -> None:
+    def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
+                 world: WorldBackend | None = None, **settings: Any) -> None:
         """``settings`` override fields of ``config`` (nested ones as dicts), as ``gymnasium.make`` passes them:
-        ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``.
+        ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``. ``world``: the
+        simulator to drive (``common.sim.backend``); None builds SUMO's from ``config.world``.
         """
         config = config or EnvConfig()
         if settings:
@@ -244,7 +248,7 @@ class PlanRLEnv(gymnasium.Env):
         world_config = config.world
         if config.mode == "eval":
             world_config = dataclasses.replace(world_config, rules=config.evaluation_rules)
-        self.world = World(world_config)
+        self.world: WorldBackend | EgoView = world if world is not None else sumo_world(world_config)
         self.planner_config = dataclasses.replace(config.planner, feasibility=config.feasibility_check)
         self.tracker = TrajectoryTracker(config.pid, world_config.ego.geometry, world_config.step_length)
         self._bev_maps: dict[str, BevMap] = {}
@@ -267,12 +271,11 @@ class PlanRLEnv(gymnasium.Env):
         """Seconds spent per phase since construction; the benchmark reads them."""
 
     @classmethod
-    def sharing(cls, config: EnvConfig, ego: WorldEgo, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
+    def sharing(cls, config: EnvConfig, ego: EgoView, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
         """An env for one ego of a town that a vector env steps (``common.sim.multi_env``): ``ego`` is that
         ego of the shared World (``World.ego``), ``bev_maps`` the town rasters all its egos share. Only
         ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world."""
-        env = cls(config)
-        env.world = ego
+        env = cls(config, world=ego)
         env._bev_maps = bev_maps
         return env
 
@@ -349,8 +352,7 @@ class PlanRLEnv(gymnasium.Env):
             raise ValueError(f"action must be 2 finite numbers within {low} .. {high}, got {action!r}")
         action = np.clip(action, low, high)
         snapshot = self._history[-1]
-        fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.world.config.ego.geometry,
-                                                                   self.config.rule)
+        fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.ego_geometry, self.config.rule)
         if fired:
             action = brake_action(action, self.action_space.low)
 
@@ -387,7 +389,7 @@ class PlanRLEnv(gymnasium.Env):
             points = np.stack([self._trajectory.x, self._trajectory.y], axis=1)
             pixels = world_to_pixels(points, ego.x, ego.y, ego.yaw, self.config.bev)
         captions = (town_label(self._town), f"t {self._history[-1].time:5.1f} s  v {ego.speed:4.1f} m/s")
-        return render_rgb(self._bev, self.config.bev, self.world.config.ego.geometry, pixels, self.render_scale,
+        return render_rgb(self._bev, self.config.bev, self.ego_geometry, pixels, self.render_scale,
                           captions)
 
     def close(self) -> None:
@@ -399,6 +401,11 @@ class PlanRLEnv(gymnasium.Env):
     def snapshot(self) -> Snapshot | None:
         """The newest world snapshot (None before the first reset)."""
         return self._history[-1] if self._history else None
+
+    @property
+    def ego_geometry(self) -> VehicleGeometry:
+        """The ego's box and wheelbase, as the world simulates it."""
+        return self.config.world.ego.geometry
 
     @property
     def route(self) -> Route | None:
@@ -505,6 +512,8 @@ class PlanRLEnv(gymnasium.Env):
 
     def _suite_entry(self, index: int) -> SuiteEntry:
         if self._suite is None:
+            from common.sim.suites import load_suite  # CARLA suites import maps through SUMO's tools
+
             self._suite = load_suite(self.config.suite, Path(self.config.carla_dir) if self.config.carla_dir else None)
         entries = self._suite.entries
         if not 0 <= index < len(entries):

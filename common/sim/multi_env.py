@@ -43,11 +43,11 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 from common.config import from_dict, to_dict
+from common.sim.backend import sumo_world
 from common.sim.bev import BevMap
 from common.sim.env import EnvConfig, PlanRLEnv
 from common.sim.routes import RouteError
 from common.sim.training_towns import draw_training_town, training_towns
-from common.sim.world import World
 
 _TOWN_ATTEMPTS = 5
 """Towns and seeds drawn per restart before a town whose random routes run into dead ends is given up."""
@@ -74,7 +74,7 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError("a town shared by several egos is for training; evaluate with PlanRLEnv, one ego per town")
         self.config = config
         self.num_envs = num_envs
-        self.world = World(config.world)
+        self.world = sumo_world(config.world)
         bev_maps: dict[str, BevMap] = {}
         self.egos = [PlanRLEnv.sharing(config, self.world.ego(k), bev_maps) for k in range(num_envs)]
         self.single_observation_space = self.egos[0].observation_space

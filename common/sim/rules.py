@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from common.polyline import nearest_on_segments
-from common.sim.road_map import DrivableArea
+from common.sim.drivable import DrivableArea
 from common.sim.state import Boxes, EgoState, Route, RouteProgress
 
 

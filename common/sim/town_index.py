@@ -13,7 +13,8 @@ import dataclasses
 import cv2
 import numpy as np
 
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon
+from common.sim.drivable import DrivableArea
+from common.sim.road_map import build_road_map, is_car_lane, lane_polygon
 from common.sim.routes import LaneGraph
 from common.sim.rules import StopLine
 from common.sim.state import RoadMap

@@ -15,7 +15,6 @@ Town01/Town02; for other towns the Town01 counts are scaled by car-lane length.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import math
 import os
@@ -28,6 +27,7 @@ import libsumo
 import numpy as np
 
 from common.sim.routes import point_at
+from common.sim.world_config import TrafficConfig  # re-exported: the settings live apart from SUMO
 
 NOCRASH_TRAFFIC: dict[str, dict[str, tuple[int, int]]] = {
     "empty": {"Town01": (0, 0), "Town02": (0, 0)},
@@ -60,41 +60,6 @@ def nocrash_traffic(level: Literal["empty", "regular", "dense"], town: str, car_
     scale = car_lane_length / TOWN01_CAR_LANE_LENGTH
     vehicles, pedestrians = counts["Town01"]
     return round(vehicles * scale), round(pedestrians * scale)
-
-
-@dataclasses.dataclass(frozen=True)
-class TrafficConfig:
-    """How background agents are placed."""
-
-    clearance: float = 10.0
-    """No agent starts within this distance of the ego's start [m] (Roach: 10 m)."""
-    min_trip_distance: float = 150.0
-    """A vehicle's destination edge is at least this far (straight line) from its start [m]."""
-    vehicle_type: str = "DEFAULT_VEHTYPE"
-    """SUMO vehicle type of NPCs (passenger car, 5 m × 1.8 m, Krauss car following)."""
-    pedestrian_type: str = "DEFAULT_PEDTYPE"
-    crossing_gap: float = 3.0
-    """NPCs cross a pedestrian crossing unless a walker heading for their path is within this distance
-    of it [m] (SUMO's jmCrossingGap, default 10). At SUMO's 10 m a NoCrash-dense walker stream on a busy
-    crossing holds turning cars for minutes and the queue behind them locks the town; CARLA's walkers
-    instead wait for cars to pass."""
-    patience: float = 60.0
-    """An NPC that has stood this long is taken out, and replaced elsewhere by ``replenish`` [s]: SUMO's
-    jam teleport, but sooner than the ego's blocked rule (90 s), which a deadlocked NPC in front of it
-    (one that waits for the standing ego as its junction foe while the ego waits for it) would fire.
-    No traffic light holds a car this long. A pedestrian frozen this long is taken out too (``remove_stuck``)."""
-    impatience: float = 0.5
-    """SUMO impatience of NPCs: after waiting at a minor road they accept gaps that make priority traffic
-    brake (0: never, SUMO's default; 1: at the foe's full deceleration)."""
-
-    def __post_init__(self) -> None:
-        if self.clearance < 0 or self.min_trip_distance < 0:
-            raise ValueError("clearance and min_trip_distance must be non-negative")
-        if self.patience <= 0:
-            raise ValueError(f"patience must be positive, got {self.patience}")
-        if self.crossing_gap < 0 or not 0.0 <= self.impatience <= 1.0:
-            raise ValueError(f"crossing_gap must be >= 0 and impatience in [0, 1], got {self.crossing_gap}, "
-                             f"{self.impatience}")
 
 
 def vehicle_type_file(config: TrafficConfig) -> Path:

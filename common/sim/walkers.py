@@ -29,33 +29,7 @@ import libsumo
 import numpy as np
 
 from common.sim.state import EgoState
-
-
-@dataclasses.dataclass(frozen=True)
-class WalkerYieldConfig:
-    """How walkers wait for the ego."""
-
-    enabled: bool = True
-    radius: float = 12.0
-    """Only walkers this close to the ego's centre are looked at [m]."""
-    lookahead: float = 1.5
-    """A walker whose next this-many metres of walking enter the ego's box waits [m]."""
-    margin: float = 0.3
-    """Clearance kept from the ego's box, beyond the walker's half width [m]."""
-    kerb_distance: float = 2.0
-    """A walker this close to a crossing covered by the ego waits before stepping onto it [m]."""
-    slide_delay: float = 1.0
-    """A walker paused this long beside an ego slower than ``standing_speed`` walks around it [s]."""
-    standing_speed: float = 0.3
-    """[m/s]."""
-    slide_speed: float = 1.0
-    """Walking speed around the ego [m/s]."""
-    max_wait: float = 30.0
-    """The longest a walker waits for an ego that does not move before walking on [s]."""
-
-    def __post_init__(self) -> None:
-        if min(self.radius, self.lookahead, self.max_wait) <= 0 or min(self.margin, self.kerb_distance) < 0:
-            raise ValueError("walker yield distances and max_wait must be positive (margins non-negative)")
+from common.sim.world_config import WalkerYieldConfig  # re-exported: the settings live apart from SUMO
 
 
 @dataclasses.dataclass(frozen=True)

@@ -33,7 +33,6 @@ closed and the next reset rebuilds it.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import weakref
 from pathlib import Path
@@ -41,16 +40,16 @@ from pathlib import Path
 import libsumo
 import numpy as np
 
-from common.sim.ego import EgoModelConfig
+from common.sim.backend import RouteWish
 from common.sim.road_map import read_net
-from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, plan_route, point_at
-from common.sim.rules import RulesConfig, StopLine
+from common.sim.routes import LaneGraph, LanePiece, RouteError, plan_route, point_at
+from common.sim.rules import StopLine
 from common.sim.state import RoadMap, Route, Snapshot
 from common.sim.sumo_ego import ego_id
 from common.sim.town_index import TownIndex
 from common.sim.towns import Town, TownError, load_town
-from common.sim.traffic import Traffic, TrafficConfig, vehicle_type_file
-from common.sim.walkers import WalkerYieldConfig
+from common.sim.traffic import Traffic, vehicle_type_file
+from common.sim.world_config import WorldConfig  # re-exported: the settings live apart from SUMO
 from common.sim.world_ego import WorldEgo
 from common.vehicle import VehicleControl
 
@@ -59,54 +58,8 @@ class WorldError(RuntimeError):
     """The simulation failed or was misused; the message says what happened and what to do."""
 
 
-@dataclasses.dataclass(frozen=True)
-class WorldConfig:
-    """Settings of the driving world."""
-
-    step_length: float = 0.1
-    """Simulated time per step [s] (10 Hz, as Roach and the paper)."""
-    perception_radius: float = 50.0
-    """Agents within this distance of the ego's front bumper (its SUMO position) are reported [m] (the BEV
-    reaches 30.4 m ahead)."""
-    signal_radius: float = 50.0
-    """Lights and stop signs whose stop line is within this distance are reported [m] (Roach: 50)."""
-    lateral_resolution: float | None = 0.8
-    """SUMO sublane width [m]; None runs the lane model (faster, but blind to lane-straddling egos)."""
-    route_extend_remaining: float = 150.0
-    """A random route is extended when less than this much of it is left [m]."""
-    ego_spacing: float = 30.0
-    """With several egos in a town, a random route starts at least this far from the other egos (and
-    ``traffic.clearance`` from any vehicle) when one of ``placement_tries`` draws allows it, else at the
-    draw farthest from them [m]."""
-    placement_tries: int = 20
-    """Random routes drawn per ego placement in search of one that starts clear of the others."""
-    rules: RulesConfig = RulesConfig()
-    routes: RoutesConfig = RoutesConfig()
-    traffic: TrafficConfig = TrafficConfig()
-    walkers: WalkerYieldConfig = WalkerYieldConfig()
-    ego: EgoModelConfig = EgoModelConfig()
-    cache_dir: str | None = None
-    """Where built towns are kept; None: ``$PLANRL_TOWN_CACHE`` or ``~/.cache/planrl/towns``."""
-
-    def __post_init__(self) -> None:
-        if not 0.01 <= self.step_length <= 1.0:
-            raise ValueError(f"step_length must be in [0.01, 1] s, got {self.step_length}")
-        if self.perception_radius <= 0 or self.signal_radius <= 0:
-            raise ValueError("perception_radius and signal_radius must be positive")
-        if self.lateral_resolution is not None and not 0.1 <= self.lateral_resolution <= 2.0:
-            raise ValueError(f"lateral_resolution must be in [0.1, 2] m or None, got {self.lateral_resolution}")
-        if self.route_extend_remaining <= 0:
-            raise ValueError("route_extend_remaining must be positive")
-        if self.ego_spacing < 0 or self.placement_tries < 1:
-            raise ValueError(f"ego_spacing must be >= 0 m and placement_tries >= 1, got {self.ego_spacing}, "
-                             f"{self.placement_tries}")
-
-
 _active: weakref.ref[World] | None = None
 """The World holding this process's libsumo simulation; weak, so a World dropped unclosed frees it."""
-
-RouteWish = Route | np.ndarray | None
-"""How an ego's route is given: None for a random long route, a Route, or waypoints to route through."""
 
 
 class World:
