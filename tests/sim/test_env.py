@@ -1,4 +1,5 @@
-"""PlanRLEnv end to end on a real SUMO town: API checks, the action modes, terminations, info."""
+"""PlanRLEnv end to end on a real SUMO town: API checks, the action modes, terminations, info. The episode
+logic alone (which event ends what, step limits, counts, the route record) is in test_env_logic.py."""
 
 from __future__ import annotations
 
@@ -14,7 +15,6 @@ from common.sim.env import INFRACTION_KEYS, EnvConfig, PlanRLEnv
 from common.sim.rule_brake import RuleBrake, RuleBrakeConfig
 from common.sim.rules import RulesConfig
 from common.sim.scripted import ScriptedDriver
-from common.sim.state import StepEvents
 from common.sim.world import WorldConfig
 
 TOWN = "grid_small"
@@ -147,29 +147,6 @@ def test_leaving_the_road_is_a_collision_costing_one_plus_speed(make_env):
     assert info["event"] == "collision" and info["infractions"]["collision_static"] == 1
     speed = np.hypot(env.snapshot.ego.speed, env.snapshot.ego.lateral_speed)
     assert info["reward_terms"]["terminal"] == pytest.approx(-1.0 - speed)
-
-
-@pytest.mark.parametrize(("events", "train", "evaluation"), [
-    (StepEvents(red_light=True), (True, False, "red_light"), (False, False, None)),
-    (StepEvents(stop_sign=True), (True, False, "stop_sign"), (False, False, None)),
-    (StepEvents(collision_pedestrian=("p1",)), (True, False, "collision"), (False, False, None)),
-    (StepEvents(route_deviation=True), (True, False, "route_deviation"), (True, False, "route_deviation")),
-    (StepEvents(blocked=True), (True, False, "blocked"), (True, False, "blocked")),
-    (StepEvents(route_completed=True), (False, False, None), (True, False, None)),
-    (StepEvents(timeout=True), (False, False, None), (False, True, None)),
-])
-def test_episode_end_rules_of_training_and_evaluation(make_env, events, train, evaluation):
-    env = make_env()
-    assert env._episode_end(events) == train
-    env.config = dataclasses.replace(env.config, mode="eval", suite="any")
-    assert env._episode_end(events) == evaluation
-
-
-def test_max_episode_steps_truncates(make_env):
-    env = make_env(max_episode_steps=3)
-    env.reset(seed=SEED)
-    ends = [env.step(np.array([0.5, 0.0], np.float32))[3] for _ in range(3)]
-    assert ends == [False, False, True]
 
 
 def test_rule_wrapper_brakes_whatever_the_policy_says(make_env):
