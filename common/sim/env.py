@@ -105,109 +105,35 @@ from __future__ import annotations
 
 import collections
 import dataclasses
-import math
 import time
-from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
 from common.config import from_dict, to_dict
-from common.control import PidConfig, TrajectoryTracker
-from common.planning import PlannerConfig, ReferencePath, Trajectory, plan_trajectory
-from common.sim.bev import BevConfig, BevMap, render_bev, route_ahead, world_to_pixels
-from common.sim.reward import REWARD_KEYS, RewardConfig, compute_reward
-from common.sim.rule_brake import RuleBrakeConfig, brake_action, emergency_brake_needed
-from common.sim.metrics import RouteRecorder, town_label
+from common.control import TrajectoryTracker
+from common.planning import ReferencePath, Trajectory, plan_trajectory
 from common.sim.backend import EgoView, WorldBackend, sumo_world
-from common.sim.lane_search import RouteError
-from common.sim.rules import RulesConfig
-from common.sim.state import Route, Snapshot, StepEvents, TerminalEvent
-from common.sim.world_config import WorldConfig
+from common.sim.bev import BevMap, render_bev, route_ahead, world_to_pixels
+from common.sim.env_config import EnvConfig
+from common.sim.env_info import INFRACTION_KEYS, count_infractions, episode_end, planned_points, step_info
+from common.sim.env_start import env_suite, start_training, suite_entry
+from common.sim.metrics import RouteRecorder, town_label
+from common.sim.reward import RewardTerms, compute_reward
+from common.sim.rule_brake import brake_action, emergency_brake_needed
+from common.sim.state import Route, Snapshot, TerminalEvent
 from common.vehicle import VehicleControl, VehicleGeometry
 
+__all__ = ["INFRACTION_KEYS", "EnvConfig", "PlanRLEnv"]
+
 if TYPE_CHECKING:
-    from common.sim.suites import Suite, SuiteEntry
+    from common.sim.suites import Suite
 
-INFRACTION_KEYS = ("collision_vehicle", "collision_pedestrian", "collision_static", "red_light", "stop_sign",
-                   "route_deviation", "blocked")
-"""Counters in ``info["infractions"]``: one per StepEvents field that fired (a collision per agent)."""
-
-_ROUTE_ATTEMPTS = 5
-"""Random routes tried per training reset before the town is declared unusable."""
 _CONTROL_BOUNDS = (np.array([-1.0, -1.0], np.float32), np.array([1.0, 1.0], np.float32))
 _MEASUREMENT_LOW = np.array([-1.0, 0.0, 0.0, 0.0, -100.0, -100.0], np.float32)
 _MEASUREMENT_HIGH = np.array([1.0, 1.0, 1.0, 5.0, 100.0, 100.0], np.float32)
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """One PlanRL environment: how actions are executed, where it drives and with how much traffic."""
-
-    action_mode: Literal["plan", "control"] = "plan"
-    """"plan": [a_lon, a_lat] through planner and PID (the paper); "control": [accel, steer] (Roach)."""
-    feasibility_check: bool = True
-    """Plan mode: run the kinematic feasibility check (paper §III-D); False is "Ours w/o KF"."""
-    rule_brake: bool = False
-    """Apply the emergency-brake rule ("+ Rule") before executing each action."""
-    mode: Literal["train", "eval"] = "train"
-    """Training (random towns and traffic, endless route, training terminations) or evaluation (a suite
-    route, fixed traffic, leaderboard ending)."""
-    towns: tuple[str, ...] = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
-    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths); "carla":
-    CARLA's Town01-06 from ``carla_dir`` with Roach's traffic ranges (``common.sim.training_towns``)."""
-    vehicles: tuple[int, int] = (0, 80)
-    """Training: NPC vehicle count drawn uniformly from [low, high) per episode."""
-    pedestrians: tuple[int, int] = (0, 80)
-    """Training: pedestrian count drawn uniformly from [low, high) per episode."""
-    suite: str = ""
-    """Evaluation: route suite name (``common.sim.suites``)."""
-    route_index: int = 0
-    """Evaluation: entry of the suite driven when reset gives no ``route_index`` option."""
-    carla_dir: str = ""
-    """The folder of CARLA maps and route files, for CARLA suites (NoCrash, Leaderboard) and "carla"
-    training towns; empty: evaluation has none, training looks in $PLANRL_CARLA_DIR, else ../shared/carla."""
-    max_episode_steps: int = 0
-    """Truncate after this many steps; 0: never (training is endless, evaluation ends on the route)."""
-    world: WorldConfig = WorldConfig()
-    """The world; its rule thresholds are the training ones (3.5 m deviation, 90 s blocked, no timeout)."""
-    evaluation_rules: RulesConfig = RulesConfig(route_deviation_distance=30.0, blocked_time=90.0,
-                                                route_timeout=True, stop_short_time=None)
-    """Rule thresholds in evaluation mode (leaderboard deviation 30 m, Roach's 90 s blocked, route timeout,
-    no training-only stop-short blockage)."""
-    bev: BevConfig = BevConfig()
-    reward: RewardConfig = RewardConfig()
-    planner: PlannerConfig = PlannerConfig()
-    """Plan mode; its ``feasibility`` flag is overridden by ``feasibility_check``."""
-    pid: PidConfig = PidConfig()
-    rule: RuleBrakeConfig = RuleBrakeConfig()
-    episodes_per_town: int = 200
-    """Training with several egos in one town (the vector env, ``common.sim.multi_env``): SUMO restarts,
-    with a new town and traffic drawn, once this many episodes have ended in it (the other egos'
-    episodes are then truncated). An ego env of its own restarts SUMO on every reset, as evaluation does."""
-
-    def __post_init__(self) -> None:
-        if self.action_mode not in ("plan", "control"):
-            raise ValueError(f"action_mode must be 'plan' or 'control', got {self.action_mode!r}")
-        if self.mode not in ("train", "eval"):
-            raise ValueError(f"mode must be 'train' or 'eval', got {self.mode!r}")
-        if self.mode == "train" and not self.towns:
-            raise ValueError("training needs at least one town in EnvConfig.towns")
-        if self.mode == "eval" and not self.suite:
-            raise ValueError("evaluation needs a route suite: set EnvConfig.suite")
-        for name in ("vehicles", "pedestrians"):
-            low, high = getattr(self, name)
-            if not 0 <= low < high:
-                raise ValueError(f"EnvConfig.{name} must be a range [low, high) with 0 <= low < high, got "
-                                 f"{(low, high)}")
-        if self.max_episode_steps < 0 or self.route_index < 0:
-            raise ValueError("max_episode_steps and route_index must not be negative")
-        if self.episodes_per_town < 1:
-            raise ValueError(f"episodes_per_town must be at least 1, got {self.episodes_per_town}")
-        if not math.isclose(self.world.step_length, 0.1):
-            raise ValueError("the BEV history and the planner assume 10 Hz: world.step_length must be 0.1 s")
 
 
 class PlanRLEnv(gymnasium.Env):
@@ -288,10 +214,11 @@ class PlanRLEnv(gymnasium.Env):
         rng = self.np_random
         started = time.perf_counter()
         if self.config.mode == "train":
-            snapshot = self._reset_training(rng, options)
+            self._town, snapshot = start_training(self.world, self.config, rng, options.get("town"))
         else:
-            entry = self._suite_entry(int(options.get("route_index", self.config.route_index)))
-            entry = entry.repetition(int(options.get("repetition", 0)))  # another traffic seed
+            self._suite = self._suite or env_suite(self.config)
+            entry = suite_entry(self._suite, int(options.get("route_index", self.config.route_index)),
+                                int(options.get("repetition", 0)))  # another traffic seed
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
@@ -316,21 +243,6 @@ class PlanRLEnv(gymnasium.Env):
         self._steps = 0
         observation = self._observe(snapshot)
         return observation, self._info(snapshot, None, None, VehicleControl(), False)
-
-    def _reset_training(self, rng: np.random.Generator, options: dict[str, Any]) -> Snapshot:
-        """A random town, traffic and route; a seed whose random route runs into a dead end is redrawn."""
-        from common.sim.training_towns import draw_training_town, training_towns
-
-        config = self.config  # "carla" in towns: Town01-06 with Roach's traffic (common.sim.training_towns)
-        towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
-        for attempt in range(_ROUTE_ATTEMPTS):
-            self._town, vehicles, pedestrians = draw_training_town(towns, rng, options.get("town"))
-            try:
-                return self.world.reset(self._town, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
-            except RouteError:
-                if attempt == _ROUTE_ATTEMPTS - 1:
-                    raise
-        raise AssertionError("unreachable")
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         control, fired = self.act(action)
@@ -363,9 +275,9 @@ class PlanRLEnv(gymnasium.Env):
         """The second half of ``step``, once the world moved with ``control``: ``step``'s return values."""
         self._history.append(snapshot)
         self._steps += 1
-        self._count_infractions(snapshot.events)
-
-        terminated, truncated, event = self._episode_end(snapshot.events)
+        count_infractions(self._infractions, snapshot.events)
+        terminated, truncated, event = episode_end(snapshot.events, self.config.mode, self._steps,
+                                                   self.config.max_episode_steps)
         if self._recorder is not None:
             self._recorder.add(snapshot)
         started = time.perf_counter()
@@ -465,57 +377,9 @@ class PlanRLEnv(gymnasium.Env):
         np.clip(measurements, _MEASUREMENT_LOW, _MEASUREMENT_HIGH, out=measurements)
         return {"bev": self._bev, "measurements": measurements}
 
-    def _episode_end(self, events: StepEvents) -> tuple[bool, bool, TerminalEvent | None]:
-        """(terminated, truncated, event that ended the episode) under the mode's rules."""
-        over_time = 0 < self.config.max_episode_steps <= self._steps
-        if self.config.mode == "train":
-            event = events.terminal_event()
-            return event is not None, event is None and over_time, event
-        event: TerminalEvent | None = None
-        if events.route_deviation:
-            event = "route_deviation"
-        elif events.blocked:
-            event = "blocked"
-        terminated = event is not None or events.route_completed
-        return terminated, not terminated and (events.timeout or over_time), event
-
-    def _count_infractions(self, events: StepEvents) -> None:
-        for name, _ in events.fired():
-            if name in self._infractions:
-                self._infractions[name] += 1
-
-    def _info(self, snapshot: Snapshot, event: TerminalEvent | None, terms, control: VehicleControl,
-              fired: bool) -> dict[str, Any]:
-        trajectory = self._trajectory
-        if self.config.action_mode == "control":
-            planned = np.zeros((0, 4), np.float32)
-        elif trajectory is None:
-            # no plan yet this episode: standing where it is, so the shape is the same on every step
-            ego = snapshot.ego
-            planned = np.tile(np.array([ego.x, ego.y, ego.yaw, ego.speed], np.float32),
-                              (len(self.planner_config.sample_times), 1))
-        else:
-            planned = np.stack([trajectory.x, trajectory.y, trajectory.yaw, trajectory.v], axis=1).astype(np.float32)
-        return {
-            "event": event,
-            "reward_terms": terms.as_dict() if terms is not None else dict.fromkeys(REWARD_KEYS, 0.0),
-            "infractions": dict(self._infractions),
-            "trajectory": planned,
-            "control": np.array([control.throttle, control.steer, control.brake], np.float32),
-            "rule_brake": fired,
-            "route_completion": snapshot.progress.completion,
-            "distance_along": snapshot.progress.distance_along,
-            "distance_driven": self.world.distance_driven,
-            "town": self._town,
-            "route_id": self._route_id,
-        }
-
-    def _suite_entry(self, index: int) -> SuiteEntry:
-        if self._suite is None:
-            from common.sim.suites import load_suite  # CARLA suites import maps through SUMO's tools
-
-            self._suite = load_suite(self.config.suite, Path(self.config.carla_dir) if self.config.carla_dir else None)
-        entries = self._suite.entries
-        if not 0 <= index < len(entries):
-            raise ValueError(f"route_index {index} is outside suite {self.config.suite!r} ({len(entries)} routes)")
-        return entries[index]
+    def _info(self, snapshot: Snapshot, event: TerminalEvent | None, terms: RewardTerms | None,
+              control: VehicleControl, fired: bool) -> dict[str, Any]:
+        planned = planned_points(self._trajectory, snapshot.ego, self.config.action_mode,
+                                 len(self.planner_config.sample_times))
+        return step_info(snapshot, event, terms, control, fired, self._infractions, planned,
+                         self.world.distance_driven, self._town, self._route_id)

@@ -1,0 +1,52 @@
+"""Where a PlanRLEnv episode starts: a drawn training town, or a route-suite entry in evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from common.sim.backend import WorldBackend
+from common.sim.env_config import EnvConfig
+from common.sim.lane_search import RouteError
+from common.sim.state import Snapshot
+
+if TYPE_CHECKING:
+    from common.sim.suites import Suite, SuiteEntry
+
+ROUTE_ATTEMPTS = 5
+"""Random routes tried per training reset before the town is declared unusable."""
+
+
+def start_training(world: WorldBackend, config: EnvConfig, rng: np.random.Generator, town: str | None = None
+                   ) -> tuple[str, Snapshot]:
+    """Reset ``world`` with a town (``town``, else drawn from ``config.towns``), traffic and a random route;
+    a seed whose random route runs into a dead end is redrawn. The town's name and the first snapshot."""
+    from common.sim.training_towns import draw_training_town, training_towns  # CARLA's towns need sumolib
+
+    # "carla" in towns: Town01-06 with Roach's traffic (common.sim.training_towns)
+    towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
+    for attempt in range(ROUTE_ATTEMPTS):
+        name, vehicles, pedestrians = draw_training_town(towns, rng, town)
+        try:
+            return name, world.reset(name, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
+        except RouteError:
+            if attempt == ROUTE_ATTEMPTS - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def env_suite(config: EnvConfig) -> Suite:
+    """The evaluation suite ``config`` names."""
+    from common.sim.suites import load_suite  # CARLA suites import their maps through SUMO's tools
+
+    return load_suite(config.suite, Path(config.carla_dir) if config.carla_dir else None)
+
+
+def suite_entry(suite: Suite, index: int, repetition: int = 0) -> SuiteEntry:
+    """Entry ``index`` of ``suite``, with the traffic seed of ``repetition``."""
+    entries = suite.entries
+    if not 0 <= index < len(entries):
+        raise ValueError(f"route_index {index} is outside suite {suite.name!r} ({len(entries)} routes)")
+    return entries[index].repetition(repetition)
