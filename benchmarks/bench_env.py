@@ -52,7 +52,7 @@ class Timed:
                     **PRESETS[preset].env_settings("PlanRL/Town-v0")}
         self.config = from_dict(EnvConfig, settings)
         self.env = PlanRLEnv(self.config)
-        self.driver = ScriptedDriver(geometry=self.env.world.config.ego.geometry)
+        self.driver = ScriptedDriver(geometry=self.env.ego_geometry)
         self.seed = self.first_seed = args.seed
         self.env.reset(seed=self.seed)
         self.in_resets = dict.fromkeys(PHASES, 0.0)

@@ -25,7 +25,7 @@ WARM_UP_STEPS = 100
 
 def drive(env: PlanRLEnv, index: int) -> dict:
     env.reset(options={"route_index": index})
-    driver = ScriptedDriver(geometry=env.world.config.ego.geometry)
+    driver = ScriptedDriver(geometry=env.ego_geometry)
     standing, steps = [], 0
     while True:
         _, _, terminated, truncated, info = env.step(driver.act(env.snapshot, env.route, "control"))

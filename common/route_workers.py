@@ -78,7 +78,7 @@ def _make_actor(spec: DriverSpec, env: Any) -> Actor:
     if spec.kind == SCRIPTED:
         from common.sim.scripted import ScriptedDriver
 
-        driver = ScriptedDriver(geometry=plan_env.world.config.ego.geometry)
+        driver = ScriptedDriver(geometry=plan_env.ego_geometry)
         mode = plan_env.config.action_mode
         return (lambda _: driver.act(plan_env.snapshot, plan_env.route, mode)), (lambda _: None)
     import torch

@@ -137,7 +137,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.policy == "random":
             policy = lambda _: env.action_space.sample()  # noqa: E731
         elif args.policy == "scripted":
-            driver = ScriptedDriver(geometry=env.world.config.ego.geometry)
+            driver = ScriptedDriver(geometry=env.ego_geometry)
             policy = lambda _: driver.act(env.snapshot, env.route, config.action_mode)  # noqa: E731
         total, event, steps = 0.0, None, 0
         with VideoWriter(args.out, fps=env.metadata["render_fps"]) as video:

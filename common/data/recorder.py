@@ -21,7 +21,7 @@ class ScriptedExpert:
         from common.sim.scripted import ScriptedDriver
 
         self.env = env
-        self.driver = ScriptedDriver(geometry=env.world.config.ego.geometry)
+        self.driver = ScriptedDriver(geometry=env.ego_geometry)
         self.action_mode = env.config.action_mode
 
     def reset(self, seed: int) -> None:

@@ -81,6 +81,7 @@ def test_the_rule_brake_overrides_the_throttle_only_while_a_car_is_close_ahead()
     car_rear = float(env.route.points[0, 0]) + 12.0 - 4.5 / 2
     assert env.snapshot.ego.x + env.ego_geometry.length / 2 < car_rear
     assert sum(fired) > 10
+    assert env.ego_geometry == EnvConfig().world.ego.geometry  # what the corridor and the scripted drivers use
     plain = make(FakeWorld(vehicle_ahead=12.0), rule_brake=False)
     assert not any(info["rule_brake"] for *_, info in drive(plain, (1.0, 0.0), 40))
 
