@@ -142,3 +142,17 @@ def test_training_draws_the_town_and_seed_from_the_reset_seed():
     assert first.resets[-1][0] == "curvy_grid"
     env.close()
     assert first.closed == 1
+
+
+def test_sumo_and_the_fake_world_both_offer_every_member_of_the_seam():
+    from common.sim.backend import EgoView, WorldBackend, sumo_world
+    from common.sim.world_config import WorldConfig
+
+    members = {name for name in dir(WorldBackend) if not name.startswith("_")}
+    assert {"reset", "reset_egos", "step", "step_egos", "replace_ego", "ego", "close", "road_map", "route",
+            "distance_driven"} <= members
+    ego_members = {name for name in dir(EgoView) if not name.startswith("_")}
+    sumo = sumo_world(WorldConfig())  # builds no town until reset
+    for world in (sumo, FakeWorld()):
+        assert [name for name in sorted(members) if not hasattr(world, name)] == [], type(world).__name__
+        assert [name for name in sorted(ego_members) if not hasattr(world.ego(1), name)] == [], type(world).__name__
