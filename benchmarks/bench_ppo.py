@@ -44,7 +44,9 @@ def synthetic_batch(size: int, bev_size: int = 192) -> RolloutBatch:
     mask[: size // 4, 0] = True
     return RolloutBatch(
         observations={
-            "bev": (torch.rand(size, 15, bev_size, bev_size, generator=generator) < 0.05).to(torch.uint8) * 255,
+            # channels_last, as batch_from_segments stores pictures
+            "bev": ((torch.rand(size, 15, bev_size, bev_size, generator=generator) < 0.05).to(torch.uint8) * 255)
+            .contiguous(memory_format=torch.channels_last),
             "measurements": torch.randn(size, 6, generator=generator),
         },
         unit_actions=torch.rand(size, 2, generator=generator) * 0.98 + 0.01,

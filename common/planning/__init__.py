@@ -2,7 +2,7 @@
 
 from common.planning.feasibility import feasibility_check
 from common.planning.frenet import longitudinal_profile, longitudinal_state, quintic_coefficients, quintic_state
-from common.planning.planner import PlannerConfig, plan_trajectory, scale_command
+from common.planning.planner import PlannerConfig, plan_trajectory
 from common.planning.reference_path import FrenetState, ReferencePath, WorldState
 from common.planning.trajectory import Trajectory
 
@@ -18,5 +18,4 @@ __all__ = [
     "quintic_coefficients",
     "quintic_state",
     "plan_trajectory",
-    "scale_command",
 ]

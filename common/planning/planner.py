@@ -60,19 +60,6 @@ class PlannerConfig:
         return tuple(k * self.dt for k in range(round(self.horizon / self.dt) + 1))
 
 
-def scale_command(unit_accel_lon: float, unit_lateral_offset: float, config: PlannerConfig) -> tuple[float, float]:
-    """Map a Beta sample in [0, 1]² linearly onto (a_lon [m/s²], a_lat [m]) (§III-B)."""
-    command = []
-    for unit, (low, high), name in (
-        (unit_accel_lon, config.accel_lon_range, "accel_lon"),
-        (unit_lateral_offset, config.lateral_offset_range, "lateral_offset"),
-    ):
-        if not 0.0 <= unit <= 1.0:
-            raise ValueError(f"unit {name} must be in [0, 1] (a Beta sample), got {unit}")
-        command.append(low + unit * (high - low))
-    return command[0], command[1]
-
-
 def _checked(value: float, bounds: tuple[float, float], name: str) -> float:
     low, high = bounds
     if not low - _RANGE_SLACK <= value <= high + _RANGE_SLACK:  # NaN fails this too

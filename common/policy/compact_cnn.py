@@ -9,9 +9,9 @@
 Roach's six layers need at least 141 px per side; here the first layer keeps Roach's 5×5 stride-2 stem
 and 8 channels (it reads 1 px lane lines and 3 px stop lines; at 2.5 px/m its 5 px span 2 m), and the
 later layers drop to 3×3: each of the four output cells sees 65 px (26 m) and together they cover the
-whole 38.4 m field; the stack fits rasters of 65 px and up. The measurement MLP, the fusion, the initialisation, channels_last
-and bf16 convolutions are Roach's (``roach_cnn.RoachCnn``); the output is the same 256 features, so
-the Beta and value heads are unchanged.
+whole 38.4 m field; the stack fits rasters of 65 px and up. The measurement MLP, the fusion, the
+initialisation, channels_last and bf16 convolutions are Roach's (the shared ``bev_encoder.BevEncoder``);
+the output is the same 256 features, so the Beta and value heads are unchanged.
 
 Why this one, measured in one run of ``benchmarks/bench_ppo.py``-style minibatch steps on the 2 shared
 cores (bf16 + channels_last, 256 samples): it was the fastest of five 96 px candidates, 2-5× Roach's
@@ -22,7 +22,7 @@ ran at 0.7× (16 channels) and 0.4× (32) of this, a 2×2 stride-2 one at 0.6×,
 
 from __future__ import annotations
 
-from common.policy.roach_cnn import RoachCnn
+from common.policy.bev_encoder import BevEncoder
 
 COMPACT_CONV_LAYERS: tuple[tuple[int, int, int], ...] = (
     # (out_channels, kernel, stride), as roach_cnn.CONV_LAYERS
@@ -34,10 +34,10 @@ COMPACT_CONV_LAYERS: tuple[tuple[int, int, int], ...] = (
 )
 
 
-class CompactCnn(RoachCnn):
+class CompactCnn(BevEncoder):
     """``forward(bev uint8 (B,C,H,W), measurements (B,M)) -> (B, 256)`` for rasters of 65 px and up."""
 
     def __init__(self, bev_shape: tuple[int, int, int], measurement_size: int, *, channels_last: bool = False,
                  bf16_convolutions: bool = False) -> None:
-        super().__init__(bev_shape, measurement_size, channels_last=channels_last,
-                         bf16_convolutions=bf16_convolutions, conv_layers=COMPACT_CONV_LAYERS)
+        super().__init__(bev_shape, measurement_size, COMPACT_CONV_LAYERS, channels_last=channels_last,
+                         bf16_convolutions=bf16_convolutions)

@@ -4,8 +4,10 @@
                   └─► value head  256→256→256→1
 
 The trunk follows the observation space (paper §III-B "Network Architecture"):
-- ``Dict(bev=Box(uint8, (C, H, W)), measurements=Box((M,)))`` → Roach's CNN (``roach_cnn.RoachCnn``), or
-  its cut-down version for 96 px with ``encoder="compact"`` (``compact_cnn.CompactCnn``);
+- ``Dict(bev=Box(uint8, (C, H, W)), measurements=Box((M,)))`` → the BEV encoder that
+  ``PolicyConfig.encoder`` names in ``ENCODERS``: Roach's CNN (``roach_cnn.RoachCnn``), or its cut-down
+  version for 96 px (``compact_cnn.CompactCnn``); both are a ``bev_encoder.BevEncoder`` with their own
+  layer table, and the policy calls them alike;
 - a flat ``Box((N,))`` → a small MLP, for tests and small control tasks.
 The action space is any bounded ``Box((A,))``; the same network serves the plan mode ([a_lon, a_lat])
 and the control mode ([acceleration, steer]): only the bounds differ. Dimension 0 is longitudinal and
@@ -25,11 +27,16 @@ from torch import nn
 
 from common.config import ConfigError
 from common.policy import beta as beta_dist
+from common.policy.bev_encoder import BevEncoder
 from common.policy.compact_cnn import CompactCnn
 from common.policy.roach_cnn import RoachCnn
 
 FLAT_OBSERVATION_KEY = "obs"
 """Key under which a flat Box observation travels in a Segment's observations dict."""
+BEV_OBSERVATION_KEYS = ("bev", "measurements")
+"""Keys of a BEV observation, in the order the encoder takes them."""
+ENCODERS: dict[str, type[BevEncoder]] = {"roach": RoachCnn, "compact": CompactCnn}
+"""BEV encoder by ``PolicyConfig.encoder``."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,8 +62,8 @@ class PolicyConfig:
             raise ConfigError(f"head_hidden must be positive, got {self.head_hidden}")
         if not self.mlp_hidden or any(width <= 0 for width in self.mlp_hidden):
             raise ConfigError(f"mlp_hidden must be a non-empty list of positive widths, got {self.mlp_hidden}")
-        if self.encoder not in ("roach", "compact"):
-            raise ConfigError(f"encoder must be roach or compact, got {self.encoder!r}")
+        if self.encoder not in ENCODERS:
+            raise ConfigError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if self.bf16_convolutions not in ("auto", "on", "off"):
             raise ConfigError(f"bf16_convolutions must be auto, on or off, got {self.bf16_convolutions!r}")
 
@@ -164,14 +171,13 @@ class Policy(nn.Module):
             bf16 = config.bf16_convolutions == "on" or (
                 config.bf16_convolutions == "auto" and cpu_has_native_bf16()
             )
-            encoder = CompactCnn if config.encoder == "compact" else RoachCnn
-            trunk: nn.Module = encoder(
+            trunk: nn.Module = ENCODERS[config.encoder](
                 tuple(bev_space.shape),
                 measurement_space.shape[0],
                 channels_last=config.channels_last,
                 bf16_convolutions=bf16,
             )
-            observation_keys: tuple[str, ...] = ("bev", "measurements")
+            observation_keys: tuple[str, ...] = BEV_OBSERVATION_KEYS
         elif isinstance(observation_space, gym.spaces.Box) and len(observation_space.shape) == 1:
             trunk = MlpTrunk(observation_space.shape[0], config.mlp_hidden)
             observation_keys = (FLAT_OBSERVATION_KEY,)
@@ -185,10 +191,15 @@ class Policy(nn.Module):
     def device(self) -> torch.device:
         return self.action_low.device
 
+    @property
+    def bev_encoder(self) -> BevEncoder | None:
+        """The trunk where the observation is a BEV (its ``conv_input`` prepares one for it), else None."""
+        return self.trunk if self.observation_keys == BEV_OBSERVATION_KEYS else None
+
     def set_bf16_convolutions(self, enabled: bool) -> None:
         """Switch the BEV convolutions between bf16 autocast and fp32 (no effect on an MLP trunk)."""
-        if isinstance(self.trunk, RoachCnn):
-            self.trunk.bf16_convolutions = enabled
+        if self.bev_encoder is not None:
+            self.bev_encoder.bf16_convolutions = enabled
 
     def as_tensors(self, observations: Any) -> dict[str, torch.Tensor]:
         """A batch of observations (dict of arrays/tensors, or one array for a flat Box) as tensors on device."""
@@ -203,9 +214,7 @@ class Policy(nn.Module):
 
     def features(self, observations: Any) -> torch.Tensor:
         tensors = self.as_tensors(observations)
-        if isinstance(self.trunk, RoachCnn):
-            return self.trunk(tensors["bev"], tensors["measurements"])
-        return self.trunk(tensors[FLAT_OBSERVATION_KEY])
+        return self.trunk(*(tensors[key] for key in self.observation_keys))
 
     def forward(self, observations: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(α (B, A), β (B, A), value (B,))."""

@@ -126,7 +126,7 @@ def batch_from_segments(segments: Sequence[Segment], config: PpoConfig) -> Rollo
         return torch.from_numpy(np.concatenate([getattr(s, name) for s in ordered]))
 
     return RolloutBatch(
-        observations={key: torch.from_numpy(np.concatenate([s.observations[key] for s in ordered])) for key in keys},
+        observations={key: _stacked([s.observations[key] for s in ordered]) for key in keys},
         unit_actions=cat("unit_actions").float(),
         log_probs=cat("log_probs").float(),
         values=cat("values").float(),
@@ -136,6 +136,21 @@ def batch_from_segments(segments: Sequence[Segment], config: PpoConfig) -> Rollo
         prior_beta=torch.from_numpy(table_beta[tags]),
         prior_mask=torch.from_numpy(table_mask[tags]),
     )
+
+
+def _stacked(arrays: Sequence[np.ndarray]) -> torch.Tensor:
+    """The segments' rows in one tensor. Images (B, C, H, W) come out in channels_last memory (strides of
+    B, H, W, C), the layout the CPU convolutions read: the layout change is made here, where every row is
+    copied anyway, and not once per minibatch (where it was a third of the update's time)."""
+    if arrays[0].ndim != 4:
+        return torch.from_numpy(np.concatenate(arrays))
+    _, channels, height, width = arrays[0].shape
+    stacked = np.empty((sum(len(a) for a in arrays), height, width, channels), arrays[0].dtype)
+    start = 0
+    for array in arrays:
+        np.copyto(stacked[start : start + len(array)], array.transpose(0, 2, 3, 1))
+        start += len(array)
+    return torch.from_numpy(stacked).permute(0, 3, 1, 2)
 
 
 def _advantages(ordered: Sequence[Segment], config: PpoConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -168,13 +183,61 @@ def _advantages(ordered: Sequence[Segment], config: PpoConfig) -> tuple[np.ndarr
 
 
 def minibatches(batch: RolloutBatch, size: int, generator: torch.Generator | None = None) -> Iterator[RolloutBatch]:
-    """Shuffled minibatches of ``size`` covering the batch once; the last holds the remainder."""
+    """Shuffled minibatches of ``size`` covering the batch once; the last holds the remainder.
+
+    Each minibatch is a fresh copy; ``Minibatcher`` gives the same minibatches in reused buffers."""
     count = len(batch.log_probs)
     order = torch.randperm(count, generator=generator).to(batch.log_probs.device)
     for start in range(0, count, size):
         index = order[start : start + size]
         fields = {name: value[index] for name, value in batch._asdict().items() if name != "observations"}
         yield RolloutBatch(observations={k: v[index] for k, v in batch.observations.items()}, **fields)
+
+
+class Minibatcher:
+    """The minibatches of ``minibatches``, gathered into buffers that every step of every epoch and update reuses.
+
+    A fresh minibatch of the compact preset's BEVs is 35 MB of uint8 (141 MB at 192 px); allocating it
+    per step costs more in page faults than the gather itself (benchmarks/bench_ppo.py). So the batch is
+    kept as it came, and each step copies its rows into the same buffers. A yielded minibatch is valid
+    until the next one is drawn: use it, do not keep it.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._buffers: dict[str, torch.Tensor] = {}
+
+    def _buffer(self, name: str, source: torch.Tensor) -> torch.Tensor:
+        """The buffer for ``name``, made anew only when the source's row shape, dtype or device changes."""
+        rows = min(self.size, len(source))
+        buffer = self._buffers.get(name)
+        if (
+            buffer is None
+            or len(buffer) < rows
+            or buffer.shape[1:] != source.shape[1:]
+            or buffer.stride() != source[:rows].stride()
+            or buffer.dtype != source.dtype
+            or buffer.device != source.device
+        ):
+            buffer = torch.empty_like(source[:rows])  # same strides: a channels_last picture stays one
+            self._buffers[name] = buffer
+        return buffer
+
+    def shuffled(self, batch: RolloutBatch, generator: torch.Generator | None = None) -> Iterator[RolloutBatch]:
+        """One pass over ``batch`` in a fresh random order (the order ``minibatches`` draws)."""
+        count = len(batch.log_probs)
+        order = torch.randperm(count, generator=generator).to(batch.log_probs.device)
+        sources = {name: value for name, value in batch._asdict().items() if name != "observations"}
+        sources.update({f"observations/{key}": value for key, value in batch.observations.items()})
+        buffers = {name: self._buffer(name, source) for name, source in sources.items()}
+        for start in range(0, count, self.size):
+            index = order[start : start + self.size]
+            gathered = {
+                name: torch.index_select(source, 0, index, out=buffers[name][: len(index)])
+                for name, source in sources.items()
+            }
+            observations = {key: gathered.pop(f"observations/{key}") for key in batch.observations}
+            yield RolloutBatch(observations=observations, **gathered)
 
 
 def episode_statistics(segments: Sequence[Segment]) -> dict[str, float]:

@@ -46,7 +46,7 @@ import torch
 from common.config import ConfigError, from_dict, to_dict
 from common.policy import Policy
 from common.ppo import losses
-from common.ppo.batch import RolloutBatch, minibatches
+from common.ppo.batch import Minibatcher, RolloutBatch
 from common.ppo.segment import EVENTS
 
 PAPER_PRIORS: tuple[tuple[str, int, float, float], ...] = (
@@ -144,7 +144,10 @@ class Learner:
         self.config = config
         self.device = resolve_device(device)
         self.policy = policy.to(self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate, eps=config.adam_eps)
+        # The fused kernel: one pass per parameter instead of ~10 (a third of foreach's time on CPU).
+        self.optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=config.learning_rate, eps=config.adam_eps, fused=self.device.type in ("cpu", "cuda")
+        )
         self.learning_rate = config.learning_rate
         self.kl_early_stops = 0
         """Early stops since the last lr halving."""
@@ -154,6 +157,10 @@ class Learner:
         """Env steps consumed by the updates so far."""
         self.generator = torch.Generator().manual_seed(seed)
         """Minibatch shuffling, saved in checkpoints so a resumed run shuffles as the original would."""
+        self._minibatcher = Minibatcher(config.minibatch_size)
+        """Reused minibatch buffers (batch.Minibatcher)."""
+        self._bev_buffer: torch.Tensor | None = None
+        """The minibatch's BEV as the convolutions read it, reused step after step (see _conv_ready)."""
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         config = self.config
@@ -170,8 +177,8 @@ class Learner:
         for _ in range(config.epochs):
             epochs_run += 1
             epoch_kls = []
-            for minibatch in minibatches(batch, config.minibatch_size, self.generator):
-                terms = self._minibatch_step(minibatch)
+            for minibatch in self._minibatcher.shuffled(batch, self.generator):
+                terms = self._minibatch_step(self._conv_ready(minibatch))
                 epoch_kls.append(terms["approx_kl"])
                 for name, value in terms.items():
                     sums[name] = sums.get(name, 0.0) + value
@@ -234,6 +241,28 @@ class Learner:
                 "clip_fraction": losses.clip_fraction(evaluation.log_prob, minibatch.log_probs, config.clip_range).item(),
                 "grad_norm": grad_norm.item(),
             }
+
+    def _conv_ready(self, minibatch: RolloutBatch) -> RolloutBatch:
+        """The minibatch with its uint8 BEV converted for the convolutions into a buffer kept across steps:
+        a fresh 70 MB picture per step (bf16, 96 px) costs more in page faults than the conversion."""
+        encoder = self.policy.bev_encoder
+        if encoder is None or minibatch.observations["bev"].dtype != torch.uint8:
+            return minibatch
+        bev = minibatch.observations["bev"]
+        layout = torch.channels_last if encoder.channels_last else torch.contiguous_format
+        buffer = self._bev_buffer
+        if (
+            buffer is None
+            or buffer.shape[1:] != bev.shape[1:]
+            or len(buffer) < len(bev)
+            or buffer.dtype != encoder.conv_dtype
+            or buffer.device != bev.device
+            or not buffer.is_contiguous(memory_format=layout)
+        ):
+            buffer = torch.empty(bev.shape, dtype=encoder.conv_dtype, device=bev.device, memory_format=layout)
+            self._bev_buffer = buffer
+        image = encoder.conv_input(bev, out=buffer[: len(bev)])
+        return minibatch._replace(observations={**minibatch.observations, "bev": image})
 
     def _to_device(self, batch: RolloutBatch) -> RolloutBatch:
         moved = {name: value.to(self.device) for name, value in batch._asdict().items() if name != "observations"}

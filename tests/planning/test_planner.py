@@ -1,4 +1,4 @@
-"""The planner end to end on known cases: command scaling, straight road, KF on and off."""
+"""The planner end to end on known cases: straight road, KF on and off."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from common.planning import PlannerConfig, ReferencePath, plan_trajectory, scale_command
+from common.planning import PlannerConfig, ReferencePath, plan_trajectory
 from common.sim.state import EgoState
 
 STRAIGHT = ReferencePath.from_points(np.array([[0.0, 0.0], [200.0, 0.0]]))
@@ -15,15 +15,6 @@ STRAIGHT = ReferencePath.from_points(np.array([[0.0, 0.0], [200.0, 0.0]]))
 
 def ego(x=10.0, y=0.0, yaw=0.0, speed=5.0, lateral_accel=0.0) -> EgoState:
     return EgoState(x, y, yaw, speed, 0.0, 0.0, lateral_accel, 0.0, 0.0, 0.0, 0.0, 0.0, 1)
-
-
-def test_scale_command_maps_the_unit_square_onto_the_papers_ranges() -> None:
-    config = PlannerConfig()
-    assert scale_command(0.0, 0.0, config) == (-3.2, -3.5)
-    assert scale_command(1.0, 1.0, config) == pytest.approx((3.5, 3.5))
-    assert scale_command(0.5, 0.5, config) == pytest.approx((0.15, 0.0))
-    with pytest.raises(ValueError, match="unit lateral_offset"):
-        scale_command(0.5, 1.5, config)
 
 
 def test_straight_road_keeping_the_offset_stays_put() -> None:

@@ -5,6 +5,7 @@ import scipy.optimize
 import scipy.stats
 import torch
 
+from common.planning import PlannerConfig
 from common.policy import beta as beta_dist
 
 CASES = [(0.3, 0.5), (1.0, 1.0), (1.0, 2.5), (2.5, 1.0), (4.0, 7.5), (0.8, 3.0), (50.0, 20.0)]
@@ -86,7 +87,10 @@ def test_samples_follow_the_distribution(alpha, beta):
 
 
 def test_rescaling_round_trips_to_the_action_bounds():
+    # The plan mode's bounds are the planner's command ranges (paper §III-B); to_action is the one scaling.
+    planner = PlannerConfig()
     low, high = torch.tensor([-3.2, -3.5]), torch.tensor([3.5, 3.5])
+    assert (planner.accel_lon_range, planner.lateral_offset_range) == ((-3.2, 3.5), (-3.5, 3.5))
     unit = torch.tensor([[0.0, 0.0], [1.0, 1.0], [0.5, 0.25]])
     action = beta_dist.to_action(unit, low, high)
     np.testing.assert_allclose(action[0].numpy(), [-3.2, -3.5])

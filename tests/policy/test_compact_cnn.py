@@ -9,6 +9,7 @@ import torch
 from common.config import ConfigError, from_dict
 from common.policy import Policy, PolicyConfig
 from common.policy.compact_cnn import CompactCnn
+from common.policy.network import ENCODERS
 from common.policy.roach_cnn import RoachCnn
 
 COMPACT_SPACE = gym.spaces.Dict(
@@ -88,4 +89,9 @@ def test_fast_cpu_settings_keep_the_compact_loss_accurate(compact_policy, bf16):
     assert (fast.value - reference.value).abs().max().item() < 1e-3
     cosine = torch.nn.functional.cosine_similarity(fast_gradient, reference_gradient, dim=0).item()
     assert cosine > (0.9999 if not bf16 else 0.999)
-    assert isinstance(compact_policy.trunk, RoachCnn)  # so Policy treats it as a BEV trunk
+
+
+def test_the_policy_picks_its_encoder_from_the_config_not_by_class(compact_policy):
+    assert not isinstance(compact_policy.trunk, RoachCnn)  # siblings: neither must subclass the other
+    assert compact_policy.bev_encoder is compact_policy.trunk
+    assert ENCODERS == {"roach": RoachCnn, "compact": CompactCnn}
