@@ -1,6 +1,6 @@
 """PPO update throughput of each preset's network: samples/s through forward + backward + Adam, minibatch 256.
 
-    python -m benchmarks.bench_ppo [--steps 6] [--threads 2] [--device cpu]
+    python -m benchmarks.bench_ppo [--steps 6] [--threads 2] [--device cpu] [--schedule]
 
 Each setting runs one-epoch updates over a 256-sample batch (one minibatch step: Beta log-prob and
 entropy, clipped surrogate, exploration KL, value loss, backward, grad-norm clip, Adam) and prints the
@@ -8,8 +8,10 @@ median and p99 throughput, the speed-up over the first setting and the minutes o
 preset's own schedule takes (samples per update × epochs sample passes). Settings: the paper preset
 (192 px BEV, Roach's CNN) and the compact one (96 px, compact CNN; common/presets.py), each in fp32
 eager and with channels_last + bf16 autocast over the convolutions (the default on a CPU with native
-bf16). Issue targets on 2 CPU cores: paper ≥ 300, compact ≥ 1,200 samples/s. Figures on a shared
-machine are noisy: compare settings within one run (they take turns step by step).
+bf16). ``--schedule`` then times whole updates of the compact preset's own schedule (2048 samples × 2
+epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out). Issue 18's
+target on 2 CPU cores: compact ≥ 1,500 samples/s (cl + bf16). Figures on a shared machine are noisy:
+compare settings within one run (they take turns step by step), and old code with new in one session.
 """
 
 from __future__ import annotations
@@ -69,13 +71,16 @@ SETTINGS = (
 )
 
 
-def build_learner(preset: str, channels_last: bool, bf16: bool, minibatch: int, device: str) -> Learner:
+def build_policy(preset: str, channels_last: bool, bf16: bool) -> Policy:
     torch.manual_seed(0)
     chosen = get_preset(preset)
     config = dataclasses.replace(chosen.policy, channels_last=channels_last, bf16_convolutions="on" if bf16 else "off")
-    policy = Policy.build(config, observations(chosen.bev.size_px), ACTIONS)
+    return Policy.build(config, observations(chosen.bev.size_px), ACTIONS)
+
+
+def build_learner(preset: str, channels_last: bool, bf16: bool, minibatch: int, device: str) -> Learner:
     ppo = PpoConfig(samples_per_update=minibatch, minibatch_size=minibatch, epochs=1, target_kl=0.0)
-    return Learner(policy, ppo, device)
+    return Learner(build_policy(preset, channels_last, bf16), ppo, device)
 
 
 def timed_step(learner: Learner, batch: RolloutBatch) -> float:
@@ -87,12 +92,31 @@ def timed_step(learner: Learner, batch: RolloutBatch) -> float:
     return len(batch.log_probs) / (time.perf_counter() - started)
 
 
+def time_schedule(device: str, updates: int) -> None:
+    """Seconds per update of the compact preset's own schedule (the KL early stop off, so every epoch runs)."""
+    schedule = dataclasses.replace(get_preset("compact").ppo, target_kl=0.0)
+    learner = Learner(build_policy("compact", True, True), schedule, device)
+    batch = synthetic_batch(schedule.samples_per_update, get_preset("compact").bev.size_px)
+    learner.update(batch)  # warm-up
+    seconds = []
+    for _ in range(updates):
+        started = time.perf_counter()
+        learner.update(batch)
+        seconds.append(time.perf_counter() - started)
+    median = float(np.median(seconds))
+    passes = schedule.samples_per_update * schedule.epochs
+    print(f"compact schedule ({schedule.samples_per_update} samples x {schedule.epochs} epochs, minibatch "
+          f"{schedule.minibatch_size}): {median:.2f} s per update (median of {updates}), {passes / median:.0f} samples/s")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=6, help="timed minibatch steps per setting")
     parser.add_argument("--minibatch", type=int, default=256)
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--device", default="cpu", help='"cpu", "cuda" or "auto"')
+    parser.add_argument("--schedule", type=int, default=0, metavar="N",
+                        help="also time N whole updates of the compact preset's schedule")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -116,7 +140,9 @@ def main() -> None:
         schedule = get_preset(preset).ppo
         minutes = schedule.samples_per_update * schedule.epochs / median / 60
         print(f"{name:<26} {median:>17.0f} {slow:>9.0f} {median / first:>8.2f}x {minutes:>25.2f}")
-    print("issue targets on 2 CPU cores: paper >= 300, compact >= 1200 samples/s (cl + bf16)")
+    print("issue 18 target on 2 CPU cores: compact >= 1500 samples/s (cl + bf16)")
+    if args.schedule:
+        time_schedule(args.device, args.schedule)
 
 
 if __name__ == "__main__":

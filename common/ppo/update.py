@@ -6,9 +6,26 @@ gradient-norm clipping. Roach's "kl" schedule (roach_facts.md §4): after an epo
 KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped, and every
 ``lr_halving_stops``-th such early stop halves the learning rate.
 
+Where an update's time goes on a CPU (torch.profiler over the compact preset's minibatch steps, cl +
+bf16, one thread): the first convolution (forward and weight gradient) 44 %, the other four 23 %, ReLUs
+10 %, the fp32 MLPs 9 %, getting the minibatch ready 9 %, Beta terms and Adam the rest. Before the fast
+path below, getting the minibatch ready was 48 % (a fresh 35 MB gather, a channels_last copy, a 70 MB bf16
+picture, 460k page faults per 2048 samples, and a division by 255 per step) and a step took 2-2.5x the
+CPU time. So:
+- ``batch_from_segments`` stores pictures channels_last (it copies every row anyway);
+- each minibatch is gathered into buffers kept across steps (``batch.Minibatcher``: no copy of the
+  batch per epoch, only a permutation of indices) and converted into a kept bf16 buffer
+  (``_conv_ready``); the 1/255 is folded into the first convolution's weights;
+- Adam is the fused kernel.
+Measured and left out: ``torch.compile`` of the loss (works with torch 2.13's CPU inductor, but paid
+minutes of g++ on 2 busy cores for 2-4 %: the convolutions are oneDNN calls either way), and
+minibatches of 512 (about 10 % less CPU per sample, but a different schedule that no learning curve has
+checked). tests/ppo/test_update_fast_path.py holds the fast path equal to the plain one.
+
 Presets (PPO part; common/presets.py bundles them with the env and network they belong to):
 ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs, lr 1e-5):
-245,760 sample passes per update, about 14 minutes on 2 cores even with the fast CPU settings.
+245,760 sample passes per update, many minutes on 2 cores even with the fast CPU settings
+(``python -m benchmarks.bench_ppo`` prints its minutes per update).
 
 ``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): 2048 samples per
 update, 2 epochs, lr 1e-4. Why, from measurements on the 2 shared cores (benchmarks/bench_ppo.py,
