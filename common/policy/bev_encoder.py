@@ -114,10 +114,8 @@ class BevEncoder(nn.Module):
         return out.copy_(bev)
 
     def forward(self, bev: torch.Tensor, measurements: torch.Tensor) -> torch.Tensor:
-        """``bev``: uint8 pixels, or what ``conv_input`` made of them."""
-        image = self.conv_input(bev) if bev.dtype == torch.uint8 else bev
-        if image.dtype != self.conv_dtype:
-            raise ValueError(f"the BEV must be uint8 or {self.conv_dtype}, got {image.dtype}")
+        """``bev``: pixel values 0..255 (uint8, or already in ``conv_dtype`` as ``conv_input`` makes them)."""
+        image = bev if bev.dtype == self.conv_dtype else self.conv_input(bev)
         first = self.convolutions[0]
         if self.bf16_convolutions:
             with torch.autocast(image.device.type, dtype=torch.bfloat16):
