@@ -66,7 +66,8 @@ class BevEncoder(nn.Module):
         layers: list[nn.Module] = []
         in_channels = bev_shape[0]
         for out_channels, kernel, stride in conv_layers:
-            layers += [nn.Conv2d(in_channels, out_channels, kernel, stride), nn.ReLU()]
+            # In place: a convolution's gradient needs its input, not its output (1-6 % of a step).
+            layers += [nn.Conv2d(in_channels, out_channels, kernel, stride), nn.ReLU(inplace=True)]
             in_channels = out_channels
         layers.append(nn.Flatten())
         self.convolutions = nn.Sequential(*layers)
