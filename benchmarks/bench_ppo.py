@@ -12,6 +12,9 @@ bf16). ``--schedule`` then times whole updates of the compact preset's own sched
 epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out). Issue 18's
 target on 2 CPU cores: compact ≥ 1,500 samples/s (cl + bf16). Figures on a shared machine are noisy:
 compare settings within one run (they take turns step by step), and old code with new in one session.
+Where other processes keep both cores busy, ``--threads 2`` can run 4x slower than ``--threads 1`` (each
+op ends in a barrier that waits for the preempted thread): on 2026-12-20, load 3-7, compact cl + bf16 gave
+76-326 samples/s with 2 threads and 990-1367 with 1.
 """
 
 from __future__ import annotations
