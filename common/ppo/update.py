@@ -6,9 +6,26 @@ gradient-norm clipping. Roach's "kl" schedule (roach_facts.md §4): after an epo
 KL exceeds ``kl_stop_factor`` × ``target_kl`` the remaining epochs are skipped, and every
 ``lr_halving_stops``-th such early stop halves the learning rate.
 
+Where an update's time goes on a CPU (torch.profiler over the compact preset's minibatch steps, cl +
+bf16, one thread): the first convolution (forward and weight gradient) 44 %, the other four 23 %, ReLUs
+10 %, the fp32 MLPs 9 %, getting the minibatch ready 9 %, Beta terms and Adam the rest. Before the fast
+path below, getting the minibatch ready was 48 % (a fresh 35 MB gather, a channels_last copy, a 70 MB bf16
+picture, 460k page faults per 2048 samples, and a division by 255 per step) and a step took 2-2.5x the
+CPU time. So:
+- ``batch_from_segments`` stores pictures channels_last (it copies every row anyway);
+- each minibatch is gathered into buffers kept across steps (``batch.Minibatcher``: no copy of the
+  batch per epoch, only a permutation of indices) and converted into a kept bf16 buffer
+  (``_conv_ready``); the 1/255 is folded into the first convolution's weights;
+- Adam is the fused kernel.
+Measured and left out: ``torch.compile`` of the loss (works with torch 2.13's CPU inductor, but paid
+minutes of g++ on 2 busy cores for 2-4 %: the convolutions are oneDNN calls either way), and
+minibatches of 512 (about 10 % less CPU per sample, but a different schedule that no learning curve has
+checked). tests/ppo/test_update_fast_path.py holds the fast path equal to the plain one.
+
 Presets (PPO part; common/presets.py bundles them with the env and network they belong to):
 ``PpoConfig()`` / ``PRESETS["paper"]`` is the paper and Roach (12288 samples per update, 20 epochs, lr 1e-5):
-245,760 sample passes per update, about 14 minutes on 2 cores even with the fast CPU settings.
+245,760 sample passes per update, many minutes on 2 cores even with the fast CPU settings
+(``python -m benchmarks.bench_ppo`` prints its minutes per update).
 
 ``PRESETS["compact"]`` (the CPU default, with the 96 px BEV and the compact encoder): 2048 samples per
 update, 2 epochs, lr 1e-4. Why, from measurements on the 2 shared cores (benchmarks/bench_ppo.py,
@@ -46,7 +63,7 @@ import torch
 from common.config import ConfigError, from_dict, to_dict
 from common.policy import Policy
 from common.ppo import losses
-from common.ppo.batch import RolloutBatch, minibatches
+from common.ppo.batch import Minibatcher, RolloutBatch
 from common.ppo.segment import EVENTS
 
 PAPER_PRIORS: tuple[tuple[str, int, float, float], ...] = (
@@ -144,7 +161,10 @@ class Learner:
         self.config = config
         self.device = resolve_device(device)
         self.policy = policy.to(self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate, eps=config.adam_eps)
+        # The fused kernel: one pass per parameter instead of ~10 (a third of foreach's time on CPU).
+        self.optimizer = torch.optim.Adam(
+            self.policy.parameters(), lr=config.learning_rate, eps=config.adam_eps, fused=self.device.type in ("cpu", "cuda")
+        )
         self.learning_rate = config.learning_rate
         self.kl_early_stops = 0
         """Early stops since the last lr halving."""
@@ -154,6 +174,10 @@ class Learner:
         """Env steps consumed by the updates so far."""
         self.generator = torch.Generator().manual_seed(seed)
         """Minibatch shuffling, saved in checkpoints so a resumed run shuffles as the original would."""
+        self._minibatcher = Minibatcher(config.minibatch_size)
+        """Reused minibatch buffers (batch.Minibatcher)."""
+        self._bev_buffer: torch.Tensor | None = None
+        """The minibatch's BEV as the convolutions read it, reused step after step (see _conv_ready)."""
 
     def update(self, batch: RolloutBatch) -> dict[str, float]:
         config = self.config
@@ -170,8 +194,8 @@ class Learner:
         for _ in range(config.epochs):
             epochs_run += 1
             epoch_kls = []
-            for minibatch in minibatches(batch, config.minibatch_size, self.generator):
-                terms = self._minibatch_step(minibatch)
+            for minibatch in self._minibatcher.shuffled(batch, self.generator):
+                terms = self._minibatch_step(self._conv_ready(minibatch))
                 epoch_kls.append(terms["approx_kl"])
                 for name, value in terms.items():
                     sums[name] = sums.get(name, 0.0) + value
@@ -234,6 +258,28 @@ class Learner:
                 "clip_fraction": losses.clip_fraction(evaluation.log_prob, minibatch.log_probs, config.clip_range).item(),
                 "grad_norm": grad_norm.item(),
             }
+
+    def _conv_ready(self, minibatch: RolloutBatch) -> RolloutBatch:
+        """The minibatch with its uint8 BEV converted for the convolutions into a buffer kept across steps:
+        a fresh 70 MB picture per step (bf16, 96 px) costs more in page faults than the conversion."""
+        encoder = self.policy.bev_encoder
+        if encoder is None or minibatch.observations["bev"].dtype != torch.uint8:
+            return minibatch
+        bev = minibatch.observations["bev"]
+        layout = torch.channels_last if encoder.channels_last else torch.contiguous_format
+        buffer = self._bev_buffer
+        if (
+            buffer is None
+            or buffer.shape[1:] != bev.shape[1:]
+            or len(buffer) < len(bev)
+            or buffer.dtype != encoder.conv_dtype
+            or buffer.device != bev.device
+            or not buffer.is_contiguous(memory_format=layout)
+        ):
+            buffer = torch.empty(bev.shape, dtype=encoder.conv_dtype, device=bev.device, memory_format=layout)
+            self._bev_buffer = buffer
+        image = encoder.conv_input(bev, out=buffer[: len(bev)])
+        return minibatch._replace(observations={**minibatch.observations, "bev": image})
 
     def _to_device(self, batch: RolloutBatch) -> RolloutBatch:
         moved = {name: value.to(self.device) for name, value in batch._asdict().items() if name != "observations"}
