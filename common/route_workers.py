@@ -62,10 +62,9 @@ def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
     raises (an unplannable route) and then fails the next route's first step."""
     import gymnasium as gym
 
-    from common.ppo.vector_env import register_env
+    from common.env_id import gymnasium_id
 
-    register_env(env_id)
-    return gym.make(env_id, disable_env_checker=True, **dict(env_kwargs))
+    return gym.make(gymnasium_id(env_id), disable_env_checker=True, **dict(env_kwargs))
 
 
 Actor = tuple[Callable[[dict[str, np.ndarray]], np.ndarray], Callable[[int], None]]

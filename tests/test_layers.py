@@ -23,6 +23,8 @@ LOWER_LAYERS = {
     "common.policy": SIMULATOR,  # gymnasium's spaces describe its inputs; the sim stays out
     "common.ppo": SIMULATOR,
     "common.events": SIMULATOR + ("gymnasium", "torch", "numpy"),
+    "common.vehicle": SIMULATOR + ("gymnasium", "torch", "numpy"),
+    "common.polyline": SIMULATOR + ("gymnasium", "torch"),
 }
 
 
@@ -42,6 +44,49 @@ def test_lower_layer_does_not_import_upper_ones(package):
     forbidden = LOWER_LAYERS[package]
     loaded = [name for name in modules_loaded_by(package) if name.split(".")[0] in forbidden or name.startswith(forbidden)]
     assert loaded == [], f"{package} loads {loaded[:8]}"
+
+
+COMMON = Path(__file__).resolve().parents[1] / "common"
+
+
+def runtime_imports(path: Path) -> list[str]:
+    """The modules that ``importlib.import_module`` calls in the file name as a string literal or a
+    module-level string constant. A name computed at run time (a user's "module:id" env) is the caller's
+    choice, not the layer's, and is not listed."""
+    tree = ast.parse(path.read_text(), str(path))
+    constants = {target.id: node.value.value for node in tree.body if isinstance(node, (ast.Assign, ast.AnnAssign))
+                 for target in (node.targets if isinstance(node, ast.Assign) else [node.target])
+                 if isinstance(target, ast.Name) and isinstance(node.value, ast.Constant)
+                 and isinstance(node.value.value, str)}
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr == "import_module" \
+                and node.args:
+            argument = node.args[0]
+            if isinstance(argument, ast.Constant) and isinstance(argument.value, str):
+                names.append(argument.value)
+            elif isinstance(argument, ast.Name) and argument.id in constants:
+                names.append(constants[argument.id])
+    return names
+
+
+def test_runtime_imports_are_found(tmp_path):
+    """The finder above sees both spellings (so the layer check below can fail)."""
+    probe = tmp_path / "probe.py"
+    probe.write_text('import importlib\nMODULE = "common.sim.env"\nimportlib.import_module(MODULE)\n'
+                     'importlib.import_module("libsumo")\nimportlib.import_module(f"{MODULE}.x")\n')
+    assert runtime_imports(probe) == ["common.sim.env", "libsumo"]
+
+
+@pytest.mark.parametrize("package", sorted(LOWER_LAYERS))
+def test_lower_layer_loads_nothing_forbidden_at_run_time(package):
+    """A module loaded through importlib escapes the import check above until the call runs: check its name."""
+    forbidden = LOWER_LAYERS[package]
+    root = COMMON.parent / Path(*package.split("."))
+    files = sorted(root.rglob("*.py")) if root.is_dir() else [root.with_suffix(".py")]
+    wrong = [f"{path.relative_to(COMMON.parent)} loads {name}" for path in files for name in runtime_imports(path)
+             if name.split(".")[0] in forbidden or name.startswith(forbidden)]
+    assert wrong == [], "; ".join(wrong)
 
 
 SERVICES = Path(__file__).resolve().parents[1] / "services"

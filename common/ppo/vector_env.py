@@ -25,8 +25,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space, create_shared_memory, read_from_shared_memory
 
-PLANRL_ENV_MODULE = "common.sim.env"
-"""Importing it registers the PlanRL/... env ids (needed inside freshly spawned env processes)."""
+from common.env_id import gymnasium_id
+
 DEFAULT_EGOS_PER_ENV = 8
 """Envs per env process for an env with a vector entry point (PlanRL/Town-v0: egos sharing one town):
 ``python -m benchmarks.bench_env --egos 1 4 8 16`` measured 2.3-3.0x, 2.8-3.2x and 2.8-3.7x the per-ego
@@ -40,25 +40,14 @@ class EnvFactory:
     """A picklable ``gym.make(env_id, **kwargs)`` for env processes.
 
     ``env_id`` may be "module:Namespace/Name-vN" (gymnasium imports the module first); a bare "PlanRL/…"
-    id imports ``common.sim.env``, where PlanRL's envs register themselves.
+    id is handed on with its registering module (``common.env_id.gymnasium_id``).
     """
 
     env_id: str
     kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
 
     def __call__(self) -> gym.Env:
-        register_env(self.env_id)
-        return gym.make(self.env_id, **dict(self.kwargs))
-
-
-def register_env(env_id: str) -> None:
-    """Make sure a bare "PlanRL/…" id is registered (gymnasium itself handles "module:id")."""
-    if ":" in env_id or not env_id.startswith("PlanRL/") or env_id in gym.registry:
-        return
-    try:
-        importlib.import_module(PLANRL_ENV_MODULE)
-    except ModuleNotFoundError as error:
-        raise ValueError(f"env {env_id!r} needs the module {PLANRL_ENV_MODULE}, which is missing: {error}") from error
+        return gym.make(gymnasium_id(self.env_id), **dict(self.kwargs))
 
 
 def make_vector_env(
@@ -69,7 +58,7 @@ def make_vector_env(
     envs: ``num_envs × egos_per_env`` slots in all (see the module docstring)."""
     if num_envs < 1 or egos_per_env < 1:
         raise ValueError(f"num_envs and egos_per_env must be at least 1, got {num_envs} and {egos_per_env}")
-    register_env(env_id)  # here first, so a missing env is one clear error rather than one per process
+    _spec(env_id)  # here first, so a missing env is one clear error rather than one per process
     kwargs = dict(env_kwargs or {})
     if egos_per_env > 1:
         if not asynchronous:  # one process: one batch of every slot (PlanRL: one town with all the egos)
@@ -89,12 +78,18 @@ def egos_per_env(env_id: str, wanted: int = 0) -> int:
     return DEFAULT_EGOS_PER_ENV if _spec(env_id).vector_entry_point is not None else 1
 
 
-def _spec(env_id: str):
-    register_env(env_id)
-    module, _, name = env_id.rpartition(":")
-    if module:  # gymnasium's "module:id": gym.spec takes the bare id once the module registered it
-        importlib.import_module(module)
-    return gym.spec(name)
+def _spec(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The registered spec of ``env_id``, its module imported first ("module:id"); ValueError naming what is
+    missing otherwise."""
+    module, _, name = gymnasium_id(env_id).rpartition(":")
+    try:
+        if module:  # the caller's choice of env: gym.spec takes the bare id once the module registered it
+            importlib.import_module(module)
+        return gym.spec(name)
+    except ModuleNotFoundError as error:
+        raise ValueError(f"env {env_id!r} needs the module {module!r}, which cannot be imported: {error}") from None
+    except gym.error.Error as error:
+        raise ValueError(f"env {env_id!r}: {error}") from None
 
 
 def make_env_batch(env_id: str, count: int, env_kwargs: Mapping[str, Any] | None = None) -> gym.vector.VectorEnv:
@@ -102,7 +97,7 @@ def make_env_batch(env_id: str, count: int, env_kwargs: Mapping[str, Any] | None
     when it has one (``gymnasium.make_vec``), else as a SyncVectorEnv of copies."""
     kwargs = dict(env_kwargs or {})
     if _spec(env_id).vector_entry_point is not None:
-        return gym.make_vec(env_id, num_envs=count, vectorization_mode="vector_entry_point", **kwargs)
+        return gym.make_vec(gymnasium_id(env_id), num_envs=count, vectorization_mode="vector_entry_point", **kwargs)
     return gym.vector.SyncVectorEnv([EnvFactory(env_id, kwargs)] * count, autoreset_mode=AutoresetMode.SAME_STEP)
 
 
