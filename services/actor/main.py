@@ -87,6 +87,11 @@ class ActorConfig:
     """The learner's ppo.samples_per_update (planrl up sets it): where given, each version's share is it
     divided among the actors alive now (by liveliness), so when one dies or hangs the others collect its
     part instead of pausing for weights that wait on it; 0: the share is steps_per_version."""
+    shares_ahead: int = 1
+    """Shares collected with one version beyond its own before pausing: while the learner updates on one
+    share, the next is collected with the weights the actor has (policy lag 1, within the learner's
+    max_policy_lag), so neither the learner nor the envs wait for the other (Sample Factory's overlap).
+    0: pause after the share until the update's weights arrive."""
     policy: PolicyConfig = PolicyConfig()
     wire: WireConfig = WireConfig()
 
@@ -101,7 +106,8 @@ class ActorConfig:
         for name in ("num_envs", "segment_length", "torch_threads"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("egos_per_env", "max_segments", "steps_per_version", "version_wait_s", "samples_per_update"):
+        for name in ("egos_per_env", "max_segments", "steps_per_version", "version_wait_s", "samples_per_update",
+                     "shares_ahead"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"{name} must not be negative, got {getattr(self, name)}")
 
@@ -222,10 +228,13 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         "weights_rejected": inbox.rejections.total, **timer.mean_ms()}
 
             def share() -> int:
-                """Env steps to collect with one version (this actor's part of the learner's next update)."""
+                """Env steps to collect with one version: this actor's part of the learner's next update, and
+                of the ``shares_ahead`` after it."""
                 if not config.samples_per_update:
-                    return config.steps_per_version
-                return -(-config.samples_per_update // max(1, len(actors)))
+                    part = config.steps_per_version
+                else:
+                    part = -(-config.samples_per_update // max(1, len(actors)))
+                return part * (1 + config.shares_ahead)
 
             version_steps = 0  # env steps collected with the current weights
             while not stop.is_set() and (config.max_segments == 0 or published < config.max_segments):
