@@ -31,6 +31,7 @@ group (env processes, SUMO) is killed, so nothing is left behind.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -52,6 +53,12 @@ from services.supervisor import LOW_SPACE, Exit, RestartPolicy, Services, log_sp
 
 
 RUN_FILE = "run.toml"
+EVALUATOR_NICENESS = 10
+"""The evaluator's nice value where the machine has no cores to spare: it then scores in the time the
+actors and learner leave, instead of taking a core from them (a newcomer's evaluator used 3x the CPU of the
+actor's env processes in the first minutes)."""
+SPARE_CORES = 8
+"""Machines with fewer cores than this run the evaluator niced."""
 """The run's effective settings, in its run dir: written at start, read again when the run resumes."""
 
 
@@ -107,13 +114,17 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     env = {**run.env, "mode": "eval", "suite": evaluation.suite} if run.env_id.startswith("PlanRL/") else run.env
     evaluator = {**shared, "env": env, "results_dir": str(run_dir / "evaluation"), "episodes": evaluation.episodes,
                  "in_process": run.topology.in_process_envs, "eval_every": evaluation.every,
-                 "sampled": evaluation.sampled}
+                 "sampled": evaluation.sampled, "niceness": EVALUATOR_NICENESS if _few_cores() else 0}
     configs["evaluator"] = from_dict(EvaluatorConfig, merged(evaluator, run.evaluator), where="evaluator")
     for index in range(evaluation.helpers):
         helper = {**evaluator, "role": "helper", "evaluator_id": f"helper-{index}"}
         configs[f"evaluator-helper-{index}"] = from_dict(EvaluatorConfig, merged(helper, run.evaluator),
                                                          where="evaluator helper")
     return configs
+
+
+def _few_cores() -> bool:
+    return (os.cpu_count() or 1) < SPARE_CORES
 
 
 def write_run(run: RunConfig) -> dict[str, Path]:

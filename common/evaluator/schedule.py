@@ -51,11 +51,13 @@ class Pending:
         The newest, when it lies at least ``every`` env steps past the newest scored one (the evaluator
         starts, or has fallen behind the learner); otherwise the one farthest from every scored checkpoint,
         if that is at least ``every`` (filling the gaps left while behind). Checkpoints closer than
-        ``every`` to a scored one are never due and are dropped. ``every`` 0: all, newest first.
+        ``every`` to a scored one are never due and are dropped, and so is the untrained step-0 one (its
+        score says nothing, and it would take the cores while training starts). ``every`` 0: all, newest
+        first.
         """
         least = max(every, 1)
         with self._lock:
-            for step in [step for step in self._by_step if step in done]:
+            for step in [step for step in self._by_step if step in done or (every > 0 and step == 0)]:
                 del self._by_step[step]
             if not self._by_step:
                 return None

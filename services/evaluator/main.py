@@ -91,6 +91,10 @@ class EvaluatorConfig:
     rescan_seconds: float = 10.0
     """How often to ask the learner for the checkpoints it keeps [s]."""
     torch_threads: int = 1
+    niceness: int = 0
+    """Added to this process's nice value at start (0-19; its env processes inherit it): where training and
+    scoring share too few cores, a niced evaluator takes only the time training leaves (planrl up sets 10
+    on a machine of fewer than 8 cores)."""
     role: str = "lead"
     """"lead": schedules, scores and stores (one per run). "helper": drives routes of the lead's current
     checkpoint, claimed over zenoh, with its own env processes; it stores nothing (a route suite only)."""
@@ -113,6 +117,8 @@ class EvaluatorConfig:
                               "and in_process=false")
         if self.claim_timeout_s <= 0:
             raise ConfigError(f"claim_timeout_s must be positive, got {self.claim_timeout_s}")
+        if not 0 <= self.niceness <= 19:
+            raise ConfigError(f"niceness must be within 0-19, got {self.niceness}")
         for name in ("episodes", "num_envs", "step_budget", "torch_threads", "repetitions"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -128,6 +134,8 @@ class EvaluatorConfig:
 
 
 def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
+    if config.niceness:
+        os.nice(config.niceness)  # before the env processes start, so they inherit it
     torch.set_num_threads(config.torch_threads)
     run = config.wire.run
     store = ResultStore(config.results_dir, config.step_budget)

@@ -28,10 +28,11 @@ def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_pat
             order.append(announcement.step)
         return order
 
-    announce(*range(100, 1100, 100))
-    # the newest first; then the farthest from every scored one (ties: the later); the rest lie within 300
+    announce(*range(0, 1100, 100))
+    # the newest first; then the farthest from every scored one (ties: the later); the rest lie within 300;
+    # never the untrained step 0
     assert scored_in_order(300) == [1000, 100, 600]
     announce(1100, 1200, 1500)  # the learner went on: 1100 and 1200 are too close to 1000 or 1500
     assert scored_in_order(300) == [1500]
-    announce(1600)
-    assert scored_in_order(0) == [1600]
+    announce(0, 1600)
+    assert scored_in_order(0) == [1600, 0]  # every 0: all of them, the untrained one too
