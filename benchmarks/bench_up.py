@@ -44,6 +44,7 @@ def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -
             "--port", port, "--steps", "100000000", "--episodes", "1", "--preset", preset]
     if args.schedule == "fast":
         argv += ["--learner", "ppo.samples_per_update=2048", "--learner", "ppo.epochs=1"]
+    argv += [arg for setting in args.set for arg in ("--set", setting)]
     up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     latest: dict[str, dict] = {}
     changes: list[tuple[float, int, int]] = []
@@ -109,9 +110,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--window", type=float, default=120.0, help="least seconds measured per run (default 120)")
     parser.add_argument("--start-timeout", type=float, default=900.0,
                         help="longest wait for an update to end [s] (default 900)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a run setting for every planrl up started, e.g. learner.torch_threads=1 (repeatable)")
     args = parser.parse_args(argv)
     print(f"{os.cpu_count()} CPUs; env {args.env_id}; {args.envs_per_actor} env processes per actor; "
-          f"schedule {args.schedule}; window {args.window:.0f} s")
+          f"schedule {args.schedule}; window {args.window:.0f} s{''.join(f'; {s}' for s in args.set)}")
     print(f"{'preset':>8}  {'actors':>6}  {'learned steps/s':>15}  {'collected steps/s':>17}  {'learned share':>13}  "
           f"{'vs first':>8}  {'efficiency':>10}  {'measured s':>10}")
     first = None

@@ -10,7 +10,7 @@ egos on their routes and the traffic, and returns one Snapshot per ego, built fr
 (boxes, lights and stop lines as ``common.sim.state`` describes them) and scored by the same
 ``common.sim.rules.RuleChecker`` on a ``DrivableArea`` rasterised from its road map; ``step_egos``
 applies one ``VehicleControl`` per ego and ticks the server in synchronous mode at 10 Hz. The env is
-given it with ``PlanRLEnv(config, world=...)``. The tests' in-memory world (``tests/sim/fake_world.py``)
+given it with ``PlanRLEnv(config, backend=...)``. The tests' in-memory world (``tests/sim/fake_world.py``)
 is another implementation.
 """
 

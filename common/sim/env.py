@@ -142,10 +142,11 @@ class PlanRLEnv(gymnasium.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, config: EnvConfig | None = None, render_mode: str | None = None, *,
-                 world: WorldBackend | None = None, **settings: Any) -> None:
+                 backend: WorldBackend | None = None, **settings: Any) -> None:
         """``settings`` override fields of ``config`` (nested ones as dicts), as ``gymnasium.make`` passes them:
-        ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``. ``world``: the
-        simulator to drive (``common.sim.backend``); None builds SUMO's from ``config.world``.
+        ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``. ``backend``: the
+        simulator to drive (``common.sim.backend``); None builds SUMO's from ``config.world`` (``world`` is
+        that setting, as a keyword too: ``world={"cache_dir": ...}``).
         """
         config = config or EnvConfig()
         if settings:
@@ -174,7 +175,7 @@ class PlanRLEnv(gymnasium.Env):
         world_config = config.world
         if config.mode == "eval":
             world_config = dataclasses.replace(world_config, rules=config.evaluation_rules)
-        self.world: WorldBackend | EgoView = world if world is not None else sumo_world(world_config)
+        self.world: WorldBackend | EgoView = backend if backend is not None else sumo_world(world_config)
         self.planner_config = dataclasses.replace(config.planner, feasibility=config.feasibility_check)
         self.tracker = TrajectoryTracker(config.pid, world_config.ego.geometry, world_config.step_length)
         self._bev_maps: dict[str, BevMap] = {}
@@ -201,7 +202,7 @@ class PlanRLEnv(gymnasium.Env):
         """An env for one ego of a town that a vector env steps (``common.sim.multi_env``): ``ego`` is that
         ego of the shared World (``World.ego``), ``bev_maps`` the town rasters all its egos share. Only
         ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world."""
-        env = cls(config, world=ego)
+        env = cls(config, backend=ego)
         env._bev_maps = bev_maps
         return env
 

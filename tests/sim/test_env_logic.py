@@ -19,7 +19,7 @@ GO = (0.5, 0.0)
 
 
 def make(world: FakeWorld, **fields) -> PlanRLEnv:
-    env = PlanRLEnv(EnvConfig(**{**TRAIN, **fields}), world=world)
+    env = PlanRLEnv(EnvConfig(**{**TRAIN, **fields}), backend=world)
     env.reset(seed=0)
     return env
 

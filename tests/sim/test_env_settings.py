@@ -92,3 +92,13 @@ def test_rescale_action_gives_a_symmetric_unit_box_over_the_physical_ranges(acti
         env.step(np.array([1.0, 0.0], np.float32))
     finally:
         env.close()
+
+
+def test_the_world_setting_is_a_keyword_like_any_other(tmp_path):
+    """``world`` is EnvConfig's world settings, also as a gymnasium.make keyword; the simulator the env drives
+    is given as ``backend``."""
+    env = gymnasium.make("PlanRL/Town-v0", world={"cache_dir": str(tmp_path)}, disable_env_checker=True)
+    try:
+        assert env.unwrapped.config.world.cache_dir == str(tmp_path)
+    finally:
+        env.close()
