@@ -58,7 +58,12 @@ EVALUATOR_NICENESS = 10
 actors and learner leave, instead of taking a core from them (a newcomer's evaluator used 3x the CPU of the
 actor's env processes in the first minutes)."""
 SPARE_CORES = 8
-"""Machines with fewer cores than this run the evaluator niced."""
+"""Machines with fewer cores than this run the evaluator niced and the learner on LEARNER_THREADS."""
+LEARNER_THREADS = 1
+"""The learner's torch threads where it shares few cores with the actors' env processes: one thread of
+two that is preempted stalls the other at every op, and on 2 busy cores two threads ran the update 4-8x
+slower than one (``python -m benchmarks.bench_up --presets compact --set learner.torch_threads=1``:
+265 learned env steps/s against 100 with torch's 2 threads, same session)."""
 """The run's effective settings, in its run dir: written at start, read again when the run resumes."""
 
 
@@ -97,7 +102,9 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     learner = from_dict(LearnerConfig, merged({**shared, "run_dir": str(run_dir), "total_steps": run.total_steps,
                                                "policy": to_dict(run.policy), "ppo": to_dict(run.ppo),
                                                "preset": run.preset, "run_config": to_dict(run),
-                                               "segment_length": segment_length}, run.learner),
+                                               "segment_length": segment_length,
+                                               "torch_threads": LEARNER_THREADS if _few_cores() else 0},
+                                              run.learner),
                         where="learner")
     configs: dict[str, Any] = {"learner": learner}
     # On one machine actors and learner share the cores: each actor collects its share of the learner's

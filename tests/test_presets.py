@@ -65,3 +65,13 @@ def test_eval_helpers_are_evaluators_in_the_helper_role_with_their_own_names():
     assert services["evaluator"].role == "lead"
     with pytest.raises(ConfigError, match="a helper drives route suites"):  # a toy env has no routes to share
         service_configs(RunConfig.load(None, [f"env_id={TOY!r}", "evaluation.helpers=1"]))
+
+
+@pytest.mark.parametrize("cores, threads, niceness", [(2, 1, 10), (16, 0, 0)])
+def test_up_sizes_the_learner_and_evaluator_to_the_cores(monkeypatch, cores, threads, niceness):
+    """Few cores: the learner on one torch thread, the evaluator niced; a setting of the run still wins."""
+    monkeypatch.setattr("services.up.os.cpu_count", lambda: cores)
+    services = service_configs(RunConfig.load(None, ["preset=compact"]))
+    assert services["learner"].torch_threads == threads and services["evaluator"].niceness == niceness
+    mine = service_configs(RunConfig.load(None, ["preset=compact", "learner.torch_threads=2", "evaluator.niceness=0"]))
+    assert mine["learner"].torch_threads == 2 and mine["evaluator"].niceness == 0

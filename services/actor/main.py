@@ -228,13 +228,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         "weights_rejected": inbox.rejections.total, **timer.mean_ms()}
 
             def share() -> int:
-                """Env steps to collect with one version: this actor's part of the learner's next update, and
-                of the ``shares_ahead`` after it."""
-                if not config.samples_per_update:
-                    part = config.steps_per_version
-                else:
-                    part = -(-config.samples_per_update // max(1, len(actors)))
-                return part * (1 + config.shares_ahead)
+                return version_share(config, len(actors))
 
             version_steps = 0  # env steps collected with the current weights
             while not stop.is_set() and (config.max_segments == 0 or published < config.max_segments):
@@ -278,6 +272,16 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
     log.info("%s stopped (%s) after %d segments per env, %d env restarts",
              config.actor_id, stop.reason or "done", published, restarts)
     return 0
+
+
+def version_share(config: ActorConfig, actors_alive: int) -> int:
+    """Env steps to collect with one version: this actor's part of the learner's next update, and of the
+    ``shares_ahead`` after it."""
+    if not config.samples_per_update:
+        part = config.steps_per_version
+    else:
+        part = -(-config.samples_per_update // max(1, actors_alive))
+    return part * (1 + config.shares_ahead)
 
 
 def _collector(
