@@ -53,6 +53,8 @@ from services.supervisor import LOW_SPACE, Exit, RestartPolicy, Services, log_sp
 
 
 RUN_FILE = "run.toml"
+"""The run's effective settings, in its run dir: written once the learner accepted them, read again when the
+run resumes."""
 EVALUATOR_NICENESS = 10
 """The evaluator's nice value where the machine has no cores to spare: it then scores in the time the
 actors and learner leave, instead of taking a core from them (a newcomer's evaluator used 3x the CPU of the
@@ -64,7 +66,6 @@ LEARNER_THREADS = 1
 two that is preempted stalls the other at every op, and on 2 busy cores two threads ran the update 4-8x
 slower than one (``python -m benchmarks.bench_up --presets compact --set learner.torch_threads=1``:
 265 learned env steps/s against 100 with torch's 2 threads, same session)."""
-"""The run's effective settings, in its run dir: written at start, read again when the run resumes."""
 
 
 def load_run_config(path: str | Path | None, overrides: list[str]) -> RunConfig:
@@ -108,8 +109,9 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
                         where="learner")
     configs: dict[str, Any] = {"learner": learner}
     # On one machine actors and learner share the cores: each actor collects its share of the learner's
-    # next update, then waits for the new weights instead of producing experience that would go stale. The
-    # share is the update divided among the actors alive at the time, so one that hangs or dies costs no stall.
+    # next update and one more (shares_ahead) while the learner updates, then waits for new weights instead
+    # of producing experience that would go stale. The share is the update divided among the actors alive
+    # at the time, so one that hangs or dies costs no stall.
     share = -(-learner.ppo.samples_per_update // run.topology.actors)
     for index in range(run.topology.actors):
         actor = {**shared, "actor_id": f"actor-{index}", "num_envs": run.topology.envs_per_actor,
