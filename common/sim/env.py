@@ -215,7 +215,7 @@ class PlanRLEnv(gymnasium.Env):
         rng = self.np_random
         started = time.perf_counter()
         if self.config.mode == "train":
-            self._town, snapshot = start_training(self.world, self.config, rng, options.get("town"))
+            self._town, snapshot = start_training(self.config, rng, options.get("town"), self.world.reset)
         else:
             self._suite = self._suite or env_suite(self.config)
             entry = suite_entry(self._suite, int(options.get("route_index", self.config.route_index)),

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
-from common.sim.backend import WorldBackend
 from common.sim.env_config import EnvConfig
 from common.sim.lane_search import RouteError
 from common.sim.state import Snapshot
@@ -17,12 +17,14 @@ if TYPE_CHECKING:
 
 ROUTE_ATTEMPTS = 5
 """Random routes tried per training reset before the town is declared unusable."""
+T = TypeVar("T")
 
 
-def start_training(world: WorldBackend, config: EnvConfig, rng: np.random.Generator, town: str | None = None
-                   ) -> tuple[str, Snapshot]:
-    """Reset ``world`` with a town (``town``, else drawn from ``config.towns``), traffic and a random route;
-    a seed whose random route runs into a dead end is redrawn. The town's name and the first snapshot."""
+def start_training(config: EnvConfig, rng: np.random.Generator, town: str | None,
+                   reset: Callable[[str, int, int, int], T]) -> tuple[str, T]:
+    """``reset(town, seed, vehicles, pedestrians)`` with a town (``town``, else drawn from ``config.towns``),
+    traffic and a SUMO seed; a seed whose random routes run into a dead end is redrawn. The town's name and
+    what ``reset`` returned (a world's first snapshot, or the snapshots of a town of egos)."""
     from common.sim.training_towns import draw_training_town, training_towns  # CARLA's towns need sumolib
 
     # "carla" in towns: Town01-06 with Roach's traffic (common.sim.training_towns)
@@ -30,7 +32,7 @@ def start_training(world: WorldBackend, config: EnvConfig, rng: np.random.Genera
     for attempt in range(ROUTE_ATTEMPTS):
         name, vehicles, pedestrians = draw_training_town(towns, rng, town)
         try:
-            return name, world.reset(name, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
+            return name, reset(name, int(rng.integers(2**31 - 1)), vehicles, pedestrians)
         except RouteError:
             if attempt == ROUTE_ATTEMPTS - 1:
                 raise

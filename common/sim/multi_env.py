@@ -46,11 +46,7 @@ from common.config import from_dict, to_dict
 from common.sim.backend import sumo_world
 from common.sim.bev import BevMap
 from common.sim.env import EnvConfig, PlanRLEnv
-from common.sim.routes import RouteError
-from common.sim.training_towns import draw_training_town, training_towns
-
-_TOWN_ATTEMPTS = 5
-"""Towns and seeds drawn per restart before a town whose random routes run into dead ends is given up."""
+from common.sim.env_start import start_training
 
 
 class TownVectorEnv(gymnasium.vector.VectorEnv):
@@ -145,17 +141,10 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
     def _start_town(self) -> tuple[list[dict[str, np.ndarray]], list[dict[str, Any]]]:
         """Start SUMO with a town and traffic drawn from the env's generator; each ego's first step."""
         started = time.perf_counter()
-        rng, config = self._np_random, self.config
-        towns = training_towns(config.towns, config.vehicles, config.pedestrians, config.carla_dir)
-        for attempt in range(_TOWN_ATTEMPTS):
-            town, vehicles, pedestrians = draw_training_town(towns, rng, self._fixed_town or None)
-            try:
-                snapshots = self.world.reset_egos(town, int(rng.integers(2**31 - 1)), vehicles, pedestrians,
-                                                  [None] * self.num_envs)
-                break
-            except RouteError:
-                if attempt == _TOWN_ATTEMPTS - 1:
-                    raise
+        town, snapshots = start_training(
+            self.config, self._np_random, self._fixed_town or None,
+            lambda name, seed, vehicles, pedestrians: self.world.reset_egos(name, seed, vehicles, pedestrians,
+                                                                            [None] * self.num_envs))
         self.town, self.episodes_in_town = town, 0
         self.town_restarts += 1
         self.timings["restart"] += time.perf_counter() - started
