@@ -110,6 +110,9 @@ class PpoConfig:
     """An epoch whose mean approximate KL exceeds kl_stop_factor × target_kl ends the update."""
     lr_halving_stops: int = 8
     """Every this many KL early stops, the learning rate is halved (Roach's lr_schedule_step)."""
+    min_learning_rate: float = 0.0
+    """The halving stops here (Roach: no floor, 0). With small batches the KL stops come often per env
+    step: the compact 1M-step run halved 1e-4 at 164k, 287k and 603k steps and its return held from 500k on."""
     normalize_advantage: bool = True
     """Normalise advantages to zero mean and unit std over the whole batch, for every epoch (Roach, as read,
     skips it in the first epoch by accident; not reproduced)."""
@@ -129,6 +132,8 @@ class PpoConfig:
         for name in ("clip_range", "entropy_coef", "exploration_coef", "value_coef", "max_grad_norm"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"ppo.{name} must not be negative, got {getattr(self, name)}")
+        if not 0.0 <= self.min_learning_rate <= self.learning_rate:
+            raise ConfigError(f"ppo.min_learning_rate must lie in [0, learning_rate], got {self.min_learning_rate}")
         if self.exploration_steps < 0:
             raise ConfigError(f"ppo.exploration_steps must not be negative, got {self.exploration_steps}")
         for event, dimension, alpha, beta in self.exploration_priors:
@@ -142,7 +147,7 @@ class PpoConfig:
 
 PRESETS: dict[str, PpoConfig] = {
     "paper": PpoConfig(),
-    "compact": PpoConfig(samples_per_update=2048, epochs=2, learning_rate=1e-4),
+    "compact": PpoConfig(samples_per_update=2048, epochs=2, learning_rate=1e-4, min_learning_rate=2.5e-5),
     "small": PpoConfig(samples_per_update=2048, epochs=4, learning_rate=5e-5),
 }
 
@@ -206,7 +211,7 @@ class Learner:
         if stopped_early:
             self.kl_early_stops += 1
             if self.kl_early_stops >= config.lr_halving_stops:
-                self.learning_rate *= 0.5
+                self.learning_rate = max(0.5 * self.learning_rate, config.min_learning_rate)
                 self.kl_early_stops = 0
                 for group in self.optimizer.param_groups:
                     group["lr"] = self.learning_rate

@@ -60,6 +60,17 @@ def test_kl_early_stop_skips_epochs_and_halves_the_learning_rate():
     assert learner.update_count == 4 and learner.env_steps == 4 * 128
 
 
+def test_the_learning_rate_is_not_halved_below_its_floor():
+    config = PpoConfig(epochs=2, minibatch_size=32, learning_rate=1e-3, min_learning_rate=3e-4, target_kl=1e-12,
+                       lr_halving_stops=1)
+    learner = Learner(small_policy(), config, "cpu")
+    batch = batch_from_segments([make_segment(64)], config)
+    rates = [learner.update(batch)["learning_rate"] for _ in range(4)]
+    assert rates == [5e-4, 3e-4, 3e-4, 3e-4]
+    with pytest.raises(ConfigError, match="min_learning_rate"):
+        PpoConfig(learning_rate=1e-4, min_learning_rate=2e-4)
+
+
 def test_without_early_stop_all_epochs_run():
     config = PpoConfig(epochs=3, minibatch_size=64, target_kl=0.0)
     learner = Learner(small_policy(), config, "cpu")
