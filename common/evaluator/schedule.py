@@ -49,11 +49,12 @@ class Pending:
         """The checkpoint to score next, or None when none is due.
 
         The newest, when it lies at least ``every`` env steps past the newest scored one (the evaluator
-        starts, or has fallen behind the learner); otherwise the one farthest from every scored checkpoint,
-        if that is at least ``every`` (filling the gaps left while behind). Checkpoints closer than
-        ``every`` to a scored one are never due and are dropped, and so is the untrained step-0 one (its
-        score says nothing, and it would take the cores while training starts). ``every`` 0: all, newest
-        first.
+        has fallen behind the learner); otherwise the one farthest from every scored checkpoint, if that
+        is at least ``every`` (filling the gaps left while behind). Checkpoints closer than ``every`` to a
+        scored one are never due and are dropped. The untrained step 0 counts as scored without being
+        driven: its score says nothing, and the first score, at ``every``, leaves training the cores while
+        it starts (a first score at step 2048 took 25 minutes of a busy 2-core machine on NoCrash).
+        ``every`` 0: all, newest first.
         """
         least = max(every, 1)
         with self._lock:
@@ -61,7 +62,8 @@ class Pending:
                 del self._by_step[step]
             if not self._by_step:
                 return None
-            scored = sorted(result.step for result in done.all())
+            scored = sorted({0, *(result.step for result in done.all())} if every > 0 else
+                            (result.step for result in done.all()))
             newest = max(self._by_step)
             if not scored or newest - scored[-1] >= least:
                 return self._by_step.pop(newest)

@@ -13,6 +13,7 @@ def test_a_queue_falls_behind_and_the_schedule_scores_the_newest():
     assert queue["scored_by_end"] == 3 and queue["behind_steps"] == 700
     assert queue["scored"] == 10 and queue["catch_up_h"] == pytest.approx(21 / 3600)
 
-    schedule = replay("schedule", 1000, 100, 1.0, 3.0, every=200)  # scores 1, 4, 7, then the last
-    assert schedule["scored_by_end"] == 3 and schedule["behind_steps"] == 300
-    assert schedule["scored"] == 4 and schedule["catch_up_h"] == pytest.approx(3 / 3600)
+    # Step 100 lies closer than 200 to the untrained step 0: it scores 2, 5, 8, then the last.
+    schedule = replay("schedule", 1000, 100, 1.0, 3.0, every=200)
+    assert schedule["scored_by_end"] == 2 and schedule["behind_steps"] == 500
+    assert schedule["scored"] == 4 and schedule["catch_up_h"] == pytest.approx(4 / 3600)

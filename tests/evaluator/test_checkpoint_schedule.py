@@ -28,10 +28,12 @@ def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_pat
             order.append(announcement.step)
         return order
 
+    announce(0, 100, 200)
+    assert scored_in_order(300) == []  # the untrained step 0 counts as scored: nothing is 300 past it yet
     announce(*range(0, 1100, 100))
-    # the newest first; then the farthest from every scored one (ties: the later); the rest lie within 300;
-    # never the untrained step 0
-    assert scored_in_order(300) == [1000, 100, 600]
+    # the newest first; then the farthest from every scored one and from step 0 (ties: the later); the
+    # rest lie within 300 of one
+    assert scored_in_order(300) == [1000, 500]
     announce(1100, 1200, 1500)  # the learner went on: 1100 and 1200 are too close to 1000 or 1500
     assert scored_in_order(300) == [1500]
     announce(0, 1600)

@@ -85,7 +85,7 @@ def test_a_killed_learner_is_restarted_and_resumes(tmp_path, endpoint):
 @pytest.mark.slow
 def test_a_killed_evaluator_leaves_no_env_workers_behind(tmp_path, endpoint):
     run_dir = tmp_path / "run"
-    argv = [a for a in up_argv(run_dir, endpoint, "--episodes", "200") if a != "--in-process-envs"]
+    argv = [a for a in up_argv(run_dir, endpoint, "--episodes", "200", "--eval-every", "256") if a != "--in-process-envs"]
     argv = [a if a != "num_envs=1" else "num_envs=2" for a in argv]
     evaluator_log = run_dir / "logs" / "evaluator.log"
     with UpProcess(argv, run_dir) as up:
