@@ -100,14 +100,28 @@ class RulesConfig:
 # --- geometry ---------------------------------------------------------------------------------------
 
 
+_FORWARD_SIGNS = np.array([1.0, -1.0, -1.0, 1.0])
+_LEFT_SIGNS = np.array([1.0, 1.0, -1.0, -1.0])
+
+
 def box_corners(x, y, yaw, length, width) -> np.ndarray:
-    """(N, 4, 2) corners of centre-based oriented boxes (scalars or (N,) arrays)."""
+    """(N, 4, 2) corners of centre-based oriented boxes (scalars or (N,) arrays): front left, rear left,
+    rear right, front right."""
     x, y, yaw, length, width = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, float)) for v in (x, y, yaw, length, width)))
     c, s = np.cos(yaw), np.sin(yaw)
-    forward = np.stack([c, s], axis=-1) * (length / 2)[:, None]
-    left = np.stack([-s, c], axis=-1) * (width / 2)[:, None]
-    centre = np.stack([x, y], axis=-1)
-    return np.stack([centre + forward + left, centre - forward + left, centre - forward - left, centre + forward - left], axis=1)
+    corners = np.empty((len(x), 4, 2))
+    corners[..., 0] = x[:, None] + np.multiply.outer(c * length / 2, _FORWARD_SIGNS) - np.multiply.outer(s * width / 2, _LEFT_SIGNS)
+    corners[..., 1] = y[:, None] + np.multiply.outer(s * length / 2, _FORWARD_SIGNS) + np.multiply.outer(c * width / 2, _LEFT_SIGNS)
+    return corners
+
+
+def box_corners_one(x: float, y: float, yaw: float, length: float, width: float) -> np.ndarray:
+    """(4, 2) corners of one box, as ``box_corners``: the ego's, several times a step, where numpy's
+    per-call cost outweighs the arithmetic."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    fx, fy, lx, ly = c * length / 2, s * length / 2, -s * width / 2, c * width / 2
+    return np.array([[x + fx + lx, y + fy + ly], [x - fx + lx, y - fy + ly],
+                     [x - fx - lx, y - fy - ly], [x + fx - lx, y + fy - ly]])
 
 
 def boxes_overlap(ego: np.ndarray, others: np.ndarray) -> np.ndarray:
@@ -235,7 +249,7 @@ class RuleChecker:
         self._short_since: float | None = None
 
     def ego_corners(self, ego: EgoState) -> np.ndarray:
-        return box_corners(ego.x, ego.y, ego.yaw, self.length, self.width)[0]
+        return box_corners_one(ego.x, ego.y, ego.yaw, self.length, self.width)
 
     def collisions(self, time: float, ego: EgoState, others: Boxes) -> tuple[str, ...]:
         """Ids of agents newly touching the ego (and, for the stop-short rule, the nearest one ahead)."""

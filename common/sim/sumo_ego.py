@@ -17,6 +17,11 @@ from common.sim.routes import LaneGraph
 from common.sim.state import Route
 from common.vehicle import EgoState, VehicleGeometry
 
+MATCH_RADIUS = 10.0
+"""Lanes farther than this from the ego's front are not searched for the one it is on [m]. SUMO's default
+of 100 m made ``moveToXY`` cost 1.6 ms per ego step on CARLA's towns (0.4 ms at 10 m, Town01-06 with 8
+egos); an ego farther than this from every lane is still placed where it is, on its last lane."""
+
 EGO = "ego"
 """The (first) ego's vehicle id in SUMO."""
 _TYPE = "ego_type"
@@ -74,7 +79,8 @@ class SumoEgo:
     def move(self, ego: EgoState) -> None:
         front_x, front_y = self.front(ego)
         # angle clockwise from north in degrees
-        libsumo.vehicle.moveToXY(self.vehicle, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw), keepRoute=2)
+        libsumo.vehicle.moveToXY(self.vehicle, "", -1, front_x, front_y, 90.0 - math.degrees(ego.yaw),
+                                 keepRoute=2, matchThreshold=MATCH_RADIUS)
         libsumo.vehicle.setSpeed(self.vehicle, max(ego.speed, 0.0))
 
     def _edges(self, route: Route) -> list[str]:

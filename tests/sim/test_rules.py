@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from common.sim.metrics import RouteRecorder, summarize
-from common.sim.rules import RouteTracker, box_corners, boxes_overlap, segments_cross
+from common.sim.rules import RouteTracker, box_corners, box_corners_one, boxes_overlap, segments_cross
 from common.sim.state import Boxes, EgoState, Route, RouteProgress, Snapshot, StepEvents
 
 
@@ -20,6 +20,16 @@ def test_oriented_boxes_overlap_by_separating_axes():
     # bounding boxes overlap, but the rotated box's own axis separates them (0.48 m)
     assert boxes_overlap(ego, others).tolist() == [True, False, True, False]
     assert boxes_overlap(ego, np.zeros((0, 4, 2))).shape == (0,)
+
+
+def test_box_corners_go_front_left_rear_left_rear_right_front_right():
+    # heading 90°: forward is +y, left is -x
+    assert np.allclose(box_corners(1.0, 2.0, math.pi / 2, 4.0, 2.0)[0], [[0, 4], [0, 0], [2, 0], [2, 4]])
+    assert np.allclose(box_corners_one(1.0, 2.0, math.pi / 2, 4.0, 2.0), [[0, 4], [0, 0], [2, 0], [2, 4]])
+    rng = np.random.default_rng(0)
+    x, y, yaw, length, width = rng.normal(size=(5, 6))
+    assert np.allclose(box_corners(x, y, yaw, length, width),
+                       [box_corners_one(*box) for box in zip(x, y, yaw, length, width)])
 
 
 def test_segments_cross():

@@ -192,6 +192,20 @@ def test_leaving_the_road_is_a_static_collision(world):
     assert seen[-1].time > 0.5
 
 
+def test_sumo_places_the_ego_where_it_drove_on_the_road_and_off_it(world):
+    snapshot = world.reset(TOWN, seed=5)
+    half = world.config.ego.geometry.length / 2
+    farthest = 0.0
+    for step in range(250):
+        control = VehicleControl(throttle=0.5 if snapshot.ego.speed < 8 else 0.0, steer=-0.6 if step < 15 else 0.0)
+        snapshot = world.step(control)
+        ego = snapshot.ego
+        front = (ego.x + half * math.cos(ego.yaw), ego.y + half * math.sin(ego.yaw))
+        assert math.dist(libsumo.vehicle.getPosition("ego"), front) < 0.05
+        farthest = max(farthest, snapshot.progress.lateral_distance)
+    assert farthest > 12.0  # off the road, beyond moveToXY's lane-match radius from the route
+
+
 def test_route_completion_advances_to_the_goal(world, follower):
     world.reset(TOWN, seed=0)
     graph = world.lane_graph
