@@ -19,6 +19,7 @@ from pathlib import Path
 
 from common.evaluation import summarize_suite
 from common.results import PAPER_COLUMNS
+from common.sim.metrics import record_from_dict
 
 ROWS = (
     ("procedural_eval (24)", ("procedural_eval",)),
@@ -53,7 +54,7 @@ def table(folder: Path, tags: tuple[str, ...] = TAGS) -> str:
             if not all(path.is_file() for path in paths):
                 continue
             records = [record for path in paths for record in json.loads(path.read_text())["routes"]]
-            summary = summarize_suite(records)
+            summary = summarize_suite([record_from_dict(record) for record in records])
             cells = [fmt.format(summary[key]) for key, _, fmt in PAPER_COLUMNS]
             lines.append(f"| {label} | {tag} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
     return "\n".join(lines)

@@ -37,9 +37,9 @@ def drive(env: PlanRLEnv, index: int) -> dict:
         if terminated or truncated:
             break
     record = info["route_record"]
-    return dict(route=index, event=info["event"] or "-", completion=record["route_completion"],
-                score=record["driving_score"], success=record["success"],
-                walkers=record["collisions_pedestrian"], vehicles=record["collisions_vehicle"],
+    return dict(route=index, event=info["event"] or "-", completion=record.route_completion,
+                score=record.driving_score, success=record.success,
+                walkers=record.collisions_pedestrian, vehicles=record.collisions_vehicle,
                 standing_mean=float(np.mean(standing)) if standing else 0.0,
                 standing_max=float(np.max(standing)) if standing else 0.0)
 

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl, VehicleGeometry
 
@@ -43,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     config = WorldConfig(lateral_resolution=None if args.lane_model else 0.8)
     geometry = config.ego.geometry
-    with World(config) as world:
+    with refereed(World(config)) as world:
         start = time.perf_counter()
         snapshot = world.reset(args.town, seed=0, vehicles=args.vehicles, pedestrians=args.pedestrians)
         reset_ms = (time.perf_counter() - start) * 1e3

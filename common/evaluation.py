@@ -8,8 +8,9 @@ Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs 
 - Route suite (PlanRL/Town-v0 with ``mode="eval"`` and a ``suite``): every route of the suite once, or
   ``repetitions`` times with other traffic seeds (the leaderboard's repetitions), in worker processes that each own an env and the driver (``common.route_workers``), so the scripted
   driver, which needs the env's privileged state, runs there too. Each route's leaderboard
-  ``RouteRecord`` becomes a record and the summary is ``common.sim.metrics.summarize`` (the paper's table
-  columns, with ``driving_score`` the score) plus failure categories. A route that cannot be planned is
+  ``RouteRecord`` comes back as itself (``common.sim.metrics.record_to_dict`` makes it a dict only where
+  it is written or sent) and the summary is ``common.sim.metrics.summarize`` (the paper's table columns,
+  with ``driving_score`` the score) plus failure categories. A route that cannot be planned is
   a failed record that scores zero; it never stops the suite. With repetitions, each column of the
   summary is the mean over repetitions of that repetition's score, ``<column>/std`` its spread
   (``summarize_repetitions``). ``planrl evaluate`` and the evaluator service both come here.
@@ -18,10 +19,9 @@ Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs 
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -29,6 +29,9 @@ import torch
 
 from common.policy import Policy
 from common.ppo.segment import EVENTS
+
+if TYPE_CHECKING:
+    from common.sim.metrics import RouteRecord
 
 
 def run_episodes(policy: Policy, envs: gym.vector.VectorEnv, episodes: int, seed: int,
@@ -128,9 +131,9 @@ def evaluate(
 def evaluate_suite(
     driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
     routes: Sequence[int] | None = None, in_process: bool = False,
-    on_record: Callable[[dict], None] | None = None, sample: bool = False, pool: Any = None,
+    on_record: Callable[[RouteRecord], None] | None = None, sample: bool = False, pool: Any = None,
     repetitions: int = 1,
-) -> tuple[dict[str, float], list[dict]]:
+) -> tuple[dict[str, float], list[RouteRecord]]:
     """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
     name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
     processes (or this process with ``in_process``), route r reset with seed ``seed + r`` (other seeds,
@@ -141,8 +144,7 @@ def evaluate_suite(
     "scripted" or a DriverSpec.
     ``pool``: a ``common.route_workers.RoutePool`` built with the same env to drive in (its workers then
     stay for the next call) instead of ``num_envs`` new processes.
-    ``on_record(record)`` is called as each route finishes (progress displays). Records are flat (wire
-    safe): ``infractions`` is a JSON list of {kind, time, x, y, actor}; ``expand_record`` decodes it.
+    ``on_record(record)`` is called as each route finishes (progress displays).
     """
     from common.route_workers import DriverSpec, drive_routes, drive_routes_here
 
@@ -165,34 +167,34 @@ def evaluate_suite(
         found = drive_routes_here(spec, env_id, kwargs, runs, seed)
     else:
         found = drive_routes(spec, env_id, kwargs, runs, num_envs, seed)
-    by_run: dict[tuple[int, int], dict] = {}
+    by_run: dict[tuple[int, int], RouteRecord] = {}
     for record in found:
         record = suite_record(record, entries)
-        by_run[(record["route_index"], record["repetition"])] = record
+        by_run[(record.route_index, record.repetition)] = record
         if on_record is not None:
             on_record(record)
     records = [by_run[(index, repetition)] for index in routes for repetition in range(repetitions)]
     return summarize_repetitions(records), records
 
 
-def suite_record(record: dict, entries: Sequence) -> dict:
-    """A route worker's record made flat and complete: the suite entry's id and town where the route
-    failed before the env knew them, and the infractions as a JSON list (wire safe)."""
+def suite_record(record: RouteRecord, entries: Sequence) -> RouteRecord:
+    """A route worker's record made complete: the suite entry's id and town where the route failed before
+    the env knew them."""
     from common.sim.metrics import town_label
 
-    entry = entries[record["route_index"]]
-    return {**record, "route_id": record["route_id"] or entry.route_id,
-            "town": town_label(record["town"] or str(entry.town)), "infractions": json.dumps(record["infractions"])}
+    entry = entries[record.route_index]
+    return dataclasses.replace(record, route_id=record.route_id or entry.route_id,
+                               town=town_label(record.town or str(entry.town)))
 
 
-def summarize_repetitions(records: list[dict]) -> dict[str, float]:
+def summarize_repetitions(records: list[RouteRecord]) -> dict[str, float]:
     """``summarize_suite`` of each repetition's records (field ``repetition``, 0 where absent), then per
     column the mean over repetitions and, as ``<column>/std``, the sample standard deviation (0 for one
     repetition); failure categories (``ended/``, ``infractions/``) and ``routes``, ``km_driven`` are totals
     over all records. ``repetitions`` says how many there were."""
-    groups: dict[int, list[dict]] = {}
+    groups: dict[int, list[RouteRecord]] = {}
     for record in records:
-        groups.setdefault(int(record.get("repetition", 0)), []).append(record)
+        groups.setdefault(record.repetition, []).append(record)
     if len(groups) <= 1:
         return {**summarize_suite(records), "repetitions": float(len(groups))}
     each = [summarize_suite(groups[number]) for number in sorted(groups)]
@@ -215,23 +217,15 @@ def suite_entries(env_kwargs: Mapping[str, Any]) -> tuple:
     return load_suite(str(env_kwargs.get("suite", "")), Path(carla_dir) if carla_dir else None).entries
 
 
-def summarize_suite(records: list[dict]) -> dict[str, float]:
+def summarize_suite(records: list[RouteRecord]) -> dict[str, float]:
     """The paper's table columns (``common.sim.metrics.summarize``) and the failure categories: how many
     routes each ending closed (``ended/<ending>``, "failed" for routes that could not be driven) and the
     infractions counted over all routes (``infractions/<kind>``)."""
-    from common.sim.metrics import ENDINGS, PENALTY, RouteRecord, summarize as summarize_routes
+    from common.sim.metrics import ENDINGS, PENALTY, summarize as summarize_routes
 
-    scalar = [field.name for field in dataclasses.fields(RouteRecord) if field.name not in ("ended_by", "infractions")]
-    summary = {name: float(value) for name, value in
-               dataclasses.asdict(summarize_routes([RouteRecord(**{k: r[k] for k in scalar}) for r in records])).items()}
+    summary = {name: float(value) for name, value in dataclasses.asdict(summarize_routes(records)).items()}
     for ending in (*ENDINGS, "step_limit", "failed"):
-        summary[f"ended/{ending}"] = float(sum(r["ended_by"] == ending for r in records))
+        summary[f"ended/{ending}"] = float(sum(r.ended_by == ending for r in records))
     for kind in (*PENALTY, "blocked", "route_deviations", "timeouts"):
-        summary[f"infractions/{kind}"] = float(sum(r[kind] for r in records))
+        summary[f"infractions/{kind}"] = float(sum(getattr(r, kind) for r in records))
     return summary
-
-
-def expand_record(record: dict) -> dict:
-    """A flat suite record with its infractions as a list of dicts again (for JSON files)."""
-    infractions = record.get("infractions", "[]")
-    return {**record, "infractions": json.loads(infractions) if isinstance(infractions, str) else infractions}

@@ -21,11 +21,14 @@ import multiprocessing
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from multiprocessing.connection import Connection, wait
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from common.child_process import die_with_parent
+
+if TYPE_CHECKING:
+    from common.sim.metrics import RouteRecord
 
 SCRIPTED = "scripted"
 
@@ -111,45 +114,31 @@ def run_seed(seed: int, index: int, repetition: int) -> int:
     return repetition_seed(seed + index, repetition)
 
 
-def failed_record(index: int, reason: str, repetition: int = 0) -> dict[str, Any]:
+def failed_record(index: int, reason: str, repetition: int = 0) -> RouteRecord:
     """The record of a route that could not be driven: it scores zero (the caller fills in id and town)."""
-    from common.sim.metrics import PENALTY
+    from common.sim.metrics import RouteRecorder
 
-    return {
-        "route_index": index, "repetition": repetition, "route_id": "", "town": "", "route_length": 0.0, "route_completion": 0.0,
-        "infraction_penalty": 1.0, "driving_score": 0.0, "success": 0,
-        **dict.fromkeys(PENALTY, 0), "blocked": 0, "route_deviations": 0, "timeouts": 0,
-        "km_driven": 0.0, "duration": 0.0, "ended_by": "failed", "infractions": [], "failure": reason,
-        "return": 0.0, "length": 0,
-    }
+    return dataclasses.replace(RouteRecorder("", "", 0.0, index, repetition).record(), ended_by="failed",
+                               failure=reason)
 
 
-def drive_route(env: Any, actor: Actor, index: int, seed: int, repetition: int = 0) -> dict[str, Any]:
+def drive_route(env: Any, actor: Actor, index: int, seed: int, repetition: int = 0) -> RouteRecord:
     """Drive route ``index`` of the env's suite to its end (with the traffic of ``repetition``); its
-    leaderboard record plus return and length."""
+    leaderboard record, return and length included."""
     act, start = actor
     start(seed)
     from common.sim.routes import RouteError
     from common.sim.towns import TownError
     from common.sim.world import WorldError
 
-    total, steps = 0.0, 0
     try:
         observation, _ = env.reset(seed=seed, options={"route_index": index, "repetition": repetition})
         while True:
-            observation, reward, terminated, truncated, info = env.step(act(observation))
-            total += float(reward)
-            steps += 1
+            observation, _, terminated, truncated, info = env.step(act(observation))
             if terminated or truncated:
-                break
+                return info["route_record"]
     except (RouteError, WorldError, TownError) as error:
         return failed_record(index, f"{type(error).__name__}: {error}", repetition)
-    record = dict(info["route_record"])
-    record["success"] = int(record["success"])
-    if not record["ended_by"]:
-        record["ended_by"] = "step_limit" if truncated else ""
-    return {"route_index": index, "repetition": repetition, **record, "failure": "", "return": total,
-            "length": steps}
 
 
 def _worker(connection: Connection, env_id: str, env_kwargs: Mapping[str, Any]) -> None:
@@ -229,7 +218,7 @@ class RoutePool:
     def _start(self) -> list[_Worker]:
         return [_Worker(self._context, self._target_args) for _ in range(self._size)]
 
-    def drive(self, spec: DriverSpec, routes: Iterable[RouteRun], seed: int) -> Iterator[dict[str, Any]]:
+    def drive(self, spec: DriverSpec, routes: Iterable[RouteRun], seed: int) -> Iterator[RouteRecord]:
         """Records of ``routes`` (indices, or (index, repetition) pairs) as they finish (in any order); route
         r is reset with seed ``run_seed(seed, r, repetition)``, ``seed + r`` the first time.
         ``routes`` is read lazily, one route whenever a worker is free, so it may be a claim on shared
@@ -283,7 +272,7 @@ class RoutePool:
 
 
 def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[RouteRun],
-                 num_workers: int, seed: int) -> Iterator[dict[str, Any]]:
+                 num_workers: int, seed: int) -> Iterator[RouteRecord]:
     """Records of ``routes`` as they finish (in any order), driven by ``num_workers`` new processes (seeds
     as ``RoutePool.drive``)."""
     if not routes:
@@ -293,7 +282,7 @@ def drive_routes(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], r
 
 
 def drive_routes_here(spec: DriverSpec, env_id: str, env_kwargs: Mapping[str, Any], routes: Sequence[RouteRun],
-                      seed: int) -> Iterator[dict[str, Any]]:
+                      seed: int) -> Iterator[RouteRecord]:
     """``drive_routes`` in this process, one route after another (debugging, fast tests)."""
     env = make_env(env_id, env_kwargs)
     try:

@@ -24,7 +24,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from common.env_id import DEFAULT_ENV_ID
 from common.results import PAPER_COLUMNS
@@ -37,6 +37,9 @@ from services.drivers import (
     is_carla_suite,
     parse_routes,
 )
+
+if TYPE_CHECKING:
+    from common.sim.metrics import RouteRecord
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -112,15 +115,15 @@ def table(summary: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
-def _route_line(record: dict[str, Any]) -> str:
-    name = record["route_id"] + (f" (repetition {record['repetition']})" if record.get("repetition") else "")
-    if record["failure"]:
-        return f"  {name}: not driven ({record['failure']})"
-    infractions = json.loads(record["infractions"])
-    shown = [f"{i['kind']} at ({i['x']:.0f}, {i['y']:.0f}) t {i['time']:.0f} s" for i in infractions[:3]]
+def _route_line(record: RouteRecord) -> str:
+    name = record.route_id + (f" (repetition {record.repetition})" if record.repetition else "")
+    if record.failure:
+        return f"  {name}: not driven ({record.failure})"
+    infractions = record.infractions
+    shown = [f"{i.kind} at ({i.x:.0f}, {i.y:.0f}) t {i.time:.0f} s" for i in infractions[:3]]
     more = f" and {len(infractions) - 3} more" if len(infractions) > 3 else ""
-    return (f"  {name}: RC {record['route_completion']:.0f} %, DS {record['driving_score']:.0f}, "
-            f"ended by {record['ended_by'] or 'nothing'}" + (f"; {'; '.join(shown)}{more}" if shown else ""))
+    return (f"  {name}: RC {record.route_completion:.0f} %, DS {record.driving_score:.0f}, "
+            f"ended by {record.ended_by or 'nothing'}" + (f"; {'; '.join(shown)}{more}" if shown else ""))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -167,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     print(f"\n{args.suite}  ({who})")
     print(table(summary))
-    unsuccessful = [record for record in records if not record["success"]]
+    unsuccessful = [record for record in records if not record.success]
     if unsuccessful:
         print("routes not passed:")
         print("\n".join(_route_line(record) for record in unsuccessful))
@@ -179,7 +182,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args: argparse.Namespace
-         ) -> tuple[dict[str, float], list[dict], float]:
+         ) -> tuple[dict[str, float], list[RouteRecord], float]:
     from tqdm import tqdm
 
     from common.evaluation import evaluate_suite
@@ -188,8 +191,8 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
     scores: list[float] = []
     with tqdm(total=len(routes) * args.repetitions, unit="route", desc=Path(args.suite).stem, disable=args.no_progress,
               dynamic_ncols=True, file=sys.stderr) as bar:
-        def done(record: dict) -> None:
-            scores.append(record["driving_score"])
+        def done(record: RouteRecord) -> None:
+            scores.append(record.driving_score)
             bar.set_postfix_str(f"DS {sum(scores) / len(scores):.1f}", refresh=False)
             bar.update(1)
 
@@ -199,10 +202,10 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
 
 
 def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dict[str, float],
-           records: list[dict], seconds: float) -> None:
+           records: list[RouteRecord], seconds: float) -> None:
     from common.atomic_file import write_atomically
-    from common.evaluation import expand_record
     from common.results import code_commit, sha256_of
+    from common.sim.metrics import record_to_dict
 
     table_keys = {c.key for c in PAPER_COLUMNS} | {f"{c.key}/std" for c in PAPER_COLUMNS} | {
         "routes", "km_driven", "repetitions"}
@@ -222,7 +225,7 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
                             if k.startswith("infractions/")},
         },
         "wall_seconds": seconds,
-        "routes": [expand_record(record) for record in records],
+        "routes": [record_to_dict(record, flat=False) for record in records],
     }
     text = (json.dumps(report, indent=1) + "\n").encode()
     args.out.parent.mkdir(parents=True, exist_ok=True)

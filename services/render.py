@@ -136,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 total += reward
                 video.write(env.render())
                 if terminated or truncated:
-                    event = info["event"] or (info.get("route_record") or {}).get("ended_by") or "end of route"
+                    event = info["event"] or getattr(info.get("route_record"), "ended_by", "") or "end of route"
                     break
     finally:
         env.close()

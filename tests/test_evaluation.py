@@ -1,5 +1,6 @@
 """The evaluator's suite scoring on the real PlanRL env: the env's leaderboard record is what gets scored."""
 
+import dataclasses
 import json
 
 import pytest
@@ -9,6 +10,7 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.sim.suites import load_suite
 from common.evaluation import evaluate_suite
+from common.sim.metrics import record_from_dict, record_to_dict
 from common.wire.schema import EvaluationResult
 
 ENV = {"mode": "eval", "suite": "procedural_smoke", "evaluation_rules": {"blocked_time": 3.0}}
@@ -23,15 +25,19 @@ def test_a_standing_policy_is_scored_blocked_on_the_full_route_length():
     summary, records = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], in_process=True)
     (record,) = records
     entry = load_suite("procedural_smoke").entries[0]
-    assert record["route_id"] == entry.route_id
-    assert record["route_length"] == pytest.approx(120.0, abs=15.0)  # the suite file says about 120 m
-    assert record["blocked"] == 1 and record["success"] == 0 and record["ended_by"] == "blocked"
-    assert record["driving_score"] == pytest.approx(record["route_completion"] * record["infraction_penalty"])
-    assert summary["routes"] == 1.0 and summary["driving_score"] == pytest.approx(record["driving_score"])
+    assert record.route_id == entry.route_id and (record.route_index, record.repetition) == (0, 0)
+    assert record.route_length == pytest.approx(120.0, abs=15.0)  # the suite file says about 120 m
+    assert record.blocked == 1 and not record.success and record.ended_by == "blocked"
+    assert record.driving_score == pytest.approx(record.route_completion * record.infraction_penalty)
+    assert summary["routes"] == 1.0 and summary["driving_score"] == pytest.approx(record.driving_score)
     assert summary["ended/blocked"] == 1.0 and summary["infractions/blocked"] == 1.0
-    (blocked,) = json.loads(record["infractions"])
-    assert blocked["kind"] == "blocked" and blocked["time"] == pytest.approx(3.0, abs=0.5)
-    EvaluationResult(1, 1, "x.pt", "procedural_smoke", summary, tuple(records))  # fits the wire as it is
+    (blocked,) = record.infractions
+    assert blocked.kind == "blocked" and blocked.time == pytest.approx(3.0, abs=0.5)
+    assert record.steps > 0 and record.episode_return != 0.0 and record.failure == ""
+    flat = record_to_dict(record)  # once to the wire's form, once back
+    assert json.loads(flat["infractions"])[0]["kind"] == "blocked" and flat["success"] == 0
+    assert flat["length"] == record.steps and record_from_dict(flat) == record
+    EvaluationResult(1, 1, "x.pt", "procedural_smoke", summary, (flat,))  # fits the wire
 
 
 def test_route_indices_outside_the_suite_are_refused():
@@ -57,14 +63,14 @@ def test_a_pool_keeps_its_env_processes_from_one_suite_to_the_next():
         after_close = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)
         assert after_close == first and [worker.process.pid for worker in pool._workers] != processes
     assert first == fresh == again  # a reused env drives a route exactly as a new one does
-    assert scripted[1][0]["route_completion"] > first[1][0]["route_completion"]  # the driver did change
+    assert scripted[1][0].route_completion > first[1][0].route_completion  # the driver did change
 
 
-def _record(index: int, repetition: int, score: float, km: float = 0.1) -> dict:
+def _record(index: int, repetition: int, score: float, km: float = 0.1):
     from common.route_workers import failed_record
 
-    return {**failed_record(index, "", repetition), "driving_score": score, "route_completion": score,
-            "km_driven": km, "ended_by": "completed", "success": int(score == 100.0)}
+    return dataclasses.replace(failed_record(index, "", repetition), driving_score=score, route_completion=score,
+                               km_driven=km, ended_by="completed", success=score == 100.0)
 
 
 def test_a_summary_over_repetitions_gives_each_column_as_mean_and_spread():
@@ -109,6 +115,6 @@ def test_a_repetition_is_the_same_route_with_other_traffic():
 def test_each_route_is_driven_once_per_repetition_with_its_own_seed():
     records = evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], in_process=True,
                              repetitions=2)[1]
-    assert [(r["route_index"], r["repetition"]) for r in records] == [(0, 0), (0, 1)]
+    assert [(r.route_index, r.repetition) for r in records] == [(0, 0), (0, 1)]
     with pytest.raises(ValueError, match="repetitions"):
         evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], repetitions=0)

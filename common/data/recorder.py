@@ -106,8 +106,10 @@ def record_episode(env, expert, path: Path, seed: int, attributes: dict[str, Any
             "distance_driven": float(info["distance_driven"]),
             "infractions": dict(info["infractions"]),
         }
-        if "route_record" in info:
-            record["route_record"] = info["route_record"]
+        if "route_record" in info:  # as planrl evaluate writes it
+            from common.sim.metrics import record_to_dict
+
+            record["route_record"] = record_to_dict(info["route_record"], flat=False)
         writer.finish({
             **attributes,
             "town": info["town"],

@@ -22,6 +22,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 from common.evaluation import suite_record
 from common.route_workers import DriverSpec, RoutePool
+from common.sim.metrics import RouteRecord
 from common.stop import Interrupted
 from common.wire.schema import CheckpointAnnouncement, RouteClaim
 
@@ -38,7 +39,7 @@ class RouteBook:
         self.lead, self.claim_timeout_s = lead, claim_timeout_s
         self._open = [(acting, index) for acting in self.actings for index in range(routes)]
         self._claims: dict[tuple[str, int], tuple[str, float]] = {}
-        self._records: dict[tuple[str, int], dict] = {}
+        self._records: dict[tuple[str, int], RouteRecord] = {}
         self.driven_by: collections.Counter[str] = collections.Counter()
         self.retaken = 0
         self._lock = threading.Lock()
@@ -54,7 +55,7 @@ class RouteBook:
         step, version, path = self.checkpoint.step, self.checkpoint.version, self.checkpoint.path
         return [RouteClaim(step, version, path, self.suite, acting, index, self.seed) for acting, index in taken]
 
-    def record(self, acting: str, index: int, evaluator: str, record: dict) -> bool:
+    def record(self, acting: str, index: int, evaluator: str, record: RouteRecord) -> bool:
         """Keep the record of a claimed route; False when it was recorded already or is not of this book."""
         item = (acting, index)
         with self._lock:
@@ -88,7 +89,7 @@ class RouteBook:
         with self._lock:
             return sum(item[0] == acting for item in self._records)
 
-    def records(self, acting: str) -> list[dict]:
+    def records(self, acting: str) -> list[RouteRecord]:
         """The records of ``acting`` in route order (all must be in)."""
         with self._lock:
             return [self._records[(acting, index)] for index in range(self.routes)]
@@ -112,7 +113,7 @@ def suite_tag(suite: str) -> str:
 
 def drive_book(book: RouteBook, acting: str, spec: DriverSpec, pool: RoutePool, entries: Sequence,
                alive: Callable[[], Sequence[str]], wait: Callable[[float], bool],
-               on_record: Callable[[dict], None]) -> list[dict]:
+               on_record: Callable[[RouteRecord], None]) -> list[RouteRecord]:
     """The lead's part: drive open routes of ``acting`` with ``pool`` until every route of it has a
     record, from here or from a helper; the records by route, then repetition. ``wait(seconds)`` sleeps while
     helpers drive the last routes, True when the evaluator is stopping."""
@@ -128,9 +129,9 @@ def drive_book(book: RouteBook, acting: str, spec: DriverSpec, pool: RoutePool, 
     while not book.done(acting):
         for record in pool.drive(spec, open_routes(), book.seed):
             record = suite_record(record, entries)
-            number = run_number(record["route_index"], record["repetition"], len(entries))
+            number = run_number(record.route_index, record.repetition, len(entries))
             if book.record(acting, number, book.lead, record):
                 on_record(record)
         if not book.done(acting) and wait(0.2):  # the rest is with helpers: wait for them, or for a retake
             raise Interrupted("stopped while helpers drove")
-    return sorted(book.records(acting), key=lambda record: (record["route_index"], record["repetition"]))
+    return sorted(book.records(acting), key=lambda record: (record.route_index, record.repetition))

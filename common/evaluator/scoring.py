@@ -18,6 +18,7 @@ from common.evaluator.book import RouteBook, drive_book
 from common.evaluator.envs import worker as env_worker
 from common.ppo.vector_env import EnvFactory
 from common.route_workers import DriverSpec, RoutePool
+from common.sim.metrics import RouteRecord, record_to_dict
 from common.stop import Interrupted
 from common.wire.schema import CheckpointAnnouncement
 
@@ -63,6 +64,7 @@ class Scorer:
     def score_checkpoint(self, policy: Any, announcement: CheckpointAnnouncement,
                          alive: Callable[[], Sequence[str]]) -> tuple[dict[str, float], list[dict]]:
         """Scores and records by the mode; with ``sampled``, the sampled scores as ``sampled/<name>`` too.
+        The records are as an ``EvaluationResult`` carries them (route records made flat dicts here, once).
         ``alive()`` names the evaluators holding a liveliness token (claims of the others are taken back)."""
         self.scoring.clear()
         self.scoring.update(scoring_step=announcement.step, routes_total=self.route_count * self.repetitions)
@@ -93,13 +95,16 @@ class Scorer:
         if not self.route_count:
             return evaluate(policy, self._make_envs, self.suite, self.episodes, self.seed, sample)
         if book is None:
-            return evaluate_suite(policy, self.env_id, self.env, self.num_envs, self.seed, in_process=True,
-                                  sample=sample, on_record=self._route_done, repetitions=self.repetitions)
-        records = drive_book(book, acting, DriverSpec.of(policy, sample), self.pool, self.entries, alive,
-                             self.stop.wait, self._route_done)
-        return summarize_repetitions(records), records
+            summary, records = evaluate_suite(policy, self.env_id, self.env, self.num_envs, self.seed,
+                                              in_process=True, sample=sample, on_record=self._route_done,
+                                              repetitions=self.repetitions)
+        else:
+            records = drive_book(book, acting, DriverSpec.of(policy, sample), self.pool, self.entries, alive,
+                                 self.stop.wait, self._route_done)
+            summary = summarize_repetitions(records)
+        return summary, [record_to_dict(record) for record in records]
 
-    def _route_done(self, record: dict) -> None:
+    def _route_done(self, record: RouteRecord) -> None:
         self.scoring["routes_done"] = int(self.scoring.get("routes_done", 0)) + 1
         if self.stop.is_set():  # a parent gone (no signal to interrupt with): stop at the next route
             raise Interrupted(self.stop.reason)

@@ -2,7 +2,8 @@
 
 ## Description
 An ego car drives a route through a SUMO town with vehicles, pedestrians, traffic lights and stop
-signs (``common.sim.world``), seen as Roach's bird's-eye view. The policy either plans (the PlanRL
+signs (``common.sim.world``), seen as Roach's bird's-eye view; the rules judge it on the env's side
+(``common.sim.referee``). The policy either plans (the PlanRL
 paper: a longitudinal acceleration and a lateral offset become a 1 s Frenet trajectory, checked for
 kinematic feasibility and tracked by PID) or drives directly (Roach's [acceleration, steer]).
 
@@ -64,10 +65,13 @@ run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s). Never truncated
 blockage or route deviation (> 30 m); *truncated* on the route timeout or ``EnvConfig.max_episode_steps``;
 collisions and red lights are counted, not ended on.
 
-Step limits: ``EnvConfig.max_episode_steps`` is the env's own; in evaluation its last step carries
-``info["route_record"]``. ``gymnasium.make(..., max_episode_steps=N)`` is gymnasium's ``TimeLimit``, which
-truncates from outside the env, so that step carries none. Either way ``env.unwrapped.route_record`` is
-the record so far; ``gymnasium.make(..., config=EnvConfig(max_episode_steps=N))`` sets the env's own.
+Time limits are the env's, decided in one place (``common.sim.env_info.episode_end``): the route timeout
+(a referee event) and ``EnvConfig.max_episode_steps``, the one step limit the project sets (for one ego,
+for a town of egos, where gymnasium's make_vec hands it to the vector env, and in evaluation, whose last
+step carries ``info["route_record"]`` ended by "step_limit"). ``gymnasium.make(..., max_episode_steps=N)``
+is gymnasium's own ``TimeLimit`` wrapper, which truncates from outside the env, so that step carries no
+record; ``env.unwrapped.route_record`` is the record so far either way, and
+``gymnasium.make(..., config=EnvConfig(max_episode_steps=N))`` sets the env's own.
 
 ## Arguments
 ``gymnasium.make("PlanRL/Town-v0", config=EnvConfig(...), render_mode="rgb_array")`` (after
@@ -95,7 +99,7 @@ drives K egos in one shared town, re-placing an ego whose episode ends while the
 | route_completion| fraction of the route driven; distance_along and distance_driven in metres too   |
 | town, route_id  | the town's name; the suite entry's id in evaluation ("" in training)             |
 | route_record    | evaluation only, on the step that ends the route: the leaderboard record          |
-|                 | (common.sim.metrics.RouteRecord as a dict: scores, ending, infractions with where) |
+|                 | (a common.sim.metrics.RouteRecord: scores, ending, infractions with where, return) |
 
 ## Version history
 - v0: first version.
@@ -115,12 +119,13 @@ from gymnasium import spaces
 from common.config import from_dict, to_dict
 from common.control import TrajectoryTracker
 from common.planning import ReferencePath, Trajectory, plan_trajectory
-from common.sim.backend import EgoView, WorldBackend, sumo_world
+from common.sim.backend import EgoView, WorldBackend
 from common.sim.bev import BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.env_config import EnvConfig
 from common.sim.env_info import INFRACTION_KEYS, count_infractions, episode_end, planned_points, step_info
-from common.sim.env_start import env_suite, start_training, suite_entry
-from common.sim.metrics import RouteRecorder, town_label
+from common.sim.env_start import env_suite, env_world, start_training, suite_entry
+from common.sim.metrics import RouteRecord, RouteRecorder, town_label
+from common.sim.referee import Refereed
 from common.sim.reward import RewardTerms, compute_reward
 from common.sim.rule_brake import brake_action, emergency_brake_needed
 from common.sim.state import Route, Snapshot, TerminalEvent
@@ -146,7 +151,8 @@ class PlanRLEnv(gymnasium.Env):
         """``settings`` override fields of ``config`` (nested ones as dicts), as ``gymnasium.make`` passes them:
         ``gymnasium.make("PlanRL/Town-v0", action_mode="control", towns=["grid_small"])``. ``backend``: the
         simulator to drive (``common.sim.backend``); None builds SUMO's from ``config.world`` (``world`` is
-        that setting, as a keyword too: ``world={"cache_dir": ...}``).
+        that setting, as a keyword too: ``world={"cache_dir": ...}``). Either way the referee judges what it
+        reports (``common.sim.referee``).
         """
         config = config or EnvConfig()
         if settings:
@@ -173,9 +179,8 @@ class PlanRLEnv(gymnasium.Env):
         self.action_space = spaces.Box(low, high, (2,), np.float32)
 
         world_config = config.world
-        if config.mode == "eval":
-            world_config = dataclasses.replace(world_config, rules=config.evaluation_rules)
-        self.world: WorldBackend | EgoView = backend if backend is not None else sumo_world(world_config)
+        self.world: Refereed | EgoView = env_world(config, backend)
+        """The world, judged by the referee (``common.sim.referee``); one ego of a shared town (``sharing``)."""
         self.planner_config = dataclasses.replace(config.planner, feasibility=config.feasibility_check)
         self.tracker = TrajectoryTracker(config.pid, world_config.ego.geometry, world_config.step_length)
         self._bev_maps: dict[str, BevMap] = {}
@@ -201,9 +206,10 @@ class PlanRLEnv(gymnasium.Env):
     def sharing(cls, config: EnvConfig, ego: EgoView, bev_maps: dict[str, BevMap]) -> PlanRLEnv:
         """An env for one ego of a town that a vector env steps (``common.sim.multi_env``): ``ego`` is that
         ego of the shared World (``World.ego``), ``bev_maps`` the town rasters all its egos share. Only
-        ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world."""
+        ``begin_episode``, ``act`` and ``finish_step`` are used; the vector env moves the world and judges
+        its snapshots."""
         env = cls(config, backend=ego)
-        env._bev_maps = bev_maps
+        env.world, env._bev_maps = ego, bev_maps
         return env
 
     # --- gymnasium API -------------------------------------------------------------------------
@@ -223,7 +229,9 @@ class PlanRLEnv(gymnasium.Env):
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
-            self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length)
+            self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length,
+                                           int(options.get("route_index", self.config.route_index)),
+                                           int(options.get("repetition", 0)))
         self.timings["world"] += time.perf_counter() - started
         return self.begin_episode(snapshot, self._town)
 
@@ -279,16 +287,18 @@ class PlanRLEnv(gymnasium.Env):
         count_infractions(self._infractions, snapshot.events)
         terminated, truncated, event = episode_end(snapshot.events, self.config.mode, self._steps,
                                                    self.config.max_episode_steps)
-        if self._recorder is not None:
-            self._recorder.add(snapshot)
         started = time.perf_counter()
         terms = compute_reward(snapshot, control.steer, self._previous_steer, event, self.config.reward)
         self.timings["reward"] += time.perf_counter() - started
+        if self._recorder is not None:
+            self._recorder.add(snapshot, float(terms.total))
         self._previous_steer = control.steer
         observation = self._observe(snapshot)
         info = self._info(snapshot, event, terms, control, fired)
         if self._recorder is not None and (terminated or truncated):
-            info["route_record"] = dataclasses.asdict(self._recorder.record())
+            if truncated:
+                self._recorder.cut()  # a no-op where the route timeout ended it
+            info["route_record"] = self._recorder.record()
         return observation, float(terms.total), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
@@ -331,11 +341,11 @@ class PlanRLEnv(gymnasium.Env):
         return self._trajectory
 
     @property
-    def route_record(self) -> dict[str, Any] | None:
+    def route_record(self) -> RouteRecord | None:
         """Evaluation: the leaderboard record of the route so far, as ``info["route_record"]`` gives it on the
         step the env ends the route; for an episode a wrapper cut short (gymnasium's TimeLimit). None in
         training and before the first reset."""
-        return dataclasses.asdict(self._recorder.record()) if self._recorder is not None else None
+        return self._recorder.record() if self._recorder is not None else None
 
     # --- one step, phase by phase ---------------------------------------------------------------
 

@@ -1,16 +1,20 @@
-"""Where a PlanRLEnv episode starts: a drawn training town, or a route-suite entry in evaluation."""
+"""Where a PlanRLEnv episode starts: the world it drives and judges, a drawn training town, or a route-suite
+entry in evaluation."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 
+from common.sim.backend import WorldBackend, sumo_world
 from common.sim.env_config import EnvConfig
 from common.sim.lane_search import RouteError
-from common.sim.state import Snapshot
+from common.sim.referee import Refereed
+from common.sim.world_config import WorldConfig
 
 if TYPE_CHECKING:
     from common.sim.suites import Suite, SuiteEntry
@@ -18,6 +22,21 @@ if TYPE_CHECKING:
 ROUTE_ATTEMPTS = 5
 """Random routes tried per training reset before the town is declared unusable."""
 T = TypeVar("T")
+
+
+def env_world(config: EnvConfig, backend: WorldBackend | None = None) -> Refereed:
+    """The world an env drives, judged by the rules of its mode (``evaluation_rules`` in evaluation):
+    ``backend``, or SUMO's built from ``config.world``."""
+    world_config = env_world_config(config)
+    world = backend if backend is not None else sumo_world(world_config)
+    return Refereed(world, world_config.rules, world_config.ego.geometry, world_config.step_length)
+
+
+def env_world_config(config: EnvConfig) -> WorldConfig:
+    """``config.world`` with the rules of the env's mode."""
+    if config.mode == "eval":
+        return dataclasses.replace(config.world, rules=config.evaluation_rules)
+    return config.world
 
 
 def start_training(config: EnvConfig, rng: np.random.Generator, town: str | None,

@@ -15,7 +15,10 @@ the drivable area.
 from __future__ import annotations
 
 import dataclasses
+import json
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from common.sim.state import Snapshot, StepEvents
 
@@ -93,16 +96,59 @@ class RouteRecord:
     duration: float
     """Simulated seconds [s]."""
     ended_by: str = ""
-    """One of ``ENDINGS``, or "" when no leaderboard ending fired."""
+    """One of ``ENDINGS``; "step_limit" when the env's ``max_episode_steps`` cut the route, "failed" when it
+    could not be driven, "" while it runs."""
     infractions: tuple[Infraction, ...] = ()
     """Every counted event in order, with its position."""
+    route_index: int = 0
+    """The route's place in its suite."""
+    repetition: int = 0
+    """Which drive of the route: each repetition has its own traffic seed."""
+    failure: str = ""
+    """Why the route could not be driven; "" when it was."""
+    episode_return: float = 0.0
+    """The env's rewards summed over the route ("return" in files)."""
+    steps: int = 0
+    """Env steps driven ("length" in files)."""
+
+
+_FILE_NAMES = {"episode_return": "return", "steps": "length"}
+"""RouteRecord field -> its key in files and on the wire, where the names are older than the fields."""
+
+
+def record_to_dict(record: RouteRecord, flat: bool = True) -> dict[str, Any]:
+    """The record as JSON and the wire carry it: ``success`` as 0/1, the infractions as a JSON list of
+    {kind, time, x, y, actor}, as text when ``flat`` (wire messages hold scalars only)."""
+    data = {"route_index": record.route_index, "repetition": record.repetition}
+    for field in dataclasses.fields(RouteRecord):
+        if field.name not in data:
+            data[_FILE_NAMES.get(field.name, field.name)] = getattr(record, field.name)
+    data["success"] = int(record.success)
+    infractions = [dataclasses.asdict(infraction) for infraction in record.infractions]
+    data["infractions"] = json.dumps(infractions) if flat else infractions
+    return data
+
+
+def record_from_dict(data: Mapping[str, Any]) -> RouteRecord:
+    """A record from ``record_to_dict``'s form, flat or not (keys it does not know are ignored; a file
+    older than repetitions has none: 0)."""
+    fields = {field.name: field for field in dataclasses.fields(RouteRecord)}
+    values = {name: data[_FILE_NAMES.get(name, name)] for name in fields if _FILE_NAMES.get(name, name) in data}
+    infractions = values.get("infractions", ())
+    infractions = json.loads(infractions) if isinstance(infractions, str) else infractions
+    values["infractions"] = tuple(Infraction(**infraction) for infraction in infractions)
+    values["success"] = bool(values.get("success", False))
+    return RouteRecord(**values)
 
 
 class RouteRecorder:
-    """Counts one route's events step by step; ``record()`` scores it."""
+    """Counts one route's events and rewards step by step; ``record()`` scores it."""
 
-    def __init__(self, route_id: str, town: str, route_length: float) -> None:
+    def __init__(self, route_id: str, town: str, route_length: float, route_index: int = 0,
+                 repetition: int = 0) -> None:
         self.route_id, self.town, self.route_length = route_id, town_label(town), route_length
+        self.route_index, self.repetition = route_index, repetition
+        self.episode_return, self.steps = 0.0, 0
         self.counts = dict.fromkeys((*PENALTY, "blocked", "route_deviations", "timeouts"), 0)
         self.completion = 0.0
         self.completed = False
@@ -110,7 +156,10 @@ class RouteRecorder:
         self.ended_by = ""
         self.infractions: list[Infraction] = []
 
-    def add(self, snapshot: Snapshot) -> None:
+    def add(self, snapshot: Snapshot, reward: float = 0.0) -> None:
+        """One step's snapshot and the reward the env gave for it."""
+        self.episode_return += reward
+        self.steps += 1
         events, ego, time = snapshot.events, snapshot.ego, snapshot.time
         for name, actor in events.fired():
             kind = _RECORD_NAMES[name]
@@ -127,7 +176,12 @@ class RouteRecorder:
                     self.ended_by = ending
                     break
 
+    def cut(self) -> None:
+        """The env's step limit ended the route (when nothing else did on that step)."""
+        self.ended_by = self.ended_by or "step_limit"
+
     def record(self) -> RouteRecord:
+        """The route scored so far."""
         completion = 100.0 if self.completed else 100.0 * min(self.completion, 1.0)
         penalty = 1.0
         for name, factor in PENALTY.items():
@@ -146,6 +200,10 @@ class RouteRecorder:
             duration=self.duration,
             ended_by=self.ended_by,
             infractions=tuple(self.infractions),
+            route_index=self.route_index,
+            repetition=self.repetition,
+            episode_return=self.episode_return,
+            steps=self.steps,
         )
 
 

@@ -43,10 +43,10 @@ from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
 from common.config import from_dict, to_dict
-from common.sim.backend import sumo_world
+from common.sim.backend import WorldBackend
 from common.sim.bev import BevMap
 from common.sim.env import EnvConfig, PlanRLEnv
-from common.sim.env_start import start_training
+from common.sim.env_start import env_world, start_training
 
 
 class TownVectorEnv(gymnasium.vector.VectorEnv):
@@ -55,8 +55,10 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, config: EnvConfig | None = None,
-                 autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP, **settings: Any) -> None:
-        """``settings`` override fields of ``config``, as for ``PlanRLEnv`` (``make_vec`` passes them)."""
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP, *,
+                 backend: WorldBackend | None = None, **settings: Any) -> None:
+        """``settings`` override fields of ``config``, as for ``PlanRLEnv`` (``make_vec`` passes them);
+        ``backend``: the world the egos share, as for ``PlanRLEnv`` (None: SUMO's)."""
         if num_envs < 1:
             raise ValueError(f"num_envs must be at least 1, got {num_envs}")
         if AutoresetMode(autoreset_mode) != AutoresetMode.SAME_STEP:
@@ -70,7 +72,7 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
             raise ValueError("a town shared by several egos is for training; evaluate with PlanRLEnv, one ego per town")
         self.config = config
         self.num_envs = num_envs
-        self.world = sumo_world(config.world)
+        self.world = env_world(config, backend)  # judged by one referee per ego
         bev_maps: dict[str, BevMap] = {}
         self.egos = [PlanRLEnv.sharing(config, self.world.ego(k), bev_maps) for k in range(num_envs)]
         self.single_observation_space = self.egos[0].observation_space

@@ -131,7 +131,7 @@ def read_signals(
         colours = states[light.tls]
         state = _light_state(colours[link]) if link < len(colours) else "off"
         affects, distance = _along(route_pos, distance_along)
-        signals.append(Signal("light", light.stop.line, state, affects, distance))
+        signals.append(Signal("light", light.stop.line, state, affects, distance, light.stop))
         if state == "red":
             red_lines.append(light.stop)
     for k in np.flatnonzero(np.linalg.norm(town.stop_middles - position, axis=1) < radius):
@@ -139,7 +139,7 @@ def read_signals(
         affects, distance = _along(ahead.get(stop.lane), distance_along)
         # As the rules stood before this step: one step late at most.
         state: SignalState = "stop" if owes_stop(stop.lane) else "off"
-        signals.append(Signal("stop_sign", stop.line, state, affects, distance))
+        signals.append(Signal("stop_sign", stop.line, state, affects, distance, stop))
         stop_lines.append(stop)
     return tuple(signals), red_lines, stop_lines
 

@@ -6,15 +6,16 @@ margin and as long as a minimum gap plus the distance covered in a time gap at t
 
 The rule only replaces the longitudinal command (action[0]: a_lon in ``plan`` mode, accel in ``control``
 mode) by its lower bound, so it works unchanged with every action mode; the lateral command passes through.
+The env applies it, in one place (``PlanRLEnv.act``, for one ego and for each ego of a shared town), when
+``EnvConfig.rule_brake`` is set, with the corridor of ``EnvConfig.rule``; ``info["rule_brake"]`` says
+when it fired.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, SupportsFloat
 
-import gymnasium
 import numpy as np
 
 from common.sim.rules import box_corners, boxes_overlap
@@ -63,25 +64,3 @@ def brake_action(action: np.ndarray, low: np.ndarray) -> np.ndarray:
     braked = np.array(action, dtype=np.float32, copy=True)
     braked[0] = low[0]
     return braked
-
-
-class RuleBrake(gymnasium.Wrapper):
-    """Applies the emergency-brake rule to any PlanRL env; ``info["rule_brake"]`` says when it fired.
-
-    The env must expose its latest ``Snapshot`` as ``unwrapped.snapshot`` (``PlanRLEnv`` does).
-    """
-
-    def __init__(self, env: gymnasium.Env, config: RuleBrakeConfig = RuleBrakeConfig(),
-                 geometry: VehicleGeometry = VehicleGeometry()) -> None:
-        super().__init__(env)
-        self.config = config
-        self.geometry = geometry
-
-    def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
-        snapshot = self.env.unwrapped.snapshot
-        fired = snapshot is not None and emergency_brake_needed(snapshot, self.geometry, self.config)
-        if fired:
-            action = brake_action(action, self.action_space.low)
-        observation, reward, terminated, truncated, info = self.env.step(action)
-        info["rule_brake"] = fired
-        return observation, reward, terminated, truncated, info

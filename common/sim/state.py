@@ -50,6 +50,38 @@ class Boxes:
 
 
 @dataclasses.dataclass(frozen=True)
+class StopLine:
+    """The end of an incoming lane at a junction controlled by a light or a stop sign."""
+
+    lane: str
+    line: np.ndarray
+    """(2, 2) end points across the lane [m]."""
+    direction: np.ndarray
+    """(2,) unit vector of travel at the line."""
+    half_width: float
+    """Half the lane width [m]."""
+    middle: np.ndarray
+    """(2,) the line's midpoint, on the lane centre [m]."""
+
+    @staticmethod
+    def at_lane_end(lane: str, shape: np.ndarray, width: float) -> StopLine:
+        end = shape[-1]
+        direction = shape[-1] - shape[-2]
+        direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
+        normal = np.array([-direction[1], direction[0]])
+        line = np.stack([end + normal * width / 2, end - normal * width / 2])
+        return StopLine(lane, line, direction, width / 2, end.copy())
+
+    def signed_distance(self, point: np.ndarray) -> float:
+        """Distance of ``point`` before the line along the lane (negative once past it) [m]."""
+        return float((self.middle - point) @ self.direction)
+
+    def lateral(self, point: np.ndarray) -> float:
+        normal = np.array([-self.direction[1], self.direction[0]])
+        return abs(float((point - self.middle) @ normal))
+
+
+@dataclasses.dataclass(frozen=True)
 class Signal:
     """A traffic light's stop line, or a stop sign's stop line, as seen this step."""
 
@@ -61,6 +93,8 @@ class Signal:
     """It controls the lane the ego is on or is about to enter on its route."""
     distance: float
     """Distance from the ego to the stop line along the ego's route; inf when not ahead [m]."""
+    stop: StopLine | None = None
+    """The stop line with its lane, as the rules test it (``common.sim.referee``); None: the rules skip it."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """What the world needs to know about a town that no episode changes, read from its SUMO net once.
 
 The world (``common.sim.world``) builds a ``TownIndex`` the first time it loads a town and keeps it for
-every later reset there: the road map and drivable raster the rules and the BEV use, the lane graph
+every later reset there: the road map the BEV and the referee use, the lane graph
 routes are planned on, the stop lines of lights and stop signs, the sidewalks and crossings walkers
 use, and ``road_surface``, the raster that tells a walker standing on a car lane.
 """
@@ -45,7 +45,6 @@ class TownIndex:
 
     town: Town
     road_map: RoadMap
-    drivable: DrivableArea
     graph: LaneGraph
     lights: list[LightLane]
     light_middles: np.ndarray
@@ -59,16 +58,14 @@ class TownIndex:
     lane_index: dict[str, int]
 
     @staticmethod
-    def build(town: Town, net, offroad_tolerance: float) -> TownIndex:
-        """The index of ``town`` from its net (``road_map.read_net``); ``offroad_tolerance`` [m] grows the
-        drivable raster (``RulesConfig.offroad_tolerance``)."""
+    def build(town: Town, net) -> TownIndex:
+        """The index of ``town`` from its net (``road_map.read_net``)."""
         road_map = build_road_map(net, town.name)
         lights = traffic_lights(net)
         stops = stop_lines(net)
         return TownIndex(
             town=town,
             road_map=road_map,
-            drivable=DrivableArea.from_road_map(road_map, tolerance=offroad_tolerance),
             graph=LaneGraph(net),
             lights=lights,
             light_middles=np.array([light.stop.middle for light in lights]).reshape(-1, 2),

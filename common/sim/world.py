@@ -9,8 +9,9 @@
 Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
 SUMO (``common.sim.sumo_ego``) so NPCs brake for it and yield to it (the sublane model is on, so a
 lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; the agents
-within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.perception``);
-the rules (``common.sim.rules``) run. What a town holds that no episode changes is built once per town
+within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.perception``).
+The world only reports that state: the rules judge it on the env side (``common.sim.referee``), so its
+snapshots carry no events; drive it through ``Refereed`` to have them. What a town holds that no episode changes is built once per town
 (``common.sim.town_index``). A reset starts SUMO afresh with the seed, so a seed and the same controls
 give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
 
@@ -22,7 +23,7 @@ Traffic is placed before SUMO's first step, so the reset's snapshot already show
 
 A town may hold several egos at once (``reset_egos``, ``step_egos``; ``common.sim.world_ego`` holds
 what is each ego's own): one SUMO step moves them all, each sees the others as vehicles (they are
-vehicles to SUMO) and has its own route, rules and episode clock; ``replace_ego`` starts a new episode
+vehicles to SUMO) and has its own route and episode clock; ``replace_ego`` starts a new episode
 for one ego on a new random route, away from the other egos and from traffic, while the town goes on.
 The plain ``reset``/``step`` drive one ego, as the evaluation benchmarks define an episode.
 
@@ -136,7 +137,7 @@ class World:
                     "starting SUMO with its traffic")
         _active = weakref.ref(self)
         self._town_steps = 0
-        return [self._guard(lambda ego=ego: ego.observe(self._held, self._person_size, first=True), "reading agents")
+        return [self._guard(lambda ego=ego: ego.observe(self._held, self._person_size), "reading agents")
                 for ego in self._egos]
 
     def step(self, control: VehicleControl) -> Snapshot:
@@ -169,7 +170,7 @@ class World:
                                 if v not in egos]).reshape(-1, 2)
             route, pieces = self._draw_route(self._rng, None, others, traffic)
             ego.move_to(route, pieces)
-            return ego.observe(self._held, self._person_size, first=True)
+            return ego.observe(self._held, self._person_size)
 
         return self._guard(place, f"placing ego {index} on a new route")
 
@@ -344,7 +345,7 @@ class World:
                 net = read_net(built.net_path)
             except (TownError, OSError) as error:
                 raise WorldError(f"could not load town {town}: {error}") from error
-            self._towns[key] = TownIndex.build(built, net, self.config.rules.offroad_tolerance)
+            self._towns[key] = TownIndex.build(built, net)
         return self._towns[key]
 
 

@@ -1,9 +1,11 @@
-"""One ego of a town: its car, its SUMO vehicle, its route, its rules and its episode clock.
+"""One ego of a town: its car, its SUMO vehicle, its route and its episode clock.
 
 A ``World`` (``common.sim.world``) holds one of these per learning ego. Everything here belongs to one
-ego's episode: the ego model, the route (extended as it runs out), the route tracker and the rule
-checker, the walkers it holds back, and the time and distance since its episode began. What the town
-shares (SUMO, traffic, held walkers, the town index) stays with the World, which hands it in.
+ego's episode: the ego model, the route (extended as it runs out), the route tracker, the walkers it
+holds back, and the time and distance since its episode began. What the town shares (SUMO, traffic,
+held walkers, the town index) stays with the World, which hands it in. The ego only reports its state:
+the rules judge it on the env side (``common.sim.referee``), so its snapshots carry no events and every
+stop sign near it reads "stop" (owed) until the referee says otherwise.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from common.sim.ego import EgoModel
 from common.sim.perception import read_agents, read_signals, scan_agents, subscribe_agents
 from common.sim.routes import LanePiece, extend_route
-from common.sim.rules import RouteTracker, RuleChecker, route_time_limit
+from common.sim.rules import RouteTracker
 from common.sim.state import RoadMap, Route, Snapshot, StepEvents
 from common.sim.sumo_ego import SumoEgo
 from common.sim.town_index import TownIndex
@@ -42,7 +44,6 @@ class WorldEgo:
         self._walkers: list[Walker] = []
         """Walkers of the SUMO pedestrian network near the ego at the last step (held ones not)."""
         self._steps = 0
-        self._last_driven = 0.0
         self._route_stale = False
         self._scan_next = False
         """The ego was just moved to a new start: read its surroundings by scan, not subscription."""
@@ -64,18 +65,15 @@ class WorldEgo:
     def place(self, town: TownIndex, route: Route, pieces: list[LanePiece] | None,
               rng: np.random.Generator) -> EgoState:
         """Stand the car at the start of ``route`` (``pieces``: its lane pieces if it is a random route that
-        grows as it is driven) with its episode clock, distance and rules fresh."""
+        grows as it is driven) with its episode clock and distance fresh."""
         self._town, self.road_map = town, town.road_map
         self.route, self._pieces, self._rng = route, pieces, rng
         start, second = route.points[0], route.points[1]
         yaw = math.atan2(second[1] - start[1], second[0] - start[0])
         ego = self._model.reset(float(start[0]), float(start[1]), yaw)
-        geometry = self.config.ego.geometry
-        self._rules = RuleChecker(self.config.rules, town.drivable, geometry.length, geometry.width)
         self._tracker = RouteTracker(route, self.config.rules.progress_window)
-        self._time_limit = route_time_limit(self.config.rules, route.length)
         self._steps = 0
-        self.distance_driven = self._last_driven = 0.0
+        self.distance_driven = 0.0
         self._previous = ego
         return ego
 
@@ -116,8 +114,7 @@ class WorldEgo:
     def count(self, ego: EgoState) -> None:
         """After SUMO's step: the episode's clock and distance."""
         self._steps += 1
-        self._last_driven = 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
-        self.distance_driven += self._last_driven
+        self.distance_driven += 0.5 * (ego.speed + self._previous.speed) * self.config.step_length
 
     @property
     def paused(self) -> frozenset[str]:
@@ -130,9 +127,8 @@ class WorldEgo:
 
     # --- what the step produced ------------------------------------------------------------------
 
-    def observe(self, held: dict[str, tuple[float, float]], person_size: tuple[float, float],
-                first: bool = False) -> Snapshot:
-        """The snapshot of this ego after the step (or the placement, ``first``); libsumo errors pass up."""
+    def observe(self, held: dict[str, tuple[float, float]], person_size: tuple[float, float]) -> Snapshot:
+        """The snapshot of this ego after the step or the placement; libsumo errors pass up."""
         town, config, ego = self._town, self.config, self.state
         front = self._sumo.front(ego)
         found = scan_agents(front, config.perception_radius) if self._scan_next else None
@@ -140,10 +136,8 @@ class WorldEgo:
         vehicles, pedestrians, self._walkers = read_agents(self.vehicle, town, held, front, config.perception_radius,
                                                            person_size, found)
         progress = self._tracker.update(ego.x, ego.y, ego.yaw)
-        signals, red_lines, stop_lines = read_signals(town, self.route, ego, progress.distance_along,
-                                                      config.signal_radius, config.ego.geometry.length,
-                                                      self._rules.owes_stop)
-        events = StepEvents() if first else self._events(ego, vehicles, pedestrians, red_lines, stop_lines, progress)
+        signals, _, _ = read_signals(town, self.route, ego, progress.distance_along, config.signal_radius,
+                                     config.ego.geometry.length, _owed)
         self._previous = ego
         if self._pieces is not None and self._tracker.arc[-1] - progress.distance_along < config.route_extend_remaining:
             self.route, self._pieces = extend_route(town.graph, self.route, self._pieces, self._rng, config.routes)
@@ -151,18 +145,9 @@ class WorldEgo:
             self._route_stale = True
         if self._route_stale:
             self._route_stale = not self._sumo.follow(self.route)
-        return Snapshot(self.time, ego, vehicles, pedestrians, signals, events, progress)
+        return Snapshot(self.time, ego, vehicles, pedestrians, signals, StepEvents(), progress)
 
-    def _events(self, ego, vehicles, pedestrians, red_lines, stop_lines, progress) -> StepEvents:
-        rules, previous, time = self._rules, self._previous, self.time
-        return StepEvents(
-            collision_vehicle=rules.collisions(time, ego, vehicles),
-            collision_pedestrian=rules.collisions(time, ego, pedestrians),
-            collision_static=rules.off_road(ego),
-            red_light=rules.red_light(previous, ego, red_lines),
-            stop_sign=rules.stop_sign(previous, ego, stop_lines),
-            route_deviation=rules.deviation(progress, self._last_driven, self._tracker.arc[-1]),
-            blocked=rules.blocked(time, ego),
-            route_completed=rules.completed(progress, ego, self.route),
-            timeout=rules.timeout(time, self._time_limit),
-        )
+
+def _owed(lane: str) -> bool:
+    """Every stop sign as owed: whether the ego served it is the referee's to say."""
+    return True

@@ -21,6 +21,7 @@ from common.evaluation import suite_record
 from common.evaluator.book import RouteBook, run_number, run_of_number, suite_tag
 from common.ppo.checkpoint import load_policy
 from common.route_workers import DriverSpec, RoutePool
+from common.sim.metrics import record_from_dict, record_to_dict
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
 from common.wire.schema import RouteClaim, RouteScore, WireError
@@ -50,12 +51,13 @@ class ClaimDesk:
     def _on_score(self, sample: zenoh.Sample) -> None:
         try:
             score = decode(sample.payload.to_bytes(), RouteScore)
-        except WireError as error:
+            record = record_from_dict(score.record)
+        except (WireError, TypeError, ValueError, KeyError) as error:  # a record that is no RouteRecord too
             self.rejections.record(str(sample.key_expr), error)
             return
         book = self._current()
         if book is not None and (score.step, score.suite) == (book.checkpoint.step, book.suite):
-            book.record(score.acting, score.route_index, score.evaluator, dict(score.record))
+            book.record(score.acting, score.route_index, score.evaluator, record)
 
     def undeclare(self) -> None:
         self._queryable.undeclare()
@@ -99,8 +101,8 @@ def run_helper(session: zenoh.Session, run: str, me: str, suite: str, pool: Rout
                     runs = [run_of_number(claim.route_index, len(entries)) for claim in group]
                     for record in pool.drive(spec, runs, group[0].seed):
                         record = suite_record(record, entries)
-                        number = run_number(record["route_index"], record["repetition"], len(entries))
-                        publisher.put(encode(RouteScore(step, suite, acting, number, me, record)))
+                        number = run_number(record.route_index, record.repetition, len(entries))
+                        publisher.put(encode(RouteScore(step, suite, acting, number, me, record_to_dict(record))))
                         status.update(routes_done=int(status["routes_done"]) + 1,
                                       routes_driven=int(status["routes_driven"]) + 1)
                 log.info("drove %d route(s) of step %d (%s)", len(group), step, acting)

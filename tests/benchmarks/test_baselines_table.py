@@ -6,10 +6,11 @@ import json
 
 from benchmarks.baselines_table import table
 from common.route_workers import failed_record
+from common.sim.metrics import record_to_dict
 
 
 def record(success: int, km: float, vehicle: int = 0, ended_by: str = "completed") -> dict:
-    return {**failed_record(0, ""), "success": success, "km_driven": km, "collisions_vehicle": vehicle,
+    return {**record_to_dict(failed_record(0, "")), "success": success, "km_driven": km, "collisions_vehicle": vehicle,
             "ended_by": ended_by, "route_completion": 100.0, "driving_score": 100.0 if success else 60.0,
             "infraction_penalty": 1.0 if success else 0.6}
 

@@ -18,6 +18,7 @@ def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, end
     from common.ppo.checkpoint import load_policy, save_checkpoint
     from common.ppo.update import PRESETS, Learner
     from common.ppo.vector_env import EnvFactory
+    from common.sim.metrics import record_from_dict
     from common.wire import keys
     from common.wire.codec import decode, encode
     from common.wire.schema import RouteClaim
@@ -70,8 +71,8 @@ def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, end
         if ghost is not None:
             ghost.undeclare()
         watcher.close()
-    assert [dict(record) for record in result.routes] == alone
-    assert [record["repetition"] for record in alone] == [0, 1] * 3 and result.metrics["repetitions"] == 2.0
+    assert [record_from_dict(record) for record in result.routes] == alone
+    assert [record.repetition for record in alone] == [0, 1] * 3 and result.metrics["repetitions"] == 2.0
     lead_log = services.log("lead")
     assert f"route {claim.route_index} (mode) of step 1000, claimed by ghost, is taken back" in lead_log, lead_log
     assert "routes driven by evaluator" in lead_log and ", helper " in lead_log, lead_log

@@ -2,9 +2,11 @@
 straight two-lane road, with no simulator behind it.
 
 Each ego starts on the right lane heading east and moves by a point-mass step (throttle and brake as
-accelerations, steer as a yaw rate); no rule is computed. What a test needs to happen is scripted:
-``events[n]`` is the ``StepEvents`` of the n-th step of an episode (1 for the first step), and
-``vehicle_ahead`` stands a car that far ahead of the ego's start, in its lane.
+accelerations, steer as a yaw rate). Like any backend it only reports state; the env's referee
+(``common.sim.referee``) judges it. A test stages what it needs: ``vehicle_ahead`` stands a car that far
+ahead of the ego's start, in its lane, and ``red_light_ahead`` a red light's stop line across the lane;
+``events[n]`` are events the world itself reports on the n-th step of an episode (1 for the first step),
+as a simulator's own sensor would, beside the referee's.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import math
 
 import numpy as np
 
-from common.sim.state import Boxes, RouteProgress, Snapshot, StepEvents
+from common.sim.state import Boxes, RouteProgress, Signal, Snapshot, StepEvents, StopLine
 from common.vehicle import VehicleControl
 from tests.sim.staged import boxes, ego_state, straight_road, straight_route
 
@@ -22,6 +24,8 @@ LANE_Y = -1.75
 """The right (eastbound) lane's centre [m]."""
 STEP = 0.1
 """[s]."""
+ROUTE_LENGTH = 2000.0
+"""[m]: long enough that no test drives off the road's end; the road reaches 20 m beyond either end."""
 
 
 class FakeEgo:
@@ -29,7 +33,7 @@ class FakeEgo:
 
     def __init__(self, world: FakeWorld) -> None:
         self._world = world
-        self.route = straight_route(y=LANE_Y)
+        self.route = straight_route(ROUTE_LENGTH, y=LANE_Y)
         self.distance_driven = 0.0
         self.state = ego_state(x=float(self.route.points[0, 0]), y=LANE_Y, gear=0)
         self.steps = 0
@@ -59,17 +63,29 @@ class FakeEgo:
         ahead = self._world.vehicle_ahead
         vehicles = boxes((start + ahead, LANE_Y, 0.0, 4.5, 1.8)) if ahead is not None else Boxes.empty()
         progress = RouteProgress(along, along / self.route.length, abs(ego.y - LANE_Y), ego.yaw)
-        return Snapshot(self.steps * STEP, ego, vehicles, Boxes.empty(), (), events, progress)
+        return Snapshot(self.steps * STEP, ego, vehicles, Boxes.empty(), self._signals(start), events, progress)
+
+    def _signals(self, start: float) -> tuple[Signal, ...]:
+        if self._world.red_light_ahead is None:
+            return ()
+        x = start + self._world.red_light_ahead
+        lane = np.array([[x - 10.0, LANE_Y], [x, LANE_Y]])
+        stop = StopLine.at_lane_end("east_0", lane, 3.5)
+        ahead = x - self.state.x
+        return (Signal("light", stop.line, "red", ahead > 0, ahead if ahead > 0 else math.inf, stop),)
 
 
 class FakeWorld:
     """A straight road with scripted events; ``resets`` records each reset's (town, seed, vehicles,
     pedestrians, route) and ``closed`` counts closes."""
 
-    def __init__(self, events: dict[int, StepEvents] | None = None, vehicle_ahead: float | None = None) -> None:
+    def __init__(self, events: dict[int, StepEvents] | None = None, vehicle_ahead: float | None = None,
+                 red_light_ahead: float | None = None) -> None:
         self.events = dict(events or {})
         self.vehicle_ahead = vehicle_ahead
+        self.red_light_ahead = red_light_ahead
         self.road_map = None
+        self._road_map = straight_road(ROUTE_LENGTH + 40.0)
         self.resets: list[tuple] = []
         self.closed = 0
         self._egos = [FakeEgo(self)]
@@ -88,7 +104,7 @@ class FakeWorld:
 
     def reset_egos(self, town, seed, vehicles=0, pedestrians=0, routes=(None,)) -> list[Snapshot]:
         self.resets.append((str(town), seed, vehicles, pedestrians, list(routes)))
-        self.road_map = straight_road()
+        self.road_map = self._road_map
         while len(self._egos) < len(routes):
             self._egos.append(FakeEgo(self))
         start = float(self._egos[0].route.points[0, 0])

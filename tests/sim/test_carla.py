@@ -11,6 +11,7 @@ from common.sim.road_map import read_net
 from common.sim.routes import LaneGraph
 from common.sim.towns import import_opendrive, junction_kinds, net_offset
 from common.sim.routes import plan_route
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
@@ -47,7 +48,7 @@ def test_leaderboard_routes_load(carla_dir, town_cache):
 def test_a_nocrash_episode_runs_on_town01(carla_dir, town_cache):
     entry = suites.load_suite("nocrash_dense_Town01", carla_dir, town_cache).entries[0]
     assert (entry.vehicles, entry.pedestrians) == (100, 250)
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         snapshot = world.reset(entry.town, seed=entry.seed, vehicles=entry.vehicles, pedestrians=entry.pedestrians,
                                route=entry.waypoints)
         assert world.route.length > 100.0 and snapshot.progress.lateral_distance < 2.0
@@ -63,7 +64,7 @@ def test_shipped_suites_load_and_their_routes_plan(town_cache):
     assert len(suite.entries) == 24
     assert len({e.town for e in suite.entries}) == 3
     smoke = suites.load_suite("procedural_smoke")
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         for entry in smoke.entries:
             world.reset(entry.town, seed=entry.seed, route=entry.waypoints)
             assert 100.0 < world.route.length < 250.0
@@ -77,7 +78,7 @@ def test_vehicles_on_a_bridge_over_the_ego_are_not_in_its_world(carla_dir, town_
     import libsumo
 
     below = (518.6, 382.8)  # lane -47_1 (z 0), under lane 39_1 (z 11)
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         world.reset(carla_dir / "maps" / "xodr" / "Town04.xodr", seed=0,
                     route=np.array([[518.6, 370.0, np.pi / 2], [518.5, 440.0, np.pi / 2]]))
         for name, edge, lane, (x, y) in (("bridge", "39", 1, (below[0], 386.0)), ("ahead", "-47", 1, (518.5, 400.0))):
@@ -99,5 +100,5 @@ def test_a_walker_sumo_left_frozen_on_a_corner_does_not_block_the_scripted_drive
     env = {"suite": "leaderboard_training", "carla_dir": str(carla_dir), "world": {"cache_dir": str(town_cache)},
            "action_mode": "control"}
     _, (record,) = evaluate_suite("scripted", "PlanRL/Town-v0", env, 1, seed=0, routes=[22], in_process=True)
-    assert record["route_id"] == "Town03_22"
-    assert record["ended_by"] == "completed" and record["route_completion"] == pytest.approx(100.0)
+    assert record.route_id == "Town03_22"
+    assert record.ended_by == "completed" and record.route_completion == pytest.approx(100.0)

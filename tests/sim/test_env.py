@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import check_env, env_render_passive_checker
 
 import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
 from common.sim.env import INFRACTION_KEYS, EnvConfig, PlanRLEnv
-from common.sim.rule_brake import RuleBrake, RuleBrakeConfig
+from common.sim.rule_brake import RuleBrakeConfig
 from common.sim.rules import RulesConfig
 from common.sim.scripted import ScriptedDriver
 from common.sim.world import WorldConfig
@@ -149,9 +149,9 @@ def test_leaving_the_road_is_a_collision_costing_one_plus_speed(make_env):
     assert info["reward_terms"]["terminal"] == pytest.approx(-1.0 - speed)
 
 
-def test_rule_wrapper_brakes_whatever_the_policy_says(make_env):
+def test_the_rule_brake_brakes_whatever_the_policy_says(make_env):
     # a corridor 60 m long and 100 m wide ahead catches any vehicle in front
-    env = RuleBrake(make_env(vehicles=(40, 41)), RuleBrakeConfig(min_gap=60.0, lateral_margin=50.0))
+    env = make_env(vehicles=(40, 41), rule_brake=True, rule=RuleBrakeConfig(min_gap=60.0, lateral_margin=50.0))
     env.reset(seed=3)
     fired = []
     for _ in range(30):

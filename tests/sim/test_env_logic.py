@@ -106,15 +106,17 @@ def test_evaluation_gives_the_route_record_on_the_step_that_ends_the_route_only(
     _, terminated, _, info = steps[-1]
     record = info["route_record"]
     assert terminated and record == env.route_record
-    assert record["ended_by"] == "completed" and record["red_lights"] == 1 and record["route_completion"] == 100.0
-    assert record["route_id"] == info["route_id"] != ""
-    assert [infraction["kind"] for infraction in record["infractions"]] == ["red_lights"]
+    assert record.ended_by == "completed" and record.red_lights == 1 and record.route_completion == 100.0
+    assert record.route_id == info["route_id"] != "" and record.steps == 8
+    assert record.episode_return == pytest.approx(sum(reward for reward, *_ in steps))
+    assert [infraction.kind for infraction in record.infractions] == ["red_lights"]
 
 
 def test_a_truncated_evaluation_carries_its_record_and_training_none():
     env = make(FakeWorld(), max_episode_steps=5, **EVAL)
     info = drive(env, GO, 5)[-1][-1]
-    assert info["route_record"]["ended_by"] == "" and 0 < info["route_record"]["route_completion"] < 100
+    record = info["route_record"]
+    assert record.ended_by == "step_limit" and 0 < record.route_completion < 100 and record == env.route_record
     training = make(FakeWorld(), max_episode_steps=5)
     assert "route_record" not in drive(training, GO, 5)[-1][-1] and training.route_record is None
 
@@ -156,3 +158,67 @@ def test_sumo_and_the_fake_world_both_offer_every_member_of_the_seam():
     for world in (sumo, FakeWorld()):
         assert [name for name in sorted(members) if not hasattr(world, name)] == [], type(world).__name__
         assert [name for name in sorted(ego_members) if not hasattr(world.ego(1), name)] == [], type(world).__name__
+
+
+# --- the referee: the fake world reports state only, the env's rules judge it ----------------------------
+
+
+def test_the_referee_judges_a_red_light_run_on_the_fake_world():
+    env = make(FakeWorld(red_light_ahead=20.0))
+    assert env.snapshot.events == StepEvents()  # the world reports no event itself
+    terminated, steps = False, 0
+    while not terminated and steps < 80:
+        _, _, terminated, _, info = env.step(np.float32(GO))
+        steps += 1
+    assert terminated and info["event"] == "red_light" and info["infractions"]["red_light"] == 1
+    # the rear point crossed the line: 0.8 half-lengths behind the centre, so the centre is beyond it
+    line = float(env.route.points[0, 0]) + 20.0
+    assert line < env.snapshot.ego.x < line + env.ego_geometry.length
+    assert info["reward_terms"]["terminal"] == pytest.approx(-1.0 - env.snapshot.ego.speed)
+    evaluation = make(FakeWorld(red_light_ahead=20.0), **EVAL)
+    steps = drive(evaluation, GO, 80)
+    assert not any(terminated or truncated for _, terminated, truncated, _ in steps)  # counted, not ended on
+    assert steps[-1][3]["infractions"]["red_light"] == 1 and evaluation.route_record.red_lights == 1
+
+
+def test_the_referee_judges_leaving_the_road_on_the_fake_world():
+    veer = (0.5, 0.05)  # a slight left steer: over the left lane and off the road's edge at y = 3.5
+    env = make(FakeWorld(), **EVAL)
+    steps = drive(env, veer, 60)
+    assert env.snapshot.ego.y > 3.5 + env.ego_geometry.width
+    assert [info["infractions"]["collision_static"] for *_, info in steps][::20] == [0, 0, 0]
+    assert steps[-1][3]["infractions"]["collision_static"] == 1  # once, while it stays off the road
+    assert env.route_record.collisions_static == 1 and not any(step[1] or step[2] for step in steps)
+    training = make(FakeWorld())
+    ended = [info["event"] for _, terminated, _, info in drive(training, veer, 60) if terminated]
+    assert ended[0] == "route_deviation"  # training's 3.5 m from the route comes first, then the kerb
+    assert "collision" in ended and training.snapshot.events == StepEvents()  # off the road for good
+
+
+def test_the_referee_adds_its_events_to_those_the_world_reports_counting_each_once():
+    env = make(FakeWorld({1: StepEvents(collision_static=True)}), **EVAL)
+    info = drive(env, (0.5, 0.05), 60)[-1][3]
+    # the world's own off-road report on step 1 and the referee's when the ego leaves the road later
+    assert info["infractions"]["collision_static"] == 2
+
+
+def test_a_town_of_egos_on_the_fake_world_judges_each_ego_and_replaces_the_one_that_ended():
+    from common.sim.multi_env import TownVectorEnv
+
+    world = FakeWorld(red_light_ahead=20.0)
+    envs = TownVectorEnv(2, EnvConfig(**TRAIN), backend=world)  # ego 1 starts 30 m on, past the light
+    try:
+        envs.reset(seed=0)
+        ended = None
+        for step in range(80):
+            _, _, terminated, truncated, infos = envs.step(np.tile(np.float32(GO), (2, 1)))
+            if terminated.any() or truncated.any():
+                ended = step, terminated.copy(), infos
+                break
+        step, terminated, infos = ended
+        assert terminated.tolist() == [True, False] and infos["final_info"]["event"][0] == "red_light"
+        assert envs.egos[0].snapshot.ego.x == float(world.ego(0).route.points[0, 0])  # re-placed at the start
+        assert envs.egos[1].snapshot.ego.x > envs.egos[0].snapshot.ego.x + 30.0  # the other drives on
+    finally:
+        envs.close()
+    assert world.closed == 1

@@ -3,6 +3,8 @@ and the wrapper that gives Stable-Baselines3 the symmetric action box it expects
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium
 import numpy as np
 import pytest
@@ -52,14 +54,15 @@ def test_both_step_limits_leave_the_route_record_of_the_cut_route():
         truncated, info = drive(outside, 3)
         record = outside.unwrapped.route_record
         assert truncated and "route_record" not in info  # the env never saw the limit
-        assert record["route_id"] == "smoke_0" and 0 < record["route_completion"] < 100
-        assert record["ended_by"] == "" and record["duration"] == pytest.approx(0.3)
+        assert record.route_id == "smoke_0" and 0 < record.route_completion < 100
+        assert record.ended_by == "" and record.duration == pytest.approx(0.3)
     finally:
         outside.close()
     own = gymnasium.make(DEFAULT_ENV_ID, config=EnvConfig(max_episode_steps=3, **SMOKE_ROUTE))
     try:
         truncated, info = drive(own, 3)
-        assert truncated and info["route_record"] == own.unwrapped.route_record == record
+        cut = dataclasses.replace(record, ended_by="step_limit")  # the env saw its own limit
+        assert truncated and info["route_record"] == own.unwrapped.route_record == cut
     finally:
         own.close()
 

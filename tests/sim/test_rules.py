@@ -135,13 +135,14 @@ def test_a_served_stop_stays_served_until_the_line_is_approached_anew():
 
 @pytest.mark.parametrize("stop_short_time", [20.0, None])
 def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_stop_short_time(town_cache, stop_short_time):
+    from common.sim.referee import refereed
     from common.sim.rules import RulesConfig
     from common.sim.world import World, WorldConfig
     from common.vehicle import VehicleControl
     from tests.sim.test_world import TOWN, approach_route, lines_with_room
 
     rules = RulesConfig(stop_short_time=stop_short_time)
-    with World(WorldConfig(cache_dir=town_cache, rules=rules)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache, rules=rules))) as world:
         world.reset(TOWN, seed=0)
         _, stop = lines_with_room(world, "stop_sign")[0]
         snapshot = world.reset(TOWN, seed=0, route=approach_route(world, stop, before=25.0))

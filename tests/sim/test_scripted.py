@@ -20,6 +20,7 @@ from common.sim.routes import LanePiece
 from common.sim.scripted import ScriptedDriver
 from common.sim.scripted_hazards import HazardConfig, Obstacle, RouteWindow, signal_obstacles, vehicle_obstacles
 from common.sim.state import Route
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl, VehicleGeometry
 from tests.sim.staged import boxes, ego_state, light, snapshot as staged_snapshot, straight_route
@@ -30,7 +31,7 @@ MODES = ["plan", "control"]
 
 @pytest.fixture
 def world(town_cache):
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         yield world
 
 

@@ -12,13 +12,14 @@ import pytest
 from common.sim.road_map import read_net
 from common.sim.routes import LanePiece
 from common.sim.state import Route
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
 
 @pytest.fixture
 def world(town_cache):
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         yield world
 
 

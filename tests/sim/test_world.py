@@ -14,6 +14,7 @@ from common.sim.reward import hazard_pedestrian_distance
 from common.sim.routes import LanePiece, RoutesConfig
 from common.config import ConfigError, from_dict
 from common.sim.rules import RulesConfig, route_time_limit
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig, WorldError
 from common.vehicle import VehicleControl
 
@@ -22,7 +23,7 @@ TOWN = "grid_two_lane"
 
 @pytest.fixture
 def world(town_cache):
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         yield world
 
 
@@ -232,7 +233,7 @@ def test_traffic_density_holds(world):
 
 def test_random_route_is_extended_as_it_runs_out(town_cache, follower):
     config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
-    with World(config) as world:
+    with refereed(World(config)) as world:
         snapshot = world.reset(TOWN, seed=4)
         first = world.route
         seen = drive(world, snapshot, follower, 8.0, 150)
@@ -253,7 +254,7 @@ def sumo_edges(world) -> list[str]:
 def test_sumo_knows_where_the_ego_goes_next_as_its_route_grows(town_cache, follower):
     # NPCs yield to the ego at a junction only if SUMO knows the ego's next edge there.
     config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
-    with World(config) as world:
+    with refereed(World(config)) as world:
         snapshot = world.reset(TOWN, seed=4)
         assert list(libsumo.vehicle.getRoute("ego")) == sumo_edges(world) and len(sumo_edges(world)) >= 2
         drive(world, snapshot, follower, 8.0, 150)
@@ -263,7 +264,7 @@ def test_sumo_knows_where_the_ego_goes_next_as_its_route_grows(town_cache, follo
 
 def test_blocked_and_timeout_fire_at_their_thresholds(town_cache):
     config = WorldConfig(cache_dir=town_cache, rules=RulesConfig(blocked_time=2.0, max_time=3.0))
-    with World(config) as world:
+    with refereed(World(config)) as world:
         world.reset(TOWN, seed=1)
         seen = [world.step(VehicleControl(brake=1.0)) for _ in range(35)]
     assert fired(seen, "blocked") == pytest.approx([2.0])

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from common.sim.routes import LanePiece
+from common.sim.referee import refereed
 from common.sim.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
@@ -17,7 +18,7 @@ STAND = VehicleControl(brake=1.0)
 
 @pytest.fixture
 def world(town_cache):
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         yield world
 
 
