@@ -2,16 +2,20 @@
 
 SUMO's ``common.sim.world.World`` is the one implementation shipped; ``sumo_world`` builds it, loading
 libsumo only when called, so importing the env, its reward, BEV and rules loads no simulator package.
-A world hands back ``Snapshot``s (``common.sim.state``, simulator-free) and a ``RoadMap``; everything
-else (rewards, BEV, planner, PID, episode ends) is the env's.
+A world only reports state: it hands back ``Snapshot``s (``common.sim.state``, simulator-free) and a
+``RoadMap``. Everything else is the env's: the rules, which the referee (``common.sim.referee``) applies
+to those snapshots and a drivable area rasterised from the road map, and the rewards, BEV, planner,
+PID and episode ends.
 
 A CARLA-server backend would be a class with these members: ``reset_egos`` loads the town, spawns the
 egos on their routes and the traffic, and returns one Snapshot per ego, built from the server's actors
-(boxes, lights and stop lines as ``common.sim.state`` describes them) and scored by the same
-``common.sim.rules.RuleChecker`` on a ``DrivableArea`` rasterised from its road map; ``step_egos``
-applies one ``VehicleControl`` per ego and ticks the server in synchronous mode at 10 Hz. The env is
-given it with ``PlanRLEnv(config, backend=...)``. The tests' in-memory world (``tests/sim/fake_world.py``)
-is another implementation.
+(boxes, progress along the route, lights and stop signs with their ``StopLine``s as
+``common.sim.state`` describes them, a stop sign as "stop"); ``road_map`` gives the town's drivable
+polygons and lane lines; ``step_egos`` applies one ``VehicleControl`` per ego and ticks the server in
+synchronous mode at 10 Hz. The referee then judges it exactly as it judges SUMO (events the server
+detects itself, e.g. from a collision sensor, may go into ``Snapshot.events``: the referee adds its own).
+The env is given it with ``PlanRLEnv(config, backend=...)`` or ``TownVectorEnv(..., backend=...)``. The
+tests' in-memory world (``tests/sim/fake_world.py``) is another implementation.
 """
 
 from __future__ import annotations

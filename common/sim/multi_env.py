@@ -6,7 +6,9 @@
 One process, one SUMO town (``common.sim.world``), ``num_envs`` egos in it. Each ego is a ``PlanRLEnv``
 of its own (``PlanRLEnv.sharing``): its own route, rules, reward, BEV history, planner, PID and episode,
 with the observation, action, reward and info of PlanRLEnv's docstring; the other egos are vehicles in
-its BEV and its rules. A step plans and controls every ego, moves the town once, then observes each.
+its BEV and its rules. A step plans and controls every ego, moves the town once, has each ego's
+snapshot judged by its referee (``common.sim.referee``), then observes each. ``backend`` gives another
+world than SUMO's (the tests' fake world).
 
 Autoreset is gymnasium 1.x's ``AutoresetMode.SAME_STEP``: the step that ends an ego's episode returns
 the first observation of its next one, with the last observation and info in ``infos["final_obs"]`` and

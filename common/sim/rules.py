@@ -192,7 +192,7 @@ class RuleChecker:
         self._completed = False
         self._timed_out = False
         # What this step showed ahead in the ego's lane, for the stop-short rule: the nearest agent and red
-        # line (noted by ``collisions`` and ``red_light``, which the world calls before ``stop_sign``) and
+        # line (noted by ``collisions`` and ``red_light``, which the referee calls before ``stop_sign``) and
         # whether the ego stands short of an owed stop line (noted by ``stop_sign``, read by ``blocked``).
         self._step_time: float | None = None
         self._nearest_ahead = math.inf

@@ -1,6 +1,7 @@
 """PlanRLEnv's episode logic on the in-memory world (tests/sim/fake_world.py): how events end training and
-evaluation episodes, the step limit, the emergency-brake rule, infraction counts and the route record.
-The world is scripted, so these need no SUMO; test_env.py drives the same env through a real town."""
+evaluation episodes, the step limit, the emergency-brake rule, infraction counts and the route record,
+the referee judging what the fake world reports (a red light run, leaving the road), and a town of egos
+on it. The world is staged, so these need no SUMO; test_env.py drives the same env through a real town."""
 
 from __future__ import annotations
 
@@ -148,6 +149,8 @@ def test_training_draws_the_town_and_seed_from_the_reset_seed():
 
 def test_sumo_and_the_fake_world_both_offer_every_member_of_the_seam():
     from common.sim.backend import EgoView, WorldBackend, sumo_world
+    from common.sim.referee import Refereed
+    from common.sim.rules import RulesConfig
     from common.sim.world_config import WorldConfig
 
     members = {name for name in dir(WorldBackend) if not name.startswith("_")}
@@ -155,7 +158,8 @@ def test_sumo_and_the_fake_world_both_offer_every_member_of_the_seam():
             "distance_driven"} <= members
     ego_members = {name for name in dir(EgoView) if not name.startswith("_")}
     sumo = sumo_world(WorldConfig())  # builds no town until reset
-    for world in (sumo, FakeWorld()):
+    judged = Refereed(FakeWorld(), RulesConfig(), WorldConfig().ego.geometry, 0.1)
+    for world in (sumo, FakeWorld(), judged):
         assert [name for name in sorted(members) if not hasattr(world, name)] == [], type(world).__name__
         assert [name for name in sorted(ego_members) if not hasattr(world.ego(1), name)] == [], type(world).__name__
 

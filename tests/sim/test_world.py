@@ -13,8 +13,9 @@ from common.sim.bev import BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.reward import hazard_pedestrian_distance
 from common.sim.routes import LanePiece, RoutesConfig
 from common.config import ConfigError, from_dict
-from common.sim.rules import RulesConfig, route_time_limit
 from common.sim.referee import refereed
+from common.sim.rules import RulesConfig, route_time_limit
+from common.sim.state import StepEvents
 from common.sim.world import World, WorldConfig, WorldError
 from common.vehicle import VehicleControl
 
@@ -191,6 +192,21 @@ def test_leaving_the_road_is_a_static_collision(world):
     # From the right lane the kerb is near: the box leaves the road long before 3.5 m of deviation.
     assert 0.3 < seen[-1].progress.lateral_distance < 3.5
     assert seen[-1].time > 0.5
+
+
+def test_the_world_only_reports_state_and_the_referee_judges_it(world):
+    """The same drive off the road, once through the raw World (no events) and once judged (the kerb)."""
+    for judged in (False, True):
+        snapshot = world.reset(TOWN, seed=5) if judged else world.world.reset(TOWN, seed=5)
+        seen = []
+        for _ in range(100):
+            control = VehicleControl(throttle=0.4 if snapshot.ego.speed < 5 else 0.0, steer=-1.0)
+            snapshot = world.step(control) if judged else world.world.step(control)
+            seen.append(snapshot)
+        assert any(s.events.collision_static for s in seen) is judged
+        if not judged:
+            assert all(s.events == StepEvents() for s in seen)
+            assert {s.state for snap in seen for s in snap.signals if s.kind == "stop_sign"} <= {"stop"}
 
 
 def test_route_completion_advances_to_the_goal(world, follower):
