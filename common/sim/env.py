@@ -224,14 +224,13 @@ class PlanRLEnv(gymnasium.Env):
             self._town, snapshot = start_training(self.config, rng, options.get("town"), self.world.reset)
         else:
             self._suite = self._suite or env_suite(self.config)
-            entry = suite_entry(self._suite, int(options.get("route_index", self.config.route_index)),
-                                int(options.get("repetition", 0)))  # another traffic seed
+            index = int(options.get("route_index", self.config.route_index))
+            repetition = int(options.get("repetition", 0))  # another traffic seed
+            entry = suite_entry(self._suite, index, repetition)
             self._town = str(entry.town)
             self._route_id = entry.route_id
             snapshot = self.world.reset(entry.town, entry.seed, entry.vehicles, entry.pedestrians, entry.waypoints)
-            self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length,
-                                           int(options.get("route_index", self.config.route_index)),
-                                           int(options.get("repetition", 0)))
+            self._recorder = RouteRecorder(entry.route_id, self._town, self.world.route.length, index, repetition)
         self.timings["world"] += time.perf_counter() - started
         return self.begin_episode(snapshot, self._town)
 
