@@ -30,7 +30,7 @@ import numpy as np
 
 from common.polyline import nearest_on_segments
 from common.sim.drivable import DrivableArea
-from common.sim.state import Boxes, EgoState, Route, RouteProgress
+from common.sim.state import Boxes, EgoState, Route, RouteProgress, StopLine  # StopLine re-exported
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,41 +190,6 @@ class RouteTracker:
         )
 
 
-# --- stop lines ------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class StopLine:
-    """The end of an incoming lane at a junction controlled by a light or a stop sign."""
-
-    lane: str
-    line: np.ndarray
-    """(2, 2) end points across the lane [m]."""
-    direction: np.ndarray
-    """(2,) unit vector of travel at the line."""
-    half_width: float
-    """Half the lane width [m]."""
-    middle: np.ndarray
-    """(2,) the line's midpoint, on the lane centre [m]."""
-
-    @staticmethod
-    def at_lane_end(lane: str, shape: np.ndarray, width: float) -> StopLine:
-        end = shape[-1]
-        direction = shape[-1] - shape[-2]
-        direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
-        normal = np.array([-direction[1], direction[0]])
-        line = np.stack([end + normal * width / 2, end - normal * width / 2])
-        return StopLine(lane, line, direction, width / 2, end.copy())
-
-    def signed_distance(self, point: np.ndarray) -> float:
-        """Distance of ``point`` before the line along the lane (negative once past it) [m]."""
-        return float((self.middle - point) @ self.direction)
-
-    def lateral(self, point: np.ndarray) -> float:
-        normal = np.array([-self.direction[1], self.direction[0]])
-        return abs(float((point - self.middle) @ normal))
-
-
 class RuleChecker:
     """Per-episode state of every rule; ``check_*`` methods each return what fired this step."""
 
@@ -241,7 +206,7 @@ class RuleChecker:
         self._completed = False
         self._timed_out = False
         # What this step showed ahead in the ego's lane, for the stop-short rule: the nearest agent and red
-        # line (noted by ``collisions`` and ``red_light``, which the world calls before ``stop_sign``) and
+        # line (noted by ``collisions`` and ``red_light``, which the referee calls before ``stop_sign``) and
         # whether the ego stands short of an owed stop line (noted by ``stop_sign``, read by ``blocked``).
         self._step_time: float | None = None
         self._nearest_ahead = math.inf

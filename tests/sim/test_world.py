@@ -13,7 +13,9 @@ from common.sim.bev import BevMap, render_bev, route_ahead, world_to_pixels
 from common.sim.reward import hazard_pedestrian_distance
 from common.sim.routes import LanePiece, RoutesConfig
 from common.config import ConfigError, from_dict
+from common.sim.referee import refereed
 from common.sim.rules import RulesConfig, route_time_limit
+from common.sim.state import StepEvents
 from common.sim.world import World, WorldConfig, WorldError
 from common.vehicle import VehicleControl
 
@@ -22,7 +24,7 @@ TOWN = "grid_two_lane"
 
 @pytest.fixture
 def world(town_cache):
-    with World(WorldConfig(cache_dir=town_cache)) as world:
+    with refereed(World(WorldConfig(cache_dir=town_cache))) as world:
         yield world
 
 
@@ -206,6 +208,21 @@ def test_sumo_places_the_ego_where_it_drove_on_the_road_and_off_it(world):
     assert farthest > 12.0  # off the road, beyond moveToXY's lane-match radius from the route
 
 
+def test_the_world_only_reports_state_and_the_referee_judges_it(world):
+    """The same drive off the road, once through the raw World (no events) and once judged (the kerb)."""
+    for judged in (False, True):
+        snapshot = world.reset(TOWN, seed=5) if judged else world.world.reset(TOWN, seed=5)
+        seen = []
+        for _ in range(100):
+            control = VehicleControl(throttle=0.4 if snapshot.ego.speed < 5 else 0.0, steer=-1.0)
+            snapshot = world.step(control) if judged else world.world.step(control)
+            seen.append(snapshot)
+        assert any(s.events.collision_static for s in seen) is judged
+        if not judged:
+            assert all(s.events == StepEvents() for s in seen)
+            assert {s.state for snap in seen for s in snap.signals if s.kind == "stop_sign"} <= {"stop"}
+
+
 def test_route_completion_advances_to_the_goal(world, follower):
     world.reset(TOWN, seed=0)
     graph = world.lane_graph
@@ -246,7 +263,7 @@ def test_traffic_density_holds(world):
 
 def test_random_route_is_extended_as_it_runs_out(town_cache, follower):
     config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
-    with World(config) as world:
+    with refereed(World(config)) as world:
         snapshot = world.reset(TOWN, seed=4)
         first = world.route
         seen = drive(world, snapshot, follower, 8.0, 150)
@@ -267,7 +284,7 @@ def sumo_edges(world) -> list[str]:
 def test_sumo_knows_where_the_ego_goes_next_as_its_route_grows(town_cache, follower):
     # NPCs yield to the ego at a junction only if SUMO knows the ego's next edge there.
     config = WorldConfig(cache_dir=town_cache, routes=RoutesConfig(random_route_length=60.0), route_extend_remaining=100.0)
-    with World(config) as world:
+    with refereed(World(config)) as world:
         snapshot = world.reset(TOWN, seed=4)
         assert list(libsumo.vehicle.getRoute("ego")) == sumo_edges(world) and len(sumo_edges(world)) >= 2
         drive(world, snapshot, follower, 8.0, 150)
@@ -277,7 +294,7 @@ def test_sumo_knows_where_the_ego_goes_next_as_its_route_grows(town_cache, follo
 
 def test_blocked_and_timeout_fire_at_their_thresholds(town_cache):
     config = WorldConfig(cache_dir=town_cache, rules=RulesConfig(blocked_time=2.0, max_time=3.0))
-    with World(config) as world:
+    with refereed(World(config)) as world:
         world.reset(TOWN, seed=1)
         seen = [world.step(VehicleControl(brake=1.0)) for _ in range(35)]
     assert fired(seen, "blocked") == pytest.approx([2.0])
