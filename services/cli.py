@@ -10,7 +10,6 @@ for another's imports (torch, SUMO, zenoh). Each command module has ``main(argv)
 from __future__ import annotations
 
 import importlib
-import os
 import sys
 from collections.abc import Sequence
 
@@ -50,11 +49,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args or args[0] in ("-h", "--help", "help"):
         print(usage())
         return 0
-    # ``python -m services.cli`` puts the working directory first on sys.path, the installed ``planrl``
-    # script does not: env ids like "tests.toy_envs:PlanRLTest/..." then failed with "No module named
-    # 'tests'" from the repository root. Appended, not prepended, so it never shadows an installed module.
-    if os.getcwd() not in sys.path:
-        sys.path.append(os.getcwd())
     name, rest = args[0], args[1:]
     if name not in COMMANDS:
         print(f"planrl: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
