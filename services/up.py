@@ -45,6 +45,9 @@ from common.results import format_table
 from common.run_config import RunConfig
 from common.wire import keys
 from common.wire.session import WireConfig, open_session
+from services.actor.config import ActorConfig
+from services.evaluator.config import EvaluatorConfig
+from services.learner.config import LearnerConfig
 from services.lifecycle import EXIT_CONFIG, StopSignal, check_folder
 from services.progress import Progress
 from services.results import query_results
@@ -92,10 +95,6 @@ def load_run_config(path: str | Path | None, overrides: list[str]) -> RunConfig:
 def service_configs(run: RunConfig) -> dict[str, Any]:
     """name -> the typed config of each service of the run (the router has none); ConfigError from the
     first service that refuses its part, so nothing starts with a setting one service would refuse."""
-    from services.actor.main import ActorConfig
-    from services.evaluator.main import EvaluatorConfig
-    from services.learner.main import LearnerConfig
-
     run_dir = Path(run.run_dir)
     shared = {"env_id": run.env_id, "env": run.env}
     # The learner refuses rollouts longer than the actors make.

@@ -24,7 +24,7 @@ from common.wire.schema import CheckpointAnnouncement, WireError
 from common.wire.session import put
 
 if TYPE_CHECKING:
-    from services.learner.main import LearnerConfig
+    from services.learner.config import LearnerConfig
 
 log = logging.getLogger("planrl.learner")
 

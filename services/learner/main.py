@@ -21,33 +21,29 @@ kept and training goes on; after ``max_checkpoint_failures`` failed writes in a 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import logging
 import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
-from typing import Any
 
 import torch
 import zenoh
 
-from common.config import ConfigError
-from common.env_id import DEFAULT_ENV_ID
-from common.policy import Policy, PolicyConfig
+from common.policy import Policy
 from common.ppo.intake import MIB, IntakeLimits, SegmentIntake, observation_spec
 from common.ppo.segment import Segment
 from common.ppo.training import Hooks, NoReadableCheckpoint, ResumeError, Training, seed_everything
 from common.ppo.training_log import TrainingLog
-from common.ppo.update import Learner, PpoConfig
+from common.ppo.update import Learner
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import encode
-from common.wire.session import WireConfig, declare_publisher, open_session
+from common.wire.session import declare_publisher, open_session
 from common.wire.tensors import weights_from_state_dict
 from services.learner.checkpoints import AnnouncedCheckpoints, CheckpointsFailing
+from services.learner.config import LearnerConfig
 from services.lifecycle import (
     AlivePeers,
     EXIT_CONFIG,
@@ -55,7 +51,6 @@ from services.lifecycle import (
     Heartbeats,
     PhaseTimer,
     StopSignal,
-    check_folder,
     service_main,
 )
 
@@ -63,68 +58,6 @@ log = logging.getLogger("planrl.learner")
 
 REPUBLISH_AFTER_S = 1.0
 """Least time between two sends of the same weights to actors that sent stale segments [s]."""
-
-
-@dataclasses.dataclass(frozen=True)
-class LearnerConfig:
-    """The learner process (DESIGN.md §5)."""
-
-    learner_id: str = "learner"
-    env_id: str = DEFAULT_ENV_ID
-    """gymnasium id of the actors' env; one instance is made at start to read the spaces."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Keyword arguments for the env, as the actors use them."""
-    total_steps: int = 10_000_000
-    """Env-step budget: the learner stops after learning from this many (paper: 10M)."""
-    max_policy_lag: int = 1
-    """Segments acted by weights more than this many versions older than the current ones are dropped."""
-    run_dir: str = "runs/default"
-    """Checkpoints go to <run_dir>/checkpoints, metrics to <run_dir>/progress.csv and TensorBoard."""
-    checkpoint_every: int = 1
-    """Updates between checkpoints; 1: a crash loses at most the data accepted since the last update."""
-    keep_checkpoints: int = 5
-    """Newest checkpoints kept (the evaluator copies the best one aside)."""
-    seed: int = 2021
-    """Seed of the policy init and the minibatch shuffling (Roach: 2021)."""
-    device: str = "auto"
-    """"auto" (cuda when available), "cpu", "cuda", ..."""
-    torch_threads: int = 0
-    """CPU threads for the update; 0: torch's default."""
-    resume: bool = True
-    """Continue from the newest checkpoint in run_dir when there is one."""
-    max_checkpoint_failures: int = 3
-    """Checkpoint writes failing in a row before the learner stops."""
-    intake_max_mib: int = 1024
-    """Rollout payloads held undecoded at most [MiB]; beyond it the oldest are dropped and counted."""
-    intake_source_mib_per_s: float = 64.0
-    """Rollout bytes one source may send per second (4x that as a burst) [MiB/s]; the excess is dropped."""
-    segment_length: int = 128
-    """The actors' segment_length [env steps] (planrl up sets it): a longer rollout is rejected, since it
-    would count more env steps toward the budget than any actor collects at once."""
-    max_abs_reward: float = 1000.0
-    """Largest |reward| per step a rollout may hold (PlanRL's lie within [-32, 2]); values, log-probs and
-    episode returns have bounds of their own (common/ppo/intake.py IntakeLimits)."""
-    policy: PolicyConfig = PolicyConfig()
-    ppo: PpoConfig = PpoConfig()
-    preset: str = ""
-    """Name of the preset these settings came from (common/presets.py; planrl up sets it), recorded in
-    checkpoints with env's BEV settings so evaluation rebuilds the same observation."""
-    run_config: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """The whole run's settings (common/run_config.py; planrl up sets it), recorded in every checkpoint."""
-    wire: WireConfig = WireConfig()
-
-    def __post_init__(self) -> None:
-        for name in ("total_steps", "checkpoint_every", "keep_checkpoints", "max_checkpoint_failures",
-                     "intake_max_mib", "intake_source_mib_per_s", "segment_length", "max_abs_reward"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.max_policy_lag < 0 or self.torch_threads < 0:
-            raise ConfigError("max_policy_lag and torch_threads must not be negative")
-        check_folder("run_dir", self.run_dir)
-
-    @property
-    def checkpoint_dir(self) -> Path:
-        return Path(self.run_dir) / "checkpoints"
 
 
 class LatestWeights:

@@ -4,6 +4,7 @@ written to <run-dir>/run.toml, reused on resume, and handed to each service as i
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import sys
 from pathlib import Path
 
@@ -109,3 +110,12 @@ def test_up_writes_run_toml_resumes_with_it_and_records_it_in_checkpoints(tmp_pa
     done = run_up(up_argv(run_dir, endpoint, "--set", "ppo.epochs=2"), 120)
     assert done.returncode == 2 and "learner refused its settings" in done.stderr, done.stderr
     assert "other PPO settings" in done.stderr
+
+
+def test_up_builds_the_service_configs_without_importing_the_services(tmp_path):
+    overrides = [f"env_id={TOY_ENV!r}", f"run_dir={str(tmp_path)!r}"]
+    code = (f"import sys; from common.run_config import RunConfig; from services import up; "
+            f"up.service_configs(RunConfig.load(None, {overrides!r}, gpu=False)); "
+            f"print(sorted(m for m in sys.modules if m.startswith('services.') and m.endswith('.main')))")
+    shown = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert shown.strip() == "[]", shown
