@@ -57,6 +57,9 @@ FIXED = ("env_id", "env", "preset", "policy", "ppo")
 HOW_NOT_WHAT = ("policy.channels_last", "policy.bf16_convolutions")
 """Settings in FIXED that change how the network computes, not its weights: a resumed run may change them."""
 
+RUN_WIDE_OF_A_LEARNER = ("env_id", "env", "preset", "total_steps", "policy", "ppo")
+"""The run's settings a learner's own config (the service's, planrl train's) has fields for."""
+
 
 def flag(name: str, **metadata: Any) -> dict[str, Any]:
     """Field metadata naming the field's command-line option (common/cli_options.py)."""
@@ -227,6 +230,15 @@ class RunConfig:
                 if key not in HOW_NOT_WHAT:
                     lines.append(f"{key}: {old!r} -> {new!r}")
         return lines
+
+
+def recorded_settings(config: Any) -> dict[str, Any]:
+    """What a learner's checkpoints record as the run's settings (common.ppo.checkpoint.RUN_SETTINGS): the
+    RunConfig its config came from (``config.run_config``, as planrl up and planrl train set it), else, for
+    a learner started on its own, its config's RUN_WIDE_OF_A_LEARNER settings, in a RunConfig's form."""
+    if config.run_config:
+        return dict(config.run_config)
+    return {key: value for key, value in to_dict(config).items() if key in RUN_WIDE_OF_A_LEARNER}
 
 
 def _hoisted(data: Mapping[str, Any]) -> dict[str, Any]:

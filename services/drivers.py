@@ -1,10 +1,9 @@
 """What ``planrl evaluate``, ``collect`` and ``render`` share: the driver options, reading a checkpoint as a
 driver, finding CARLA data, choosing routes.
 
-A checkpoint stores the run's configuration beside the weights (``train_config`` from ``planrl train``,
-``learner_config`` from the learner service); its ``env`` settings say how the policy's actions are
-executed (action mode, feasibility check, rule brake) and what it sees (BEV, world), so they are carried
-over to the evaluation env. Settings that only choose the training task are not.
+A checkpoint stores the run's settings beside the weights (``common.ppo.checkpoint.run_settings``); their
+``env`` settings say how the policy's actions are executed (action mode, feasibility check, rule brake)
+and what it sees (BEV, world), so they are carried over to the evaluation env. Settings that only choose the training task are not.
 """
 
 from __future__ import annotations
@@ -80,7 +79,7 @@ class Checkpoint:
 
 def read_checkpoint(path: str | Path) -> Checkpoint:
     """A checkpoint file's bytes and its run's env settings, or a DriverError saying what is wrong."""
-    from common.ppo.checkpoint import observation_settings, read_payload
+    from common.ppo.checkpoint import observation_settings, read_payload, run_settings
 
     path = Path(path)
     if not path.is_file():
@@ -95,7 +94,7 @@ def read_checkpoint(path: str | Path) -> Checkpoint:
     if not isinstance(payload, dict) or "learner" not in payload or "policy_config" not in payload:
         raise DriverError(f"{path} is not a PlanRL checkpoint (no policy weights and settings in it)")
     extra = payload.get("extra") or {}
-    run = extra.get("train_config") or extra.get("learner_config") or {}
+    run = run_settings(extra)
     env = {key: value for key, value in (run.get("env") or {}).items() if key not in TRAINING_ONLY}
     env.update(observation_settings(payload))  # the BEV its policy was trained on, as the checkpoint recorded it
     return Checkpoint(path, data, str(run.get("env_id", DEFAULT_ENV_ID)), env, run)

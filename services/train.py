@@ -33,6 +33,7 @@ from tqdm import tqdm
 
 from common.config import ConfigError, apply_overrides, from_dict, to_dict
 from common.policy import Policy, PolicyConfig
+from common.ppo.checkpoint import RUN_SETTINGS
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
 from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeError, Stop, Training, env_seed,
@@ -41,7 +42,7 @@ from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
 from common.cli_options import add_options, given_overrides
 from common.env_id import DEFAULT_ENV_ID
-from common.run_config import RunConfig, flag
+from common.run_config import RunConfig, flag, recorded_settings
 from common.ppo.vector_env import make_vector_env
 from common.stop import StopSignal
 
@@ -121,7 +122,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         learner = Learner(policy, config.ppo, config.device, seed=config.seed)
         checkpoints = Checkpoints(run_dir / "checkpoints", config.checkpoint_every, config.keep_checkpoints,
-                                  {"train_config": to_dict(config)}, config.preset, config.env)
+                                  {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env)
         if not resume:
             checkpoints.clear()
             (run_dir / CSV_NAME).unlink(missing_ok=True)

@@ -10,7 +10,7 @@ from common.cli_options import add_options, attribute_docs, given_overrides
 from common.config import ConfigError, read_file, to_dict, to_toml
 from common.ppo.update import PRESETS as PPO_PRESETS
 from common.presets import PRESETS
-from common.run_config import RunConfig, Topology
+from common.run_config import RunConfig, Topology, recorded_settings
 
 TOY = "tests.toy_envs:PlanRLTest/TargetReach-v0"
 
@@ -96,3 +96,13 @@ def test_options_come_from_the_fields_with_todays_names():
 def test_a_later_override_wins_wherever_it_was_given():
     assert RunConfig.load(None, ["learner.ppo.epochs=1", "ppo.epochs=2"]).ppo.epochs == 2
     assert RunConfig.load(None, ["ppo.epochs=2", "learner.ppo.epochs=1"]).ppo.epochs == 1
+
+
+def test_a_learner_on_its_own_records_its_run_wide_settings_as_the_runs():
+    from services.learner.config import LearnerConfig
+
+    given = RunConfig.load(None, ["ppo.epochs=3"], gpu=False)
+    assert recorded_settings(LearnerConfig(run_config=to_dict(given))) == to_dict(given)
+    alone = recorded_settings(LearnerConfig(env={"action_mode": "control"}, preset="compact", total_steps=7))
+    assert alone.keys() == {"env_id", "env", "preset", "total_steps", "policy", "ppo"}
+    assert alone["env"] == {"action_mode": "control"} and alone["total_steps"] == 7

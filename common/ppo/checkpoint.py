@@ -34,6 +34,12 @@ from common.ppo.update import Learner
 
 FORMAT_VERSION = 1
 CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
+RUN_SETTINGS = "run_config"
+"""The key of ``extra`` under which training records its run's settings (a RunConfig's table, as run.toml
+holds it: env_id, env, preset, policy, ppo, ...; common/run_config.py)."""
+EARLIER_RUN_SETTINGS = ("train_config", "learner_config")
+"""Where checkpoints written before RUN_SETTINGS kept them (planrl train's and the learner's own configs,
+with env_id and env at the top as well): still read, so older runs and models evaluate and resume."""
 
 
 class CheckpointWriteError(OSError):
@@ -241,11 +247,15 @@ def _observation_settings(payload: dict[str, Any]) -> dict[str, Any]:
     if "observation" in payload:
         return payload["observation"]
     # Written before checkpoints recorded it: the run's own config, kept in extra, names any BEV change.
-    extra = payload.get("extra", {})
-    for key in ("train_config", "learner_config"):
-        bev = extra.get(key, {}).get("env", {}).get("bev")
-        if bev:
-            return {"bev": bev}
+    bev = run_settings(payload.get("extra", {})).get("env", {}).get("bev")
+    return {"bev": bev} if bev else {}
+
+
+def run_settings(extra: dict[str, Any]) -> dict[str, Any]:
+    """The run's settings a checkpoint's ``extra`` records (RUN_SETTINGS, or an earlier key); {} for none."""
+    for key in (RUN_SETTINGS, *EARLIER_RUN_SETTINGS):
+        if isinstance(extra.get(key), dict) and extra[key]:
+            return extra[key]
     return {}
 
 

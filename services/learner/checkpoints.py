@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from common.config import to_dict
-from common.ppo.checkpoint import list_checkpoints
+from common.ppo.checkpoint import RUN_SETTINGS, list_checkpoints
 from common.ppo.training import Checkpoints
 from common.ppo.update import Learner
+from common.run_config import recorded_settings
 from common.wire import keys
 from common.wire.codec import encode
 from common.wire.schema import CheckpointAnnouncement, WireError
@@ -68,7 +68,7 @@ class AnnouncedCheckpoints(Checkpoints):
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config.checkpoint_dir, config.checkpoint_every, config.keep_checkpoints,
-                         {"learner_config": to_dict(config)}, config.preset, config.env)
+                         {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env)
         self.config = config
         self.index = CheckpointIndex(config.checkpoint_dir)
         self.session: zenoh.Session | None = None

@@ -7,6 +7,7 @@ import sys
 import time
 
 import pytest
+import torch
 
 from common.config import ConfigError
 from common.ppo.update import PRESETS
@@ -46,6 +47,9 @@ def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
                    "episode_route_completion", "events/collision"):
         assert column in rows[0] and rows[-1][column] != "", column
     assert any(p.name.startswith("events.out.tfevents") for p in (run_dir / "tensorboard").iterdir())
+    extra = torch.load(run_dir / "checkpoints" / checkpoints[-1], weights_only=True)["extra"]
+    assert extra["run_config"]["env_id"] == f"tests.toy_envs:{TARGET_REACH_ID}" and "train_config" not in extra
+    assert extra["run_config"]["ppo"]["epochs"] == 2 and extra["run_config"]["preset"] == "small"
 
     second = run_train([*TINY, "--run-dir", str(run_dir), "--steps", "1024"])
     assert second.returncode == 0, second.stderr

@@ -96,7 +96,7 @@ def test_up_writes_run_toml_resumes_with_it_and_records_it_in_checkpoints(tmp_pa
     saved = read_file(run_dir / "run.toml")
     assert saved["total_steps"] == 512 and saved["ppo"]["samples_per_update"] == 256 and saved["env_id"] == TOY_ENV
     payload = torch.load(latest_checkpoint(run_dir / "checkpoints"), weights_only=True)
-    assert payload["extra"]["learner_config"]["run_config"]["ppo"]["epochs"] == 1
+    assert payload["extra"]["run_config"]["ppo"]["epochs"] == 1 and "learner_config" not in payload["extra"]
     assert payload["learner"]["env_steps"] >= 512
 
     # Run again with neither the file nor the env: the same run goes on, from its run.toml.
