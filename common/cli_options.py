@@ -42,9 +42,10 @@ def add_options(parser: argparse.ArgumentParser, cls: type, prefix: str = "", on
     for field in dataclasses.fields(cls):
         if only and field.name not in only:
             continue
-        hint, name, default = hints[field.name], f"{prefix}{field.name}", getattr(defaults, field.name)
+        key = field.metadata.get("key", field.name)  # its name in files (common/config.py)
+        hint, name, default = hints[field.name], f"{prefix}{key}", getattr(defaults, field.name)
         if dataclasses.is_dataclass(hint) and "flag" not in field.metadata:
-            add_options(parser, hint, f"{name}.")
+            add_options(parser, hint, prefix if field.metadata.get("flatten") else f"{name}.")
             continue
         if not field.metadata.get("flag"):
             continue

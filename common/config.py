@@ -4,6 +4,10 @@ Every module that has settings owns one frozen dataclass for them (``PlannerConf
 with the design's values as defaults and a docstring line per field. This module only moves such
 dataclasses to and from plain data, so a run's whole configuration can be read from one file, overridden
 on the command line, checked once at start-up and stored beside every checkpoint.
+
+Two field metadata keys shape a dataclass's plain form: ``key``, the name a field has in files when it is
+not the field's own (EnvSpec's ``id`` is ``env_id``), and ``flatten``, a nested dataclass whose keys sit in
+its parent's table rather than a table of its own (a config's EnvSpec: ``env_id`` and ``[env]``).
 """
 
 from __future__ import annotations
@@ -29,7 +33,11 @@ def to_dict(config: Any) -> dict[str, Any]:
 
     def plain(value: Any) -> Any:
         if dataclasses.is_dataclass(value):
-            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+            table: dict[str, Any] = {}
+            for field in dataclasses.fields(value):
+                own = plain(getattr(value, field.name))
+                table.update(own if field.metadata.get("flatten") else {_key(field): own})
+            return table
         if isinstance(value, (list, tuple)):
             return [plain(v) for v in value]
         if isinstance(value, Mapping):
@@ -49,22 +57,46 @@ def from_dict(cls: type[T], data: Mapping[str, Any], *, where: str = "") -> T:
         raise ConfigError(f"{where or cls.__name__}: expected a table of settings, got {data!r}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
+    owners = _owners(fields.values(), hints)
+    unknown = sorted(set(data) - set(owners))
     if unknown:
         raise ConfigError(
             f"{where or cls.__name__}: unknown setting(s) {', '.join(unknown)}; "
-            f"known: {', '.join(sorted(fields))}"
+            f"known: {', '.join(sorted(owners))}"
         )
-    values = {
-        name: _convert(hints[name], value, f"{where}.{name}" if where else name)
-        for name, value in data.items()
-    }
+    values, flat = {}, {}
+    for key, value in data.items():
+        name = owners[key]
+        if not fields[name].metadata.get("flatten"):
+            values[name] = _convert(hints[name], value, f"{where}.{key}" if where else key)
+        elif isinstance(value, hints[name]):  # the nested value itself, already typed
+            values[name] = value
+        else:
+            flat.setdefault(name, {})[key] = value
+    for name, keys in flat.items():
+        given = to_dict(values[name]) if name in values else {}
+        values[name] = from_dict(hints[name], {**given, **keys}, where=where)
     try:
         return cls(**values)
     except (TypeError, ValueError) as error:
         if isinstance(error, ConfigError):
             raise
         raise ConfigError(f"{where or cls.__name__}: {error}") from error
+
+
+def _key(field: dataclasses.Field) -> str:
+    return field.metadata.get("key", field.name)
+
+
+def _owners(fields: Any, hints: dict[str, Any]) -> dict[str, str]:
+    """Key in the plain table -> the field it sets: a flattened field owns its dataclass's keys."""
+    owners = {}
+    for field in fields:
+        if field.metadata.get("flatten"):
+            owners.update({_key(inner): field.name for inner in dataclasses.fields(hints[field.name]) if inner.init})
+        else:
+            owners[_key(field)] = field.name
+    return owners
 
 
 def _convert(hint: Any, value: Any, where: str) -> Any:
@@ -103,6 +135,10 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
             item_hint = args[0] if args else Any
             items = [_convert(item_hint, v, f"{where}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if (origin or hint) is tuple else items
+    if origin is dict or hint is dict:
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"{where}: expected a table of settings, got {value!r}")
+        return dict(value)
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")

@@ -39,6 +39,7 @@ from typing import Any
 
 from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
 from common.env_id import DEFAULT_ENV_ID
+from common.env_spec import FLAT, EnvSpec
 from common.policy import PolicyConfig
 from common.ppo.update import PpoConfig
 from common.presets import PRESETS, default_preset, get_preset, merged
@@ -52,7 +53,7 @@ RUN_WIDE = ("env", "policy", "ppo")
 """Settings every service shares: given in a service's table (``--learner ppo.epochs=2``) they are the run's."""
 
 FIXED = ("env_id", "env", "preset", "policy", "ppo")
-"""What a resumed run cannot change: its checkpoints hold a network and an optimiser trained with them."""
+"""Keys of a run.toml a resumed run cannot change: its checkpoints hold a network and an optimiser trained with them."""
 
 HOW_NOT_WHAT = ("policy.channels_last", "policy.bf16_convolutions")
 """Settings in FIXED that change how the network computes, not its weights: a resumed run may change them."""
@@ -149,16 +150,14 @@ class RunConfig:
     """Run name (zenoh keys planrl/<run>/...)."""
     run_dir: str = dataclasses.field(default="runs/up", metadata=flag("--run-dir"))
     """Checkpoints, evaluation results, progress.csv, TensorBoard files, service logs and run.toml."""
-    env_id: str = dataclasses.field(default=DEFAULT_ENV_ID, metadata=flag("--env-id"))
-    """gymnasium id of the env every service uses."""
+    env: EnvSpec = dataclasses.field(default_factory=EnvSpec, metadata=FLAT)
+    """The env of every service (``env_id`` and ``[env]`` in the file): actors act in it, the learner records
+    it in each checkpoint, the evaluator scores in it (in evaluation mode, for PlanRL/... envs)."""
     preset: str = dataclasses.field(default="auto", metadata=flag("--preset"))
     """Preset of common/presets.py (env BEV, network, PPO): "compact" (96 px, for a CPU), "paper" (192 px,
     Roach's CNN and schedule), "small" (earlier CPU preset); "auto": paper where a GPU is, else compact."""
     total_steps: int = dataclasses.field(default=10_000_000, metadata=flag("--steps"))
     """Env-step budget of the learner (paper: 10M)."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict, metadata=flag("--env"))
-    """Env settings of every service (EnvConfig fields for PlanRL/... envs), e.g. action_mode="control":
-    actors act with them, the learner records them in each checkpoint, the evaluator scores in them."""
     policy: PolicyConfig = dataclasses.field(default=PolicyConfig(), metadata=flag(""))
     """The network (the preset's, with any changes: policy.KEY=VALUE)."""
     ppo: PpoConfig = dataclasses.field(default=PpoConfig(), metadata=flag(""))
@@ -186,10 +185,6 @@ class RunConfig:
             owned = sorted(set(getattr(self, service)) & {"preset", *RUN_WIDE})
             if owned:
                 raise ConfigError(f"{service}.{owned[0]}: a setting of the whole run; set it as {owned[0]} instead")
-        if self.env_id.startswith("PlanRL/"):
-            from common.sim.env import EnvConfig
-
-            from_dict(EnvConfig, self.env, where="env")
 
     @property
     def endpoint(self) -> str:
@@ -224,9 +219,9 @@ class RunConfig:
 
     def changed_from(self, saved: RunConfig) -> list[str]:
         """The FIXED settings in which this config differs from ``saved``, as ``key: saved -> now`` lines."""
-        lines = []
+        lines, old_table, new_table = [], to_dict(saved), to_dict(self)
         for name in FIXED:
-            for key, (old, new) in _differences(to_dict(getattr(saved, name)), to_dict(getattr(self, name)), name):
+            for key, (old, new) in _differences(old_table.get(name), new_table.get(name), name):
                 if key not in HOW_NOT_WHAT:
                     lines.append(f"{key}: {old!r} -> {new!r}")
         return lines

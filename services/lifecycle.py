@@ -19,7 +19,7 @@ from typing import Any, TypeVar
 
 import zenoh
 
-from common.config import ConfigError, apply_overrides, from_dict, read_file
+from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
 from common.stop import StopSignal
 from common.wire import keys
 from common.wire.codec import encode
@@ -197,6 +197,8 @@ def settings_line(config: Any) -> str:
         for f in dataclasses.fields(config)
         if not dataclasses.is_dataclass(getattr(config, f.name))
     ]
+    scalars += [f"{key}={value!r}" for f in dataclasses.fields(config) if f.metadata.get("flatten")
+                for key, value in to_dict(getattr(config, f.name)).items()]  # the env: env_id and env
     return " ".join(scalars)
 
 

@@ -47,8 +47,8 @@ def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, epis
                seed: int = 0) -> ResultStore:
     """Train until ``run.total_steps``, evaluating every checkpoint; returns the evaluator's store."""
     seed_everything(seed)
-    env_id, ppo, run_dir = run.env_id, run.ppo, Path(run.run_dir)
-    envs = make_vector_env(env_id, num_envs, run.env, asynchronous=False)
+    env_id, ppo, run_dir = run.env.id, run.ppo, Path(run.run_dir)
+    envs = make_vector_env(env_id, num_envs, run.env.settings, asynchronous=False)
     spaces = envs.single_observation_space, envs.single_action_space
     learner = Learner(Policy.build(run.policy, *spaces), ppo, "cpu", seed=seed)
     acting = Policy.build(run.policy, *spaces).eval()
@@ -71,8 +71,8 @@ def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, epis
             announcement = decode(encode(CheckpointAnnouncement(learner.env_steps, learner.update_count, str(path),
                                                                 time.time())), CheckpointAnnouncement)
             checkpoint = path.read_bytes()
-            make_envs = functools.partial(gym.vector.SyncVectorEnv, [EnvFactory(env_id, run.env)] * num_envs,
-                                          autoreset_mode=AutoresetMode.DISABLED)
+            factories = [EnvFactory(env_id, run.env.settings)] * num_envs
+            make_envs = functools.partial(gym.vector.SyncVectorEnv, factories, autoreset_mode=AutoresetMode.DISABLED)
             metrics, records = evaluate(load_policy(checkpoint, *spaces), make_envs, env_id, episodes, seed + 100_000)
             store.add(EvaluationResult(announcement.step, announcement.version, announcement.path, env_id, metrics,
                                        tuple(records), time.time()), checkpoint)
@@ -92,7 +92,7 @@ def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, epis
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl serial", description=__doc__.split("\n\n")[0])
-    add_options(parser, RunConfig, only=("env_id", "preset", "total_steps", "env"))
+    add_options(parser, RunConfig, only=("env", "preset", "total_steps"))
     parser.add_argument("--run-dir", type=Path, default=Path("runs/serial"), help="checkpoints and results")
     parser.add_argument("--config", type=Path, help="TOML file of the run's settings (common/run_config.py; e.g. an "
                         "up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")

@@ -41,7 +41,7 @@ from common.ppo.training import (Checkpoints, Hooks, LocalCollection, ResumeErro
 from common.ppo.training_log import CSV_NAME, TrainingLog
 from common.ppo.update import Learner, PpoConfig, resolve_device
 from common.cli_options import add_options, given_overrides
-from common.env_id import DEFAULT_ENV_ID
+from common.env_spec import FLAT, EnvSpec
 from common.run_config import RunConfig, flag, recorded_settings
 from common.ppo.vector_env import make_vector_env
 from common.stop import StopSignal
@@ -52,10 +52,8 @@ from common.stop import StopSignal
 class TrainConfig:
     """One local training run: the env, the budget and the parts' own settings."""
 
-    env_id: str = DEFAULT_ENV_ID
-    """gymnasium id of the env ("module:Namespace/Name-vN" also works)."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Keyword arguments for the env (e.g. EnvConfig fields of PlanRL/Town-v0)."""
+    env: EnvSpec = dataclasses.field(default_factory=EnvSpec, metadata=FLAT)
+    """The env (``env_id`` and ``[env]`` in a file; common/env_spec.py)."""
     num_envs: int = dataclasses.field(default=6, metadata=flag("--num-envs"))
     """Env processes (Roach: 6, one per town)."""
     total_steps: int = 10_000_000
@@ -104,9 +102,8 @@ def build_config(preset: str | None, path: Path | None, overrides: list[str], de
     except (RuntimeError, TypeError) as error:
         raise ConfigError(f"device: {error}") from None
     run = RunConfig.load(path, shared, gpu=gpu)
-    return from_dict(TrainConfig, {**data, "env_id": run.env_id, "env": run.env, "total_steps": run.total_steps,
-                                   "policy": to_dict(run.policy), "ppo": to_dict(run.ppo), "preset": run.preset,
-                                   "run_config": to_dict(run)})
+    return from_dict(TrainConfig, {**data, "env": run.env, "total_steps": run.total_steps, "policy": run.policy,
+                                   "ppo": run.ppo, "preset": run.preset, "run_config": to_dict(run)})
 
 
 def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False,
@@ -114,7 +111,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
     """Run until ``config.total_steps`` env steps have been learned from, or ``stop``; returns the exit status."""
     seed_everything(config.seed)
     try:
-        envs = make_vector_env(config.env_id, config.num_envs, config.env, asynchronous=not in_process)
+        envs = make_vector_env(config.env.id, config.num_envs, config.env.settings, asynchronous=not in_process)
     except ValueError as error:
         print(f"planrl train: {error}", file=sys.stderr)
         return 2
@@ -122,7 +119,7 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         learner = Learner(policy, config.ppo, config.device, seed=config.seed)
         checkpoints = Checkpoints(run_dir / "checkpoints", config.checkpoint_every, config.keep_checkpoints,
-                                  {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env)
+                                  {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env.settings)
         if not resume:
             checkpoints.clear()
             (run_dir / CSV_NAME).unlink(missing_ok=True)
@@ -167,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl train", description=__doc__.split("\n\n")[0])
     parser.add_argument("--local", action="store_true", help="run env processes and the learner here, in one command")
     parser.add_argument("--run-dir", type=Path, default=Path("runs/local"), help="where checkpoints, progress.csv and TensorBoard files go")
-    add_options(parser, RunConfig, only=("env_id", "preset", "total_steps", "env"))
+    add_options(parser, RunConfig, only=("env", "preset", "total_steps"))
     add_options(parser, TrainConfig, only=OWN)
     parser.add_argument("--config", type=Path, help="TOML file of the run's settings, as planrl up reads (common/run_config.py; "
                         "e.g. an up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")

@@ -96,16 +96,14 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     """name -> the typed config of each service of the run (the router has none); ConfigError from the
     first service that refuses its part, so nothing starts with a setting one service would refuse."""
     run_dir = Path(run.run_dir)
-    shared = {"env_id": run.env_id, "env": run.env}
+    # Typed parts go in as they are: from_dict takes a dataclass value without a round trip through a table.
+    shared = {"env": run.env}
     # The learner refuses rollouts longer than the actors make.
     segment_length = run.actor.get("segment_length", ActorConfig.__dataclass_fields__["segment_length"].default)
-    learner = from_dict(LearnerConfig, merged({**shared, "run_dir": str(run_dir), "total_steps": run.total_steps,
-                                               "policy": to_dict(run.policy), "ppo": to_dict(run.ppo),
-                                               "preset": run.preset, "run_config": to_dict(run),
-                                               "segment_length": segment_length,
-                                               "torch_threads": LEARNER_THREADS if _few_cores() else 0},
-                                              run.learner),
-                        where="learner")
+    own = {**shared, "run_dir": str(run_dir), "total_steps": run.total_steps, "policy": run.policy, "ppo": run.ppo,
+           "preset": run.preset, "run_config": to_dict(run), "segment_length": segment_length,
+           "torch_threads": LEARNER_THREADS if _few_cores() else 0}
+    learner = from_dict(LearnerConfig, merged(own, run.learner), where="learner")
     configs: dict[str, Any] = {"learner": learner}
     # On one machine actors and learner share the cores: each actor collects its share of the learner's
     # next update and one more (shares_ahead) while the learner updates, then waits for new weights instead
@@ -116,10 +114,10 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
         actor = {**shared, "actor_id": f"actor-{index}", "num_envs": run.topology.envs_per_actor,
                  "egos_per_env": run.topology.egos_per_env,
                  "in_process": run.topology.in_process_envs, "steps_per_version": share,
-                 "samples_per_update": learner.ppo.samples_per_update, "policy": to_dict(run.policy)}
+                 "samples_per_update": learner.ppo.samples_per_update, "policy": run.policy}
         configs[f"actor-{index}"] = from_dict(ActorConfig, merged(actor, run.actor), where="actor")
     evaluation = run.evaluation
-    env = {**run.env, "mode": "eval", "suite": evaluation.suite} if run.env_id.startswith("PlanRL/") else run.env
+    env = run.env.with_settings({"mode": "eval", "suite": evaluation.suite}) if run.env.planrl else run.env
     evaluator = {**shared, "env": env, "results_dir": str(run_dir / "evaluation"), "episodes": evaluation.episodes,
                  "in_process": run.topology.in_process_envs, "eval_every": evaluation.every,
                  "sampled": evaluation.sampled, "niceness": EVALUATOR_NICENESS if _few_cores() else 0}

@@ -2,12 +2,11 @@
 
 import pytest
 
-from common.config import ConfigError, from_dict
+from common.config import ConfigError
 from common.ppo.update import PRESETS as PPO_PRESETS
 from common.presets import PRESETS, default_preset, get_preset, merged
 from common.run_config import RunConfig
 from common.sim.bev import COMPACT_BEV, BevConfig
-from common.sim.env import EnvConfig
 from services.up import service_configs
 
 TOY = "tests.toy_envs:PlanRLTest/TargetReach-v0"
@@ -18,18 +17,19 @@ def test_compact_settings_reach_every_service_as_the_preset_has_them():
     learner, actor, evaluator = services["learner"], services["actor-0"], services["evaluator"]
     assert learner.preset == "compact" and learner.ppo == PPO_PRESETS["compact"]
     assert learner.policy == PRESETS["compact"].policy and learner.policy.encoder == "compact"
-    assert from_dict(EnvConfig, learner.env).bev == COMPACT_BEV
-    assert actor.policy.encoder == "compact" and from_dict(EnvConfig, actor.env).bev == COMPACT_BEV
-    assert from_dict(EnvConfig, evaluator.env).bev == COMPACT_BEV
-    assert evaluator.env["mode"] == "eval" and evaluator.env["suite"] == "procedural_eval"
+    assert learner.env.config.bev == COMPACT_BEV
+    assert actor.policy.encoder == "compact" and actor.env.config.bev == COMPACT_BEV
+    assert evaluator.env.config.bev == COMPACT_BEV
+    assert evaluator.env.config.mode == "eval" and evaluator.env.config.suite == "procedural_eval"
 
 
 def test_the_paper_preset_changes_nothing_and_toy_envs_keep_their_observation():
     paper = service_configs(RunConfig.load(None, ["preset=paper"]))
     assert paper["learner"].preset == "paper" and paper["learner"].ppo == PPO_PRESETS["paper"]
-    assert paper["learner"].env == {} and paper["actor-0"].env == {} and paper["actor-0"].policy == PRESETS["paper"].policy
+    assert paper["learner"].env.settings == {} and paper["actor-0"].env.settings == {}
+    assert paper["actor-0"].policy == PRESETS["paper"].policy
     toy = service_configs(RunConfig.load(None, ["preset=compact", f"env_id={TOY!r}"]))
-    assert all(config.env == {} for config in toy.values())
+    assert all(config.env.settings == {} for config in toy.values())
     assert get_preset("paper").bev == BevConfig() and get_preset("small").ppo == PPO_PRESETS["small"]
 
 
@@ -53,7 +53,7 @@ def test_an_env_setting_of_up_reaches_every_service_and_a_service_setting_only_i
     services = service_configs(RunConfig.load(None, ["preset=compact", 'env.action_mode="control"',
                                                      "actor.segment_length=64"]))
     for name in ("learner", "actor-0", "evaluator"):
-        assert services[name].env["action_mode"] == "control", name
+        assert services[name].env.config.action_mode == "control", name
     assert services["actor-0"].segment_length == 64
 
 

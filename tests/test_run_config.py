@@ -22,7 +22,7 @@ def test_the_preset_lies_under_the_file_and_the_overrides(tmp_path):
     assert config.preset == "compact" and config.total_steps == 5000 and config.topology.actors == 2
     assert config.ppo.epochs == 7 and config.ppo.learning_rate == 3e-4
     assert config.ppo.samples_per_update == PPO_PRESETS["compact"].samples_per_update
-    assert config.policy == PRESETS["compact"].policy and config.env["bev"]["size_px"] == 96
+    assert config.policy == PRESETS["compact"].policy and config.env.settings["bev"]["size_px"] == 96
 
 
 def test_auto_is_resolved_to_a_named_preset():
@@ -35,7 +35,7 @@ def test_a_service_tables_run_wide_settings_are_the_runs():
     config = RunConfig.load(None, ["preset=paper", "learner.ppo.epochs=3", "learner.max_policy_lag=2",
                                    'actor.env.action_mode="control"'])
     assert config.ppo.epochs == 3 and config.learner == {"max_policy_lag": 2}
-    assert config.env == {"action_mode": "control"} and config.actor == {}
+    assert config.env.settings == {"action_mode": "control"} and config.actor == {}
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -56,7 +56,7 @@ def test_a_wrong_setting_is_one_line_naming_its_key(overrides, message):
 
 
 def test_toy_envs_take_any_env_settings():
-    assert RunConfig.load(None, [f"env_id={TOY!r}", "env.anything=3"]).env == {"anything": 3}
+    assert RunConfig.load(None, [f"env_id={TOY!r}", "env.anything=3"]).env.settings == {"anything": 3}
 
 
 def test_toml_round_trip_gives_the_same_config(tmp_path):
@@ -99,10 +99,12 @@ def test_a_later_override_wins_wherever_it_was_given():
 
 
 def test_a_learner_on_its_own_records_its_run_wide_settings_as_the_runs():
+    from common.env_spec import EnvSpec
     from services.learner.config import LearnerConfig
 
     given = RunConfig.load(None, ["ppo.epochs=3"], gpu=False)
     assert recorded_settings(LearnerConfig(run_config=to_dict(given))) == to_dict(given)
-    alone = recorded_settings(LearnerConfig(env={"action_mode": "control"}, preset="compact", total_steps=7))
+    alone = recorded_settings(LearnerConfig(env=EnvSpec(settings={"action_mode": "control"}), preset="compact",
+                                            total_steps=7))
     assert alone.keys() == {"env_id", "env", "preset", "total_steps", "policy", "ppo"}
     assert alone["env"] == {"action_mode": "control"} and alone["total_steps"] == 7

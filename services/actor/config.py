@@ -7,10 +7,9 @@ import dataclasses
 import re
 import socket
 import zlib
-from typing import Any
 
 from common.config import ConfigError
-from common.env_id import DEFAULT_ENV_ID
+from common.env_spec import FLAT, EnvSpec
 from common.policy import PolicyConfig
 from common.wire import keys
 from common.wire.session import WireConfig
@@ -23,10 +22,8 @@ class ActorConfig:
     actor_id: str = ""
     """Unique per actor in a run; becomes a zenoh key chunk. Empty: this host's name (distinct per
     container when compose scales the actor service)."""
-    env_id: str = DEFAULT_ENV_ID
-    """gymnasium id of the env ("module:Namespace/Name-vN" also works)."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Keyword arguments for the env (e.g. EnvConfig fields of PlanRL/Town-v0)."""
+    env: EnvSpec = dataclasses.field(default_factory=EnvSpec, metadata=FLAT)
+    """The env the actor steps (``env_id`` and ``[env]`` in its file; common/env_spec.py)."""
     num_envs: int = 2
     """Env processes of this actor."""
     egos_per_env: int = 0

@@ -134,8 +134,8 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
         inbox = WeightsInbox(session, run)
         learners = AlivePeers(session, run, "learner")
         actors = AlivePeers(session, run, "actor")
-        egos = egos_per_env(config.env_id, config.egos_per_env)
-        envs = make_vector_env(config.env_id, config.num_envs, config.env, not config.in_process, egos)
+        egos = egos_per_env(config.env.id, config.egos_per_env)
+        envs = make_vector_env(config.env.id, config.num_envs, config.env.settings, not config.in_process, egos)
         policy = Policy.build(config.policy, envs.single_observation_space, envs.single_action_space)
         policy.eval()
         restarts = published = steps_before_restarts = 0
@@ -182,7 +182,8 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                                     config.actor_id, type(error).__name__, error, restarts)
                         steps_before_restarts += collector.env_steps
                         envs.close(terminate=True)
-                        envs = make_vector_env(config.env_id, config.num_envs, config.env, not config.in_process, egos)
+                        envs = make_vector_env(config.env.id, config.num_envs, config.env.settings,
+                                               not config.in_process, egos)
                         collector = _collector(config, envs, policy, session, restarts, inbox.version)
                         continue
                 with timer.phase("publish"):

@@ -8,10 +8,9 @@ import os
 import re
 import socket
 from pathlib import Path
-from typing import Any
 
 from common.config import ConfigError
-from common.env_id import DEFAULT_ENV_ID
+from common.env_spec import FLAT, EnvSpec
 from common.wire import keys
 from common.wire.session import WireConfig
 from services.lifecycle import check_folder
@@ -23,10 +22,8 @@ class EvaluatorConfig:
 
     evaluator_id: str = "evaluator"
     """This evaluator's name in the run; a helper left at the default takes helper-<host>-<pid>."""
-    env_id: str = DEFAULT_ENV_ID
-    """gymnasium id of the evaluation env."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Keyword arguments for the evaluation env (evaluation mode, route suite entry, ...)."""
+    env: EnvSpec = dataclasses.field(default_factory=EnvSpec, metadata=FLAT)
+    """The evaluation env (``env_id`` and ``[env]`` in its file: evaluation mode, route suite, ...)."""
     suite: str = ""
     """Name recorded with the results; empty: the env id."""
     episodes: int = 10
@@ -79,7 +76,8 @@ class EvaluatorConfig:
             keys.check_name("evaluator_id", self.evaluator_id)
         except ValueError as error:
             raise ConfigError(str(error)) from None
-        if self.role == "helper" and (self.env.get("mode") != "eval" or not self.env.get("suite") or self.in_process):
+        env = self.env.config
+        if self.role == "helper" and (env is None or env.mode != "eval" or not env.suite or self.in_process):
             raise ConfigError('a helper drives route suites in env processes: set env.mode="eval", env.suite '
                               "and in_process=false")
         if self.claim_timeout_s <= 0:

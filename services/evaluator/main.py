@@ -50,7 +50,7 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
     torch.set_num_threads(config.torch_threads)
     run = config.wire.run
     store = ResultStore(config.results_dir, config.step_budget)
-    scorer = Scorer(config.env_id, config.env, stop, suite=config.suite, episodes=config.episodes,
+    scorer = Scorer(config.env.id, config.env.settings, stop, suite=config.suite, episodes=config.episodes,
                     num_envs=config.num_envs, seed=config.seed, repetitions=config.repetitions,
                     sampled=config.sampled, in_process=config.in_process, lead=config.evaluator_id,
                     claim_timeout_s=config.claim_timeout_s)

@@ -68,7 +68,7 @@ class AnnouncedCheckpoints(Checkpoints):
 
     def __init__(self, config: LearnerConfig) -> None:
         super().__init__(config.checkpoint_dir, config.checkpoint_every, config.keep_checkpoints,
-                         {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env)
+                         {RUN_SETTINGS: recorded_settings(config)}, config.preset, config.env.settings)
         self.config = config
         self.index = CheckpointIndex(config.checkpoint_dir)
         self.session: zenoh.Session | None = None

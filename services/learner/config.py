@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from common.config import ConfigError
-from common.env_id import DEFAULT_ENV_ID
+from common.env_spec import FLAT, EnvSpec
 from common.policy import PolicyConfig
 from common.ppo.update import PpoConfig
 from common.wire.session import WireConfig
@@ -20,10 +20,8 @@ class LearnerConfig:
     """The learner process (DESIGN.md §5)."""
 
     learner_id: str = "learner"
-    env_id: str = DEFAULT_ENV_ID
-    """gymnasium id of the actors' env; one instance is made at start to read the spaces."""
-    env: dict[str, Any] = dataclasses.field(default_factory=dict)
-    """Keyword arguments for the env, as the actors use them."""
+    env: EnvSpec = dataclasses.field(default_factory=EnvSpec, metadata=FLAT)
+    """The actors' env (``env_id`` and ``[env]`` in its file); one instance is made at start to read the spaces."""
     total_steps: int = 10_000_000
     """Env-step budget: the learner stops after learning from this many (paper: 10M)."""
     max_policy_lag: int = 1

@@ -168,7 +168,7 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
     seed_everything(config.seed)
     if config.torch_threads:
         torch.set_num_threads(config.torch_threads)
-    env = EnvFactory(config.env_id, config.env)()
+    env = EnvFactory(config.env.id, config.env.settings)()
     observation_space, action_space = env.observation_space, env.action_space
     env.close()
     policy = Policy.build(config.policy, observation_space, action_space)

@@ -96,7 +96,7 @@ def test_config_presets_file_and_overrides_stack(tmp_path):
     path = tmp_path / "run.toml"
     path.write_text('[ppo]\nepochs = 7\n[env]\naction_mode = "control"\n[topology]\nactors = 3\n')
     config = train.build_config("small", path, ["ppo.minibatch_size=64", "num_envs=3"], "cpu")
-    assert config.num_envs == 3 and config.env == {"action_mode": "control"} and config.device == "cpu"
+    assert config.num_envs == 3 and config.env.settings == {"action_mode": "control"} and config.device == "cpu"
     assert config.ppo.epochs == 7 and config.ppo.minibatch_size == 64
     assert config.ppo.samples_per_update == PRESETS["small"].samples_per_update
     assert config.segment_length == 683  # ceil(2048 / 3)
@@ -105,11 +105,11 @@ def test_config_presets_file_and_overrides_stack(tmp_path):
     assert cpu_default.preset == "compact" and cpu_default.ppo == PRESETS["compact"]
     assert cpu_default.policy.encoder == "compact"
     # the preset's BEV lies under the user's env settings, merged table by table
-    assert cpu_default.env == {"bev": {"size_px": 96, "pixels_per_metre": 2.5, "ego_from_bottom_px": 20,
+    assert cpu_default.env.settings == {"bev": {"size_px": 96, "pixels_per_metre": 2.5, "ego_from_bottom_px": 20,
                                        "route_thickness_px": 8, "signal_thickness_px": 3}, "towns": ["grid_small"]}
-    assert train.build_config("compact", None, ["env.bev.size_px=144"], "cpu").env["bev"]["size_px"] == 144
+    assert train.build_config("compact", None, ["env.bev.size_px=144"], "cpu").env.settings["bev"]["size_px"] == 144
     toy = train.build_config("compact", None, ["env_id='tests.toy_envs:PlanRLTest/TargetReach-v0'"], "cpu")
-    assert toy.env == {} and toy.policy.encoder == "compact"  # a toy env keeps its own observation
+    assert toy.env.settings == {} and toy.policy.encoder == "compact"  # a toy env keeps its own observation
     with pytest.raises(ConfigError, match="does not exist"):
         train.build_config("paper", tmp_path / "missing.toml", [], None)
 

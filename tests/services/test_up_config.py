@@ -47,7 +47,7 @@ def test_a_resumed_run_keeps_its_run_toml_and_refuses_other_fixed_settings(tmp_p
     up.write_run(RunConfig.load(None, [f"run_dir={str(run_dir)!r}", f"env_id={TOY_ENV!r}", "preset=compact",
                                        "ppo.epochs=1", "topology.actors=2"]))
     resumed = up.load_run_config(None, [f"run_dir={str(run_dir)!r}", "total_steps=99", "topology.actors=3"])
-    assert resumed.env_id == TOY_ENV and resumed.ppo.epochs == 1 and resumed.total_steps == 99
+    assert resumed.env.id == TOY_ENV and resumed.ppo.epochs == 1 and resumed.total_steps == 99
     assert resumed.topology.actors == 3
     error = refusal(capsys, ["--run-dir", str(run_dir), "--preset", "paper", "--set", "ppo.epochs=2"])
     assert "was started with other settings (preset: 'compact' -> 'paper'; ppo.epochs: 1 -> 2)" in error, error
@@ -59,7 +59,7 @@ def test_a_run_dir_copied_elsewhere_is_its_own_and_a_broken_run_toml_is_named(tm
     Path("runs/up").mkdir(parents=True)
     Path("runs/up/run.toml").write_text(Path("a/run.toml").read_text())
     copied = up.load_run_config(None, [])  # the default --run-dir, runs/up, holds a's run.toml
-    assert copied.run_dir == "runs/up" and copied.env_id == TOY_ENV
+    assert copied.run_dir == "runs/up" and copied.env.id == TOY_ENV
     Path("b").mkdir()
     (tmp_path / "b" / "run.toml").write_text("[topology]\nactors = -1\n")
     error = refusal(capsys, ["--run-dir", str(tmp_path / "b")])
