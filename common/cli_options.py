@@ -59,7 +59,7 @@ def add_options(parser: argparse.ArgumentParser, cls: type, prefix: str = "", on
             parser.add_argument(field.metadata["flag"], action="append", metavar="KEY=VALUE",
                                 help=f"{text}{f' E.g. {example}.' if example else ''} Repeatable.", **common)
         else:
-            parser.add_argument(field.metadata["flag"], type=hint, metavar=field.name.upper(),
+            parser.add_argument(field.metadata["flag"], type=hint, metavar=key.upper(),
                                 help=f"{text} (default: {default})", **common)
 
 
