@@ -4,6 +4,7 @@ written to <run-dir>/run.toml, reused on resume, and handed to each service as i
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import sys
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def test_a_resumed_run_keeps_its_run_toml_and_refuses_other_fixed_settings(tmp_p
     up.write_run(RunConfig.load(None, [f"run_dir={str(run_dir)!r}", f"env_id={TOY_ENV!r}", "preset=compact",
                                        "ppo.epochs=1", "topology.actors=2"]))
     resumed = up.load_run_config(None, [f"run_dir={str(run_dir)!r}", "total_steps=99", "topology.actors=3"])
-    assert resumed.env_id == TOY_ENV and resumed.ppo.epochs == 1 and resumed.total_steps == 99
+    assert resumed.env.id == TOY_ENV and resumed.ppo.epochs == 1 and resumed.total_steps == 99
     assert resumed.topology.actors == 3
     error = refusal(capsys, ["--run-dir", str(run_dir), "--preset", "paper", "--set", "ppo.epochs=2"])
     assert "was started with other settings (preset: 'compact' -> 'paper'; ppo.epochs: 1 -> 2)" in error, error
@@ -58,7 +59,7 @@ def test_a_run_dir_copied_elsewhere_is_its_own_and_a_broken_run_toml_is_named(tm
     Path("runs/up").mkdir(parents=True)
     Path("runs/up/run.toml").write_text(Path("a/run.toml").read_text())
     copied = up.load_run_config(None, [])  # the default --run-dir, runs/up, holds a's run.toml
-    assert copied.run_dir == "runs/up" and copied.env_id == TOY_ENV
+    assert copied.run_dir == "runs/up" and copied.env.id == TOY_ENV
     Path("b").mkdir()
     (tmp_path / "b" / "run.toml").write_text("[topology]\nactors = -1\n")
     error = refusal(capsys, ["--run-dir", str(tmp_path / "b")])
@@ -95,7 +96,7 @@ def test_up_writes_run_toml_resumes_with_it_and_records_it_in_checkpoints(tmp_pa
     saved = read_file(run_dir / "run.toml")
     assert saved["total_steps"] == 512 and saved["ppo"]["samples_per_update"] == 256 and saved["env_id"] == TOY_ENV
     payload = torch.load(latest_checkpoint(run_dir / "checkpoints"), weights_only=True)
-    assert payload["extra"]["learner_config"]["run_config"]["ppo"]["epochs"] == 1
+    assert payload["extra"]["run_config"]["ppo"]["epochs"] == 1 and "learner_config" not in payload["extra"]
     assert payload["learner"]["env_steps"] >= 512
 
     # Run again with neither the file nor the env: the same run goes on, from its run.toml.
@@ -109,3 +110,12 @@ def test_up_writes_run_toml_resumes_with_it_and_records_it_in_checkpoints(tmp_pa
     done = run_up(up_argv(run_dir, endpoint, "--set", "ppo.epochs=2"), 120)
     assert done.returncode == 2 and "learner refused its settings" in done.stderr, done.stderr
     assert "other PPO settings" in done.stderr
+
+
+def test_up_builds_the_service_configs_without_importing_the_services(tmp_path):
+    overrides = [f"env_id={TOY_ENV!r}", f"run_dir={str(tmp_path)!r}"]
+    code = (f"import sys; from common.run_config import RunConfig; from services import up; "
+            f"up.service_configs(RunConfig.load(None, {overrides!r}, gpu=False)); "
+            f"print(sorted(m for m in sys.modules if m.startswith('services.') and m.endswith('.main')))")
+    shown = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert shown.strip() == "[]", shown
