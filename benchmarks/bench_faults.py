@@ -68,7 +68,6 @@ def forged_rollouts(fault: str, port: int) -> None:
     from common.ppo.segment import Segment
     from common.wire import keys
     from common.wire.codec import encode
-    from common.wire.schema import Rollout
     from common.wire.session import WireConfig, declare_publisher, open_session
 
     steps = 100_000 if fault == "long_rollout" else 32
@@ -81,7 +80,7 @@ def forged_rollouts(fault: str, port: int) -> None:
     if fault == "extreme_rewards":
         segment.rewards[:] = 3e38  # finite in float32; the returns overflow
     if fault == "extreme_return":
-        segment.episode_returns, segment.episode_lengths = np.array([1e308, 1e308]), np.array([5, 5])
+        segment = dataclasses.replace(segment, episode_returns=np.array([1e308, 1e308]), episode_lengths=np.array([5, 5]))
     wire = WireConfig(run="default", mode="client", connect=(f"tcp/127.0.0.1:{port}",))
     with open_session(wire) as session:
         publisher = declare_publisher(session, keys.rollout("default", "mallory"), "experience")
@@ -89,7 +88,7 @@ def forged_rollouts(fault: str, port: int) -> None:
         for version in range(0, 40):
             forged = dataclasses.replace(segment, policy_version=version, sequence=version)
             for _ in range(2 if fault == "duplicate_rollout" else 1):
-                publisher.put(encode(Rollout.of(forged)))
+                publisher.put(encode(forged))
         time.sleep(1.0)
 
 

@@ -26,8 +26,8 @@ import numpy as np
 
 from common.wire import keys
 from common.ppo.segment import Segment
-from common.wire.codec import decode, encode
-from common.wire.schema import Rollout
+from common.wire.codec import decode_rollout, encode
+from common.wire.rollout import RolloutBounds
 from common.wire.session import WireConfig, declare_publisher, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
@@ -115,13 +115,16 @@ def main(argv: list[str] | None = None) -> int:
     encode_ms = []
     for segment in segments * 3:
         started = time.perf_counter()
-        payload = encode(Rollout.of(segment))  # what the actor does, as does the decode below for the learner
+        payload = encode(segment)  # what the actor does, as does the decode below for the learner
         encode_ms.append(1000 * (time.perf_counter() - started))
-    payloads = [encode(Rollout.of(s)) for s in segments]
+    payloads = [encode(s) for s in segments]
+    # What the learner's intake checks: its spaces, the segment length, the bounds of the numbers.
+    bounds = RolloutBounds({"bev": ((15, 192, 192), "uint8"), "measurements": ((6,), "float32")}, 2, args.steps,
+                           1000.0, 1e6, 1e6, 1e9)
     decode_ms = []
     for payload in payloads * 3:
         started = time.perf_counter()
-        Segment(**decode(payload, Rollout).to_dict())
+        decode_rollout(payload, bounds)
         decode_ms.append(1000 * (time.perf_counter() - started))
     raw = segments[0].observations["bev"].nbytes / args.steps
     print(f"segment of {args.steps} steps: {len(payloads[0]) / args.steps:.0f} B/step on the wire "

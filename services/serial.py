@@ -37,7 +37,7 @@ from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import Learner
 from common.run_config import RunConfig
 from common.wire.codec import decode, encode
-from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Rollout, Weights
+from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Weights
 from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
 from common.evaluation import evaluate
 from common.results import ResultStore, format_table, score_of
@@ -63,7 +63,7 @@ def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, epis
 
     def take(version: int) -> list[Segment] | None:  # actor -> learner
         for segment in collector.collect():
-            intake.offer("serial", encode(Rollout.of(segment)))
+            intake.offer("serial", encode(segment))
         return intake.take(version, ppo.samples_per_update, timeout=0.0)
 
     class Wiring(Hooks):

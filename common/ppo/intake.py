@@ -38,8 +38,9 @@ import numpy as np
 
 from common.policy import FLAT_OBSERVATION_KEY
 from common.ppo.segment import Segment
-from common.wire.codec import Rejections, decode
-from common.wire.schema import Rollout, WireError, check_spec
+from common.wire.codec import Rejections, decode_rollout
+from common.wire.rollout import RolloutBounds
+from common.wire.schema import WireError
 
 
 MIB = 1024 * 1024
@@ -98,6 +99,9 @@ class SegmentIntake:
         self.action_dim = action_dim
         self.max_policy_lag = max_policy_lag
         self.limits = limits
+        self.bounds = RolloutBounds(self.observation_spec, action_dim, limits.max_segment_steps, limits.max_abs_reward,
+                                    limits.max_abs_value, limits.max_abs_log_prob, limits.max_abs_episode_return)
+        """What a rollout must fit, checked by the decoder as it reads it."""
         self._payloads: collections.deque[tuple[str, bytes]] = collections.deque()
         self._pending_bytes = 0
         self._buckets: collections.OrderedDict[str, tuple[float, float]] = collections.OrderedDict()
@@ -206,11 +210,8 @@ class SegmentIntake:
         """The payload's segment if it is valid, fresh and neither taken before nor among ``holding``;
         otherwise None, with the reason counted."""
         try:
-            rollout = decode(payload, Rollout)
-            check_spec(rollout, self.observation_spec, self.action_dim)
-            check_bounds(rollout, self.limits)
-            segment = Segment(**rollout.to_dict())
-        except (WireError, ValueError) as error:
+            segment = decode_rollout(payload, self.bounds)
+        except WireError as error:
             self.rejections.record(source, error)
             return None
         identity = _identity(segment)
@@ -227,19 +228,3 @@ class SegmentIntake:
 
 def _identity(segment: Segment) -> tuple[str, int, int]:
     return segment.actor_id, segment.env_index, segment.sequence
-
-
-def check_bounds(rollout: Rollout, limits: IntakeLimits) -> None:
-    """WireError unless the rollout is at most ``max_segment_steps`` long and its numbers lie within the
-    limits' bounds (the schema has already checked that they are finite)."""
-    if len(rollout.rewards) > limits.max_segment_steps:
-        raise WireError(f"{len(rollout.rewards)} steps, more than the segment length {limits.max_segment_steps}")
-    bounded = (("rewards", rollout.rewards, limits.max_abs_reward),
-               ("values", rollout.values, limits.max_abs_value),
-               ("truncation_values", rollout.truncation_values, limits.max_abs_value),
-               ("bootstrap_value", np.asarray([rollout.bootstrap_value]), limits.max_abs_value),
-               ("log_probs", rollout.log_probs, limits.max_abs_log_prob),
-               ("episode_returns", rollout.episode_returns, limits.max_abs_episode_return))
-    for name, values, bound in bounded:
-        if values.size and float(np.abs(values).max()) > bound:
-            raise WireError(f"{name}: |value| up to {float(np.abs(values).max()):.3g}, beyond the bound {bound:g}")

@@ -39,6 +39,8 @@ from common.wire.schema import (
     Weights,
     WireError,
 )
+from common.wire.rollout import ARRAY_FIELDS, SCALAR_FIELDS, RolloutBounds, check_rollout
+from common.wire.rollout import FIELDS as ROLLOUT_FIELDS
 
 log = logging.getLogger(__name__)
 
@@ -142,34 +144,37 @@ def _unpack_arrays(packed: object, name: str, limits: DecodeLimits) -> dict[str,
 
 # -------------------------------------------------------------------------------------------- messages
 
-_ROLLOUT_ARRAYS = (
-    "episode_returns",
-    "episode_lengths",
-    "unit_actions",
-    "log_probs",
-    "values",
-    "rewards",
-    "terminated",
-    "truncated",
-    "events",
-    "truncation_values",
-)
-_ROLLOUT_SCALARS = ("bootstrap_value", "policy_version", "actor_id", "env_index", "sequence", "event_counts")
+def _plain_scalar(name: str, value: Any) -> Any:
+    """A rollout's scalar field as msgpack packs it (an actor's numbers may be numpy scalars)."""
+    if name == "event_counts":
+        return {str(event): int(count) for event, count in value.items()}
+    if name == "bootstrap_value":
+        return float(value)
+    return value if isinstance(value, str) else int(value)
 
 
 def _rollout_body(message: Rollout) -> dict[str, Any]:
-    body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in _ROLLOUT_ARRAYS}
+    body: dict[str, Any] = {name: pack_array(getattr(message, name)) for name in ARRAY_FIELDS}
     body["observations"] = _pack_arrays(message.observations, compress=True)
-    body.update({name: getattr(message, name) for name in _ROLLOUT_SCALARS})
+    body.update({name: _plain_scalar(name, getattr(message, name)) for name in SCALAR_FIELDS})
     return body
 
 
-def _rollout_from(body: dict[str, Any], limits: DecodeLimits) -> Rollout:
-    _expect_fields(body, {*_ROLLOUT_ARRAYS, *_ROLLOUT_SCALARS, "observations"})
-    fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in _ROLLOUT_ARRAYS}
+def _rollout_from(body: dict[str, Any], limits: DecodeLimits, bounds: RolloutBounds | None = None) -> Rollout:
+    _expect_fields(body, {field.name for field in ROLLOUT_FIELDS})
+    fields: dict[str, Any] = {name: unpack_array(body[name], name, limits) for name in ARRAY_FIELDS}
     fields["observations"] = _unpack_arrays(body["observations"], "observations", limits)
-    fields.update({name: body[name] for name in _ROLLOUT_SCALARS})
-    return Rollout(**fields)
+    fields.update({name: body[name] for name in SCALAR_FIELDS})
+    rollout = Rollout(**fields)
+    check_rollout(rollout, bounds)
+    # Plain Python numbers from here on (a forged message's bootstrap value may be an int).
+    return dataclasses.replace(rollout, bootstrap_value=float(rollout.bootstrap_value))
+
+
+def decode_rollout(payload: bytes, bounds: RolloutBounds, limits: DecodeLimits = DEFAULT_LIMITS) -> Rollout:
+    """The rollout in ``payload`` if it is one and fits what the receiver expects (``bounds``); WireError
+    saying why otherwise. Like ``decode(payload, Rollout)``, with the receiver's checks in the same pass."""
+    return _built("rollout", lambda: _rollout_from(_open(payload, Rollout, limits), limits, bounds))
 
 
 def _weights_body(message: Weights) -> dict[str, Any]:
@@ -234,6 +239,22 @@ def encode(message: Message) -> bytes:
 
 def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMITS) -> M:
     """The message of type ``expect`` in ``payload``; ``WireError`` saying why when it is not one."""
+    kind = _KIND_OF[expect]
+    return _built(kind, lambda: _KINDS[kind][2](_open(payload, expect, limits), limits))
+
+
+def _built(kind: str, build: Callable[[], M]) -> M:
+    """``build()``, with any error of a malformed body as a WireError (and nothing else escaping)."""
+    try:
+        return build()
+    except WireError:
+        raise
+    except (TypeError, ValueError, OverflowError) as error:
+        raise WireError(f"{kind}: {type(error).__name__}: {error}") from None
+
+
+def _open(payload: bytes, expect: type[Message], limits: DecodeLimits) -> dict[str, Any]:
+    """The body of the envelope in ``payload``, once its size, format, kind and version are checked."""
     if not isinstance(payload, (bytes, bytearray)):
         raise WireError(f"payload is {type(payload).__name__}, not bytes")
     if len(payload) > limits.max_message_bytes:
@@ -256,12 +277,7 @@ def decode(payload: bytes, expect: type[M], limits: DecodeLimits = DEFAULT_LIMIT
         raise WireError(f"{kind} version {envelope['version']!r}, this build reads {kind} version {expect.VERSION}")
     if not isinstance(envelope["body"], dict):
         raise WireError("body is not a map")
-    try:
-        return _KINDS[kind][2](envelope["body"], limits)
-    except WireError:
-        raise
-    except (TypeError, ValueError, OverflowError) as error:
-        raise WireError(f"{kind}: {type(error).__name__}: {error}") from None
+    return envelope["body"]
 
 
 MAX_LOGGED_SOURCES = 10_000

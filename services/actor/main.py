@@ -7,7 +7,7 @@ broadcast; afterwards it takes the newest broadcast weights between segments. Wh
 weights it asks the queryable again (1 s, doubling to 8 s): the broadcast's one-slot buffer loses a
 version when anything else lands in it first, and one lost version must not stall the run. A learner
 that (re)joins ends the pause at once: its intake is empty and it needs a share from every actor. Every ``segment_length``
-steps each env's Segment is published, as the wire's Rollout, on ``planrl/<run>/rollout/<actor_id>``
+steps each env's Segment (the wire's Rollout) is published on ``planrl/<run>/rollout/<actor_id>``
 (BLOCK: experience is never dropped). An env whose simulator dies is restarted with fresh seeds and the
 segment in progress is dropped; the actor goes on. It holds the liveliness token ``planrl/<run>/alive/actor/<actor_id>``.
 """
@@ -34,7 +34,7 @@ from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import egos_per_env, make_vector_env
 from common.wire import keys
 from common.wire.codec import Rejections, decode, encode
-from common.wire.schema import Rollout, Weights, WireError
+from common.wire.schema import Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
 from common.wire.tensors import fitting_state_dict
 from services.lifecycle import (
@@ -260,7 +260,7 @@ def run_actor(config: ActorConfig, stop: StopSignal) -> int:
                         continue
                 with timer.phase("publish"):
                     for segment in segments:
-                        publisher.put(encode(Rollout.of(segment)))
+                        publisher.put(encode(segment))
                 published += 1
                 version_steps += sum(segment.length for segment in segments)
                 heartbeats.beat(status(waiting=0))

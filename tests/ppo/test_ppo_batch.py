@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -6,6 +8,8 @@ from common.ppo.batch import batch_from_segments, episode_statistics, exploratio
 from common.ppo.gae import gae_reference
 from common.ppo.segment import EVENTS, Segment, event_code, event_name
 from common.ppo.update import PpoConfig
+from common.wire.codec import decode, encode
+from common.wire.schema import WireError
 from tests.ppo.segment_factory import make_segment
 
 
@@ -19,10 +23,10 @@ def test_event_codes_round_trip_and_reject_unknown_names():
         event_name(len(EVENTS) + 1)
 
 
-def test_segment_rejects_inconsistent_lengths():
+def test_a_segment_of_inconsistent_lengths_is_refused_by_the_wire():
     segment = make_segment(5)
-    with pytest.raises(ValueError, match="log_probs has 4 steps"):
-        Segment(**{**segment.__dict__, "log_probs": segment.log_probs[:4]})
+    with pytest.raises(WireError, match=r"log_probs: expected shape \(5,\)"):
+        decode(encode(dataclasses.replace(segment, log_probs=segment.log_probs[:4])), Segment)
 
 
 def test_exploration_tags_cover_the_last_steps_and_stop_at_the_previous_episode():
@@ -117,7 +121,8 @@ def test_minibatches_cover_every_sample_once():
 
 def test_episode_statistics_summarise_finished_episodes():
     a, b = make_segment(5), make_segment(5, env_index=1)
-    a.episode_returns, a.episode_lengths, a.event_counts = np.array([1.0, 3.0]), np.array([10, 20]), {"collision": 1}
+    a = dataclasses.replace(a, episode_returns=np.array([1.0, 3.0]), episode_lengths=np.array([10, 20]),
+                            event_counts={"collision": 1})
     stats = episode_statistics([a, b])
     assert stats["episodes"] == 2 and stats["episode_return"] == 2.0 and stats["episode_length"] == 15.0
     assert stats["events/collision"] == 1 and stats["events/blocked"] == 0

@@ -26,8 +26,8 @@ def picture_segment(length: int, env_index: int, seed: int = 0):
     segment = make_segment(length, env_index=env_index, events={length - 1: "collision"}, ends=(length - 1,))
     bev = np.where(rng.random((length, *BEV_SHAPE)) < 0.05, 255, 0).astype(np.uint8)
     bev[:, 3] = rng.integers(0, 256, (length, *BEV_SHAPE[1:]))
-    segment.observations = {"bev": bev, "measurements": rng.normal(size=(length, 6)).astype(np.float32)}
-    return segment
+    measurements = rng.normal(size=(length, 6)).astype(np.float32)
+    return dataclasses.replace(segment, observations={"bev": bev, "measurements": measurements})
 
 
 def picture_batch():

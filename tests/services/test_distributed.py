@@ -34,11 +34,11 @@ def sets(*pairs: str) -> list[str]:
 def bad_payloads() -> list[bytes]:
     """Garbage, another rollout version, a NaN reward, and observations of the wrong shape."""
     good = toy_segment(actor_id="intruder")
-    envelope = msgpack.unpackb(encode(Rollout.of(good)))
+    envelope = msgpack.unpackb(encode(good))
     other_version = {**envelope, "version": Rollout.VERSION + 1}
     nan_reward = {**envelope, "body": {**envelope["body"], "rewards": pack_array(np.full(good.length, np.nan, np.float32))}}
     wrong_shape = dataclasses.replace(good, observations={"obs": np.zeros((good.length, 5), np.float32)})
-    return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(Rollout.of(wrong_shape))]
+    return [b"\x00garbage", msgpack.packb(other_version), msgpack.packb(nan_reward), encode(wrong_shape)]
 
 
 @pytest.mark.slow

@@ -33,7 +33,7 @@ def toy():
 
 
 def payload(segment, **changes) -> bytes:
-    return encode(Rollout.of(dataclasses.replace(segment, **changes)))
+    return encode(dataclasses.replace(segment, **changes))
 
 
 def test_batch_waits_for_enough_fresh_steps(toy):

@@ -56,12 +56,12 @@ def test_poisoned_rollouts_are_counted_and_the_learner_goes_on(services, endpoin
         huge_return = dataclasses.replace(valid, sequence=2, episode_returns=np.array([1e300]),
                                           episode_lengths=np.array([5]))
         for segment in (longer(valid, 100_000), extreme, huge_return, valid, valid):
-            publisher.put(encode(Rollout.of(segment)))
+            publisher.put(encode(segment))
         wait_until(lambda: status().get("rejected", 0) >= 3 and status().get("duplicate_segments", 0) >= 1, 30,
                    "three rejections and one duplicate", services.logs)
         assert status()["pending_steps"] == 32 and status()["env_steps"] == 0
         for sequence in range(3, 10):  # 7 more: with the one kept, 256 steps, one update
-            publisher.put(encode(Rollout.of(dataclasses.replace(valid, sequence=sequence))))
+            publisher.put(encode(dataclasses.replace(valid, sequence=sequence)))
         wait_until(lambda: status().get("version", 0) >= 1, 60, "an update", services.logs)
         assert status()["env_steps"] == 256 and learner.poll() is None, services.log("learner")
     finally:

@@ -74,7 +74,7 @@ def test_stale_segments_bring_the_weights_again(services, endpoint, tmp_path):
         wait_until(lambda: watcher.status("learner/learner").get("version") == 0, 60, "the learner up", services.logs)
         publisher = declare_publisher(watcher.session, keys.rollout(RUN, "behind"), "experience")
         # Made with the weights of a version the learner never had: stale, however far it is.
-        stale = encode(Rollout.of(toy_segment(policy_version=5, actor_id="behind")))
+        stale = encode(toy_segment(policy_version=5, actor_id="behind"))
         wait_until(lambda: publisher.put(stale) or len(versions) >= 2, 20, "the weights sent again", services.logs)
         assert set(versions) == {0}
         wait_until(lambda: watcher.status("learner/learner").get("stale_segments", 0) > 0, 10, "stale counted")

@@ -20,7 +20,6 @@ from common.wire.schema import (
     Rollout,
     Weights,
     WireError,
-    check_spec,
 )
 
 T = 8
@@ -84,11 +83,11 @@ def test_plain_messages_round_trip(message):
     assert decode(encode(message), type(message)) == message
 
 
-def test_a_rollout_the_wire_would_refuse_cannot_be_built(make_rollout):
+def test_a_rollout_the_wire_refuses_is_refused_on_arrival(make_rollout):
     with pytest.raises(WireError, match="NaN"):
-        make_rollout(rewards=np.full(T, np.nan, np.float32))
+        decode(encode(make_rollout(rewards=np.full(T, np.nan, np.float32))), Rollout)
     with pytest.raises(WireError, match=r"\[0, 1\]"):
-        make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32))
+        decode(encode(make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32))), Rollout)
 
 
 def test_wrong_envelope_version_is_refused(make_rollout):
@@ -171,16 +170,6 @@ def _tamper(payload: bytes, edit) -> bytes:
 def test_inconsistent_rollouts_are_refused_with_the_reason(edit, reason, make_rollout):
     with pytest.raises(WireError, match=reason):
         decode(_tamper(encode(make_rollout()), edit), Rollout)
-
-
-def test_spec_check_refuses_other_observation_shapes_and_action_sizes(make_rollout):
-    rollout = make_rollout()
-    spec = {"bev": ((15, 192, 192), "uint8"), "measurements": ((6,), "float32")}
-    check_spec(rollout, spec, action_dim=2)
-    with pytest.raises(WireError, match="measurements"):
-        check_spec(rollout, {**spec, "measurements": ((7,), "float32")}, action_dim=2)
-    with pytest.raises(WireError, match="dimensions"):
-        check_spec(rollout, spec, action_dim=3)
 
 
 def test_nan_weights_are_refused():
