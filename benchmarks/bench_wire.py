@@ -38,10 +38,8 @@ import sys, threading, time
 import gymnasium as gym, numpy as np, torch
 from common.policy import Policy, PolicyConfig
 from common.wire import keys
-from common.wire.codec import decode
-from common.wire.schema import Weights
 from common.wire.session import WireConfig, declare_publisher, open_session
-from common.wire.tensors import state_dict_from_weights
+from common.wire.tensors import policy_from_bytes, state_dict_from_weights
 torch.set_num_threads(1)
 space = gym.spaces.Dict(bev=gym.spaces.Box(0, 255, (15, 192, 192), np.uint8),
                         measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32))
@@ -62,7 +60,7 @@ with open_session(WireConfig(run="bench", listen=(sys.argv[1],))) as session:
         if state["segments"] == expected:
             done.set()
     def on_weights(sample):
-        weights = decode(sample.payload.to_bytes(), Weights)
+        weights = policy_from_bytes(sample.payload.to_bytes())
         policy.load_state_dict(state_dict_from_weights(weights))
         ack.put(str(weights.version).encode())
     subs = [session.declare_subscriber(keys.rollouts("bench"), on_rollout),
@@ -108,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     import gymnasium as gym
 
     from common.policy import Policy, PolicyConfig
-    from common.wire.tensors import weights_from_state_dict
+    from common.wire.tensors import policy_to_bytes
 
     rng = np.random.default_rng(0)
     segments = [sparse_bev_segment(args.steps, i, rng) for i in range(8)]
@@ -159,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             round_trips = []
             for version in range(args.broadcasts + 3):
                 started = time.perf_counter()
-                publisher.put(encode(weights_from_state_dict(policy.state_dict(), version)))
+                publisher.put(policy_to_bytes(policy.state_dict(), policy.config, version))
                 while acks.recv().payload.to_bytes() != str(version).encode():
                     pass
                 if version >= 3:  # warm-up

@@ -16,7 +16,6 @@ from one suite to the next; a new driver is sent to a worker only when it change
 from __future__ import annotations
 
 import dataclasses
-import io
 import multiprocessing
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
@@ -37,7 +36,7 @@ class DriverSpec:
     kind: str = SCRIPTED
     """"scripted" or "policy"."""
     policy: bytes = b""
-    """kind "policy": ``torch.save`` of {"config": PolicyConfig as a dict, "state": state_dict}."""
+    """kind "policy": its policy bytes (``common.wire.tensors.policy_to_bytes``)."""
     sample: bool = False
     """kind "policy": act by sampling the action distribution (seeded per route), not its mode."""
 
@@ -48,13 +47,9 @@ class DriverSpec:
             return dataclasses.replace(driver, sample=sample) if sample else driver
         if driver == SCRIPTED:
             return DriverSpec()
-        import torch
+        from common.wire.tensors import policy_to_bytes
 
-        from common.config import to_dict
-
-        buffer = io.BytesIO()
-        torch.save({"config": to_dict(driver.config), "state": driver.state_dict()}, buffer)
-        return DriverSpec("policy", buffer.getvalue(), sample)
+        return DriverSpec("policy", policy_to_bytes(driver.state_dict(), driver.config), sample)
 
 
 def make_env(env_id: str, env_kwargs: Mapping[str, Any]) -> Any:
@@ -84,11 +79,12 @@ def _make_actor(spec: DriverSpec, env: Any) -> Actor:
 
     from common.config import from_dict
     from common.policy import Policy, PolicyConfig
+    from common.wire.tensors import policy_from_bytes, state_dict_from_weights
 
     torch.set_num_threads(1)  # one core per worker; the workers run side by side
-    saved = torch.load(io.BytesIO(spec.policy), map_location="cpu", weights_only=True)
-    policy = Policy.build(from_dict(PolicyConfig, saved["config"]), env.observation_space, env.action_space)
-    policy.load_state_dict(saved["state"])
+    weights = policy_from_bytes(spec.policy)
+    policy = Policy.build(from_dict(PolicyConfig, weights.policy), env.observation_space, env.action_space)
+    policy.load_state_dict(state_dict_from_weights(weights))
     policy.eval()
 
     return (lambda observation: policy.act_one(observation, deterministic=not spec.sample)), torch.manual_seed  # sampled actions repeat for a route's seed, whichever worker drives it

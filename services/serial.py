@@ -37,8 +37,8 @@ from common.ppo.vector_env import EnvFactory, make_vector_env
 from common.ppo.update import Learner
 from common.run_config import RunConfig
 from common.wire.codec import decode, encode
-from common.wire.schema import CheckpointAnnouncement, EvaluationResult, Weights
-from common.wire.tensors import state_dict_from_weights, weights_from_state_dict
+from common.wire.schema import CheckpointAnnouncement, EvaluationResult
+from common.wire.tensors import policy_from_bytes, policy_to_bytes, state_dict_from_weights
 from common.evaluation import evaluate
 from common.results import ResultStore, format_table, score_of
 
@@ -57,7 +57,8 @@ def run_serial(run: RunConfig, num_envs: int = 2, segment_length: int = 64, epis
     collector = RolloutCollector(envs, acting, segment_length, actor_id="serial", seed=seed)
 
     def broadcast() -> None:  # learner -> actor
-        weights = decode(encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count)), Weights)
+        weights = policy_from_bytes(policy_to_bytes(learner.policy.state_dict(), learner.policy.config,
+                                                    learner.update_count, learner.env_steps))
         acting.load_state_dict(state_dict_from_weights(weights))
         collector.policy_version = weights.version
 

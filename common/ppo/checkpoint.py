@@ -1,8 +1,9 @@
 """Training checkpoints: atomic, pruned to the last N, loaded without running arbitrary code.
 
-A checkpoint is one torch file holding only tensors and plain data: the Learner's state (weights,
-optimiser, learning rate, KL-stop count, update and env-step counters, shuffling generator, PPO settings),
-the policy's settings (so the policy alone can be rebuilt from the file), the preset's name and the env
+A checkpoint is one torch file holding only tensors and plain data: the policy (its settings and weights
+as policy bytes, ``common.wire.tensors.policy_to_bytes``: the one format a policy takes wherever it leaves
+a process), the Learner's other state (optimiser, learning rate, KL-stop count, update and env-step
+counters, shuffling generator, PPO settings), the preset's name and the env
 settings that shape the observation (``observation_settings``: the BEV table; empty for the paper's),
 the RNG states of torch, numpy's global generator and Python's ``random``, and the caller's ``extra``
 dict (e.g. the run configuration). It is written to a temporary file in the same directory, flushed to
@@ -10,7 +11,9 @@ disk and renamed over the final name, so a crash leaves either the old set of fi
 Loading uses ``torch.load(weights_only=True)``, which refuses anything but tensors and plain containers; a
 file that cannot be read that way (cut short, overwritten, not a torch file, a learner state with parts
 missing) raises CheckpointReadError naming the file and why, in words of ours: torch's own text (which may
-advise unsafe loading) never reaches the user.
+advise unsafe loading) never reaches the user. Files of format 1 (the policy's weights as tensors in the
+learner state, its settings under "policy_config") are read as before; readers see both formats in that
+in-memory layout (``read_payload``).
 """
 
 from __future__ import annotations
@@ -31,8 +34,12 @@ from common.atomic_file import write_atomically
 from common.config import from_dict, to_dict
 from common.policy import Policy, PolicyConfig
 from common.ppo.update import Learner
+from common.wire.schema import WireError
+from common.wire.tensors import policy_from_bytes, policy_to_bytes, state_dict_from_weights
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: the policy as policy bytes (its weights no longer in the learner state, nor its settings apart)."""
+READABLE_FORMATS = (1, 2)
 CHECKPOINT_NAME = re.compile(r"^checkpoint_(\d{9})\.pt$")
 
 
@@ -75,9 +82,37 @@ def read_payload(source: str | Path | bytes) -> tuple[str, dict[str, Any]]:
         raise CheckpointReadError(f"{name}: {_why_unreadable(error, size)}") from None
     if not isinstance(payload, dict) or not isinstance(payload.get("learner"), dict):
         raise CheckpointReadError(f"{name}: not a PlanRL checkpoint (no learner state in it)")
-    if payload.get("format") != FORMAT_VERSION:
-        raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads {FORMAT_VERSION}")
-    return name, payload
+    if payload.get("format") not in READABLE_FORMATS:
+        raise ValueError(f"{name}: checkpoint format {payload.get('format')!r}, this code reads "
+                         f"{' and '.join(map(str, READABLE_FORMATS))}")
+    return name, _in_memory(name, payload)
+
+
+def _in_memory(name: str, payload: dict[str, Any]) -> dict[str, Any]:
+    """The payload as readers see it whatever its format: the policy's state_dict under learner["policy"]
+    and its settings under "policy_config"."""
+    if payload["format"] == 1:
+        return payload
+    try:
+        weights = policy_from_bytes(payload["policy"])
+    except KeyError:
+        raise CheckpointReadError(f"{name}: no policy in it") from None
+    except WireError as error:
+        raise CheckpointReadError(f"{name}: its policy is damaged ({error})") from None
+    memory = {key: value for key, value in payload.items() if key != "policy"}
+    memory["learner"] = {**payload["learner"], "policy": state_dict_from_weights(weights)}
+    memory["policy_config"] = dict(weights.policy)
+    return memory
+
+
+def _in_file(payload: dict[str, Any]) -> dict[str, Any]:
+    """Inverse of ``_in_memory``: the layout written to a file, the policy as policy bytes."""
+    learner = payload["learner"]
+    policy = policy_to_bytes(learner["policy"], payload["policy_config"], learner["update_count"],
+                             learner["env_steps"])
+    kept = {key: value for key, value in payload.items() if key != "policy_config"}
+    return {**kept, "format": FORMAT_VERSION, "policy": policy,
+            "learner": {key: value for key, value in learner.items() if key != "policy"}}
 
 
 def checkpoint_path(directory: str | Path, update_count: int) -> Path:
@@ -145,15 +180,14 @@ def save_checkpoint(
         raise ValueError(f"keep must be at least 1, got {keep}")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": FORMAT_VERSION,
+    payload = _in_file({
         "learner": learner.state_dict(),
         "policy_config": to_dict(learner.policy.config),
         "preset": preset,
         "observation": {"bev": dict((env or {})["bev"])} if (env or {}).get("bev") else {},
         "rng": _rng_state(),
         "extra": extra or {},
-    }
+    })
     final = checkpoint_path(directory, learner.update_count)
     # Serialised in memory first: torch.save straight into the file turns a full disk into an unrelated
     # "PytorchStreamWriter failed" error; writing bytes raises the OSError that says what happened.
@@ -228,7 +262,7 @@ def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", o
     exported = {**payload, "learner": {key: learner[key] for key in POLICY_ONLY}, "rng": {},
                 "extra": {**payload.get("extra", {}), "exported_from": origin or name, "note": note}}
     buffer = io.BytesIO()
-    torch.save(exported, buffer)
+    torch.save(_in_file(exported), buffer)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomically(out, lambda stream: stream.write(buffer.getbuffer()))

@@ -178,12 +178,13 @@ def decode_rollout(payload: bytes, bounds: RolloutBounds, limits: DecodeLimits =
 
 
 def _weights_body(message: Weights) -> dict[str, Any]:
-    return {"version": int(message.version), "env_steps": int(message.env_steps), "arrays": _pack_arrays(message.arrays)}
+    return {"version": int(message.version), "env_steps": int(message.env_steps), "arrays": _pack_arrays(message.arrays),
+            "policy": dict(message.policy)}
 
 
 def _weights_from(body: dict[str, Any], limits: DecodeLimits) -> Weights:
-    _expect_fields(body, {"version", "env_steps", "arrays"})
-    return Weights(body["version"], _unpack_arrays(body["arrays"], "arrays", limits), body["env_steps"])
+    _expect_fields(body, {"version", "env_steps", "arrays", "policy"})
+    return Weights(body["version"], _unpack_arrays(body["arrays"], "arrays", limits), body["policy"], body["env_steps"])
 
 
 def _plain_body(message: Any) -> dict[str, Any]:

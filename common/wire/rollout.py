@@ -104,13 +104,17 @@ class RolloutBounds:
     observations: Mapping[str, tuple[tuple[int, ...], str]]
     """{observation name: (per-step shape, dtype name)}."""
     action_dim: int
+    """A, the columns of unit_actions."""
     max_steps: int
     """Longest rollout accepted [env steps]."""
     max_abs_reward: float
+    """Bound of |rewards| (the reasons for each bound's size: common.ppo.intake.IntakeLimits)."""
     max_abs_value: float
     """Bound of |values|, |truncation_values| and |bootstrap_value|."""
     max_abs_log_prob: float
+    """Bound of |log_probs|."""
     max_abs_episode_return: float
+    """Bound of |episode_returns|."""
 
 
 def check_rollout(rollout: Rollout, bounds: RolloutBounds | None = None) -> None:

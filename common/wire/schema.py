@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -40,19 +40,26 @@ ENVELOPE_VERSION = 2
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Weights:
-    """The policy's parameters at one version (``policy.state_dict()`` as numpy arrays)."""
+    """A policy at one version: its settings and its parameters (``policy.state_dict()`` as numpy arrays).
+    The one form a policy takes as bytes (common/wire/tensors.py): broadcast to actors, sent to route
+    workers, and kept inside checkpoint files."""
 
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
+    """2: the policy's settings travel with its parameters."""
 
     version: int
     """Number of PPO updates behind these weights; actors tag their segments with it."""
     arrays: Mapping[str, np.ndarray]
+    policy: Mapping[str, Any]
+    """The policy's settings (its ``PolicyConfig`` as a table), so the bytes alone rebuild the network."""
     env_steps: int = 0
     """Env steps the learner had consumed when it made them."""
 
     def __post_init__(self) -> None:
         check_int("version", self.version)
         check_int("env_steps", self.env_steps)
+        if not isinstance(self.policy, Mapping) or not self.policy:
+            raise WireError("policy: expected a non-empty table of the policy's settings")
         if not isinstance(self.arrays, Mapping) or not self.arrays:
             raise WireError("arrays: expected a non-empty mapping of named arrays")
         for name, array in self.arrays.items():

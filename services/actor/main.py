@@ -33,10 +33,10 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.rollout import RolloutCollector
 from common.ppo.vector_env import egos_per_env, make_vector_env
 from common.wire import keys
-from common.wire.codec import Rejections, decode, encode
+from common.wire.codec import Rejections, encode
 from common.wire.schema import Weights, WireError
 from common.wire.session import WireConfig, declare_publisher, open_session
-from common.wire.tensors import fitting_state_dict
+from common.wire.tensors import fitting_state_dict, policy_from_bytes
 from services.lifecycle import (
     AlivePeers,
     Heartbeats,
@@ -137,7 +137,7 @@ class WeightsInbox:
 
     def _accept(self, payload: bytes, source: str) -> Weights | None:
         try:
-            weights = decode(payload, Weights)
+            weights = policy_from_bytes(payload)
         except WireError as error:
             self.rejections.record(source, error)
             return None

@@ -44,9 +44,8 @@ from common.ppo.training_log import TrainingLog
 from common.ppo.update import Learner, PpoConfig
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys
-from common.wire.codec import encode
 from common.wire.session import WireConfig, declare_publisher, open_session
-from common.wire.tensors import weights_from_state_dict
+from common.wire.tensors import policy_to_bytes
 from services.learner.checkpoints import AnnouncedCheckpoints, CheckpointsFailing
 from services.lifecycle import (
     AlivePeers,
@@ -165,7 +164,8 @@ class ServiceHooks(Hooks):
 
     def publish_weights(self) -> None:
         learner = self.training.learner
-        payload = encode(weights_from_state_dict(learner.policy.state_dict(), learner.update_count, learner.env_steps))
+        payload = policy_to_bytes(learner.policy.state_dict(), learner.policy.config, learner.update_count,
+                                  learner.env_steps)
         self.latest.set(payload)
         self.publisher.put(payload)
         self._published_at, self._stale_at_publish = time.monotonic(), self.intake.stale_segments

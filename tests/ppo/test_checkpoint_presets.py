@@ -9,7 +9,7 @@ import torch
 from common.config import from_dict
 from common.policy.compact_cnn import CompactCnn
 from common.policy.roach_cnn import RoachCnn
-from common.ppo.checkpoint import checkpoint_preset, load_policy, observation_settings, save_checkpoint
+from common.ppo.checkpoint import checkpoint_preset, load_policy, observation_settings, read_payload, save_checkpoint
 from common.ppo.update import Learner
 from common.presets import get_preset
 from common.sim.env import EnvConfig
@@ -63,7 +63,7 @@ def test_a_checkpoint_in_the_wrong_env_says_which_settings_it_needs(tmp_path, na
 
 def test_a_checkpoint_from_before_presets_still_loads(tmp_path):
     _, data = write(tmp_path, "paper", {})
-    payload = torch.load(__import__("io").BytesIO(data), weights_only=True)
+    payload = {**read_payload(data)[1], "format": 1}  # the layout of format 1, which files had then
     for key in ("preset", "observation"):
         del payload[key]
     del payload["policy_config"]["encoder"]

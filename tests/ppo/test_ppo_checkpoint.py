@@ -1,11 +1,13 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from common.config import to_dict
 from common.ppo import checkpoint
 from common.ppo.batch import batch_from_segments
 from common.ppo.checkpoint import (
@@ -16,6 +18,7 @@ from common.ppo.checkpoint import (
     save_checkpoint,
 )
 from common.ppo.update import Learner, PpoConfig
+from common.wire.tensors import policy_from_bytes
 from tests.ppo.segment_factory import make_segment
 from tests.ppo.test_ppo_learner import ACTIONS, OBSERVATIONS, small_policy
 
@@ -108,7 +111,8 @@ def test_loading_refuses_arbitrary_objects(tmp_path):
     assert str(path) in str(refused.value) and "weights_only" not in str(refused.value)
 
 
-@pytest.mark.parametrize("damage", ["truncated", "random", "empty", "no_learner", "half_learner"])
+@pytest.mark.parametrize("damage", ["truncated", "random", "empty", "no_learner", "half_learner", "no_policy",
+                                    "damaged_policy"])
 def test_a_damaged_checkpoint_is_named_with_the_reason_and_never_with_torch_advice(tmp_path, damage):
     learner = Learner(small_policy(), CONFIG, "cpu")
     path = save_checkpoint(tmp_path, learner)
@@ -123,7 +127,12 @@ def test_a_damaged_checkpoint_is_named_with_the_reason_and_never_with_torch_advi
         torch.save({"format": 1, "extra": {}}, path)
     else:
         payload = torch.load(path, weights_only=True)
-        del payload["learner"]["policy"]
+        if damage == "half_learner":
+            del payload["learner"]["optimizer"]["state"]
+        elif damage == "no_policy":
+            del payload["policy"]
+        else:
+            payload["policy"] = payload["policy"][: len(payload["policy"]) // 2]
         torch.save(payload, path)
     fresh = Learner(small_policy(), CONFIG, "cpu")
     before = {name: value.clone() for name, value in fresh.policy.state_dict().items()}
@@ -133,6 +142,27 @@ def test_a_damaged_checkpoint_is_named_with_the_reason_and_never_with_torch_advi
     assert message.startswith(f"{path}: ") and "\n" not in message, message
     assert "weights_only" not in message and "KeyError: " not in message, message
     assert all(torch.equal(before[name], value) for name, value in fresh.policy.state_dict().items())
+
+
+def test_a_checkpoint_holds_the_policy_as_policy_bytes_and_one_of_format_1_still_resumes(tmp_path):
+    learner = Learner(small_policy(seed=0), CONFIG, "cpu", seed=7)
+    learner.update(batch(1))
+    path = save_checkpoint(tmp_path, learner)
+    payload = torch.load(path, weights_only=True)
+    assert payload["format"] == 2 and "policy" not in payload["learner"] and "policy_config" not in payload
+    carried = policy_from_bytes(payload["policy"])  # the bytes the weight broadcast and route workers use
+    assert carried.version == learner.update_count and carried.policy == to_dict(learner.policy.config)
+    for name, tensor in learner.policy.state_dict().items():
+        assert np.array_equal(carried.arrays[name], tensor.numpy()), name
+    # format 1, as checkpoints were written before: the weights in the learner state, the settings apart
+    old = {**{key: value for key, value in payload.items() if key != "policy"}, "format": 1,
+           "learner": {**payload["learner"], "policy": learner.policy.state_dict()},
+           "policy_config": to_dict(learner.policy.config)}
+    torch.save(old, path)
+    resumed = Learner(small_policy(seed=99), CONFIG, "cpu", seed=123)
+    load_checkpoint(path, resumed)
+    for name, tensor in learner.policy.state_dict().items():
+        assert torch.equal(resumed.policy.state_dict()[name], tensor), name
 
 
 def test_other_ppo_settings_are_refused_on_resume(tmp_path):
@@ -174,3 +204,20 @@ def test_a_driver_names_a_corrupt_checkpoint_and_why(tmp_path):
         read_checkpoint(path)
     assert str(refused.value) == (f"cannot read checkpoint {path}: it is not a torch checkpoint file, or it is "
                                   "damaged (cut short or overwritten)"), refused.value
+
+
+def test_the_shipped_model_reads_the_same_once_exported_as_policy_bytes(tmp_path):
+    from common.ppo.checkpoint import export_policy, read_payload
+
+    model = Path(__file__).parents[2] / "models" / "planrl-compact.pt"
+    if not model.is_file():
+        pytest.skip("models/planrl-compact.pt is not in this checkout")
+    _, shipped = read_payload(model)  # format 1
+    exported = export_policy(model, tmp_path / "again.pt")
+    _, again = read_payload(exported)
+    assert torch.load(exported, weights_only=True)["format"] == 2
+    assert again["policy_config"] == shipped["policy_config"] and again["preset"] == shipped["preset"]
+    assert again["learner"]["policy"].keys() == shipped["learner"]["policy"].keys()
+    for name, tensor in shipped["learner"]["policy"].items():
+        assert torch.equal(again["learner"]["policy"][name], tensor) and again["learner"]["policy"][name].dtype == \
+            tensor.dtype, name

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
-from common.ppo.checkpoint import list_checkpoints
+from common.ppo.checkpoint import list_checkpoints, read_payload
 from common.ppo.rollout import RolloutCollector
 from common.ppo.training import Checkpoints, Hooks, LocalCollection, Training, env_seed, seed_everything
 from common.ppo.update import Learner, PpoConfig
@@ -184,7 +184,7 @@ def test_an_update_with_non_finite_results_is_dropped_and_the_previous_weights_s
         assert [event for event in record.events if event[0] == "update"] == [("update", 1), ("update", 2),
                                                                               ("update", 3)]
     for path in list_checkpoints(tmp_path):
-        payload = torch.load(path, weights_only=True)
+        _, payload = read_payload(path)
         assert all(bool(torch.isfinite(value).all()) for value in payload["learner"]["policy"].values()), path
 
 

@@ -14,7 +14,7 @@ from common.wire import keys
 from common.wire.codec import Rejections, encode
 from common.wire.schema import Rollout
 from common.wire.session import declare_publisher
-from common.wire.tensors import weights_from_state_dict
+from common.wire.tensors import policy_from_bytes, policy_to_bytes
 from services.actor.main import load_weights
 from tests.services.conftest import TINY_PPO, TOY_ENV, Watcher, toy_segment, wait_until
 
@@ -76,7 +76,7 @@ def test_weights_with_one_wrong_tensor_leave_the_policy_as_it_was():
     last = list(arrays)[-1]
     arrays[last] = torch.zeros(tuple(size + 1 for size in arrays[last].shape))
     inbox = type("Inbox", (), {"rejections": Rejections(), "version": 3})()
-    assert load_weights(policy, weights_from_state_dict(arrays, version=4), inbox) is False
+    assert load_weights(policy, policy_from_bytes(policy_to_bytes(arrays, policy.config, version=4)), inbox) is False
     assert inbox.version == 3 and inbox.rejections.total == 1
     for name, tensor in policy.state_dict().items():
         assert torch.equal(tensor, before[name]), f"{name} was overwritten by a rejected message"
@@ -87,7 +87,7 @@ def test_an_actor_keeps_its_weights_and_version_when_a_broadcast_does_not_fit(se
     services.start("router", ["router", "--listen", endpoint])
     watcher = Watcher(RUN, endpoint)
     policy = toy_policy()
-    good = encode(weights_from_state_dict(policy.state_dict(), version=0))
+    good = policy_to_bytes(policy.state_dict(), policy.config, version=0)
     queryable = watcher.session.declare_queryable(keys.weights_latest(RUN), lambda query: query.reply(
         query.key_expr, good), complete=True)
     services.start("actor-0", ["actor", *wire, *sets('actor_id="actor-0"', f'env_id="{TOY_ENV}"', "in_process=true",
@@ -97,12 +97,12 @@ def test_an_actor_keeps_its_weights_and_version_when_a_broadcast_does_not_fit(se
         wait_until(lambda: actor().get("segments", 0) >= 1, 60, "the actor acting with version 0", services.logs)
         state = policy.state_dict()
         state[list(state)[-1]] = torch.zeros(3, 3)
-        bad = encode(weights_from_state_dict(state, version=5))
+        bad = policy_to_bytes(state, policy.config, version=5)
         broadcast = declare_publisher(watcher.session, keys.weights(RUN), "weights")
         wait_until(lambda: broadcast.put(bad) or actor().get("weights_rejected", 0) >= 1, 30, "the rejection",
                    services.logs)
         assert actor()["version"] == 0
-        newer = encode(weights_from_state_dict(policy.state_dict(), version=6))
+        newer = policy_to_bytes(policy.state_dict(), policy.config, version=6)
         wait_until(lambda: broadcast.put(newer) or actor().get("version") == 6, 30, "a good broadcast taken",
                    services.logs)
     finally:

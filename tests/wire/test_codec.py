@@ -55,8 +55,8 @@ def test_weights_round_trip_keeps_names_dtypes_and_shapes():
         "head.bias": np.array([0.5, -1.5], np.float16),
         "norm.num_batches_tracked": np.array(7, np.int64),
     }
-    back = decode(encode(Weights(version=5, arrays=arrays, env_steps=1234)), Weights)
-    assert back.version == 5 and back.env_steps == 1234
+    back = decode(encode(Weights(version=5, arrays=arrays, policy={"mlp_hidden": [64, 64]}, env_steps=1234)), Weights)
+    assert back.version == 5 and back.env_steps == 1234 and back.policy == {"mlp_hidden": [64, 64]}
     assert list(back.arrays) == list(arrays)
     for name, array in arrays.items():
         assert back.arrays[name].dtype == array.dtype and back.arrays[name].shape == array.shape
@@ -107,7 +107,7 @@ def test_an_envelope_from_before_per_kind_versions_is_refused_by_its_version(mak
 def test_another_version_of_a_kind_is_refused_naming_both_versions(make_rollout):
     messages = [
         make_rollout(),
-        Weights(version=1, arrays={"w": np.zeros(2, np.float32)}),
+        Weights(version=1, arrays={"w": np.zeros(2, np.float32)}, policy={"head_hidden": 8}),
         CheckpointAnnouncement(step=1, version=1, path="/ckpt/a.pt", created=1.7e9),
         Heartbeat(service="actor", instance="actor-0", time=1.7e9),
     ]
@@ -176,7 +176,7 @@ def test_nan_weights_are_refused():
     arrays = {"w": np.array([1.0, np.nan], np.float32)}
     payload = msgpack.packb(
         {"schema": ENVELOPE_VERSION, "kind": "weights", "version": Weights.VERSION,
-         "body": {"version": 1, "env_steps": 0, "arrays": {"w": codec.pack_array(arrays["w"])}}}
+         "body": {"version": 1, "env_steps": 0, "arrays": {"w": codec.pack_array(arrays["w"])}, "policy": {"a": 1}}}
     )
     with pytest.raises(WireError, match="NaN"):
         decode(payload, Weights)

@@ -35,7 +35,7 @@ def on_rollout(sample):
         bad.append(1)
     if len(got) + len(bad) >= int(sys.argv[2]):
         done.set()
-weights = encode(Weights(version=7, arrays={"w": np.arange(4, dtype=np.float32)}))
+weights = encode(Weights(version=7, arrays={"w": np.arange(4, dtype=np.float32)}, policy={"head_hidden": 8}))
 with open_session(config) as session:
     sub = session.declare_subscriber(keys.rollouts("t"), on_rollout)
     qa = session.declare_queryable(keys.weights_latest("t"), lambda q: q.reply(q.key_expr, weights), complete=True)
