@@ -26,8 +26,8 @@ import numpy as np
 
 from common.wire import keys
 from common.ppo.segment import Segment
-from common.wire.codec import decode, encode
-from common.wire.schema import Rollout
+from common.wire.codec import decode_rollout, encode
+from common.wire.rollout import RolloutBounds
 from common.wire.session import WireConfig, declare_publisher, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,10 +38,8 @@ import sys, threading, time
 import gymnasium as gym, numpy as np, torch
 from common.policy import Policy, PolicyConfig
 from common.wire import keys
-from common.wire.codec import decode
-from common.wire.schema import Weights
 from common.wire.session import WireConfig, declare_publisher, open_session
-from common.wire.tensors import state_dict_from_weights
+from common.wire.tensors import policy_from_bytes, state_dict_from_weights
 torch.set_num_threads(1)
 space = gym.spaces.Dict(bev=gym.spaces.Box(0, 255, (15, 192, 192), np.uint8),
                         measurements=gym.spaces.Box(-np.inf, np.inf, (6,), np.float32))
@@ -62,7 +60,7 @@ with open_session(WireConfig(run="bench", listen=(sys.argv[1],))) as session:
         if state["segments"] == expected:
             done.set()
     def on_weights(sample):
-        weights = decode(sample.payload.to_bytes(), Weights)
+        weights = policy_from_bytes(sample.payload.to_bytes())
         policy.load_state_dict(state_dict_from_weights(weights))
         ack.put(str(weights.version).encode())
     subs = [session.declare_subscriber(keys.rollouts("bench"), on_rollout),
@@ -108,20 +106,23 @@ def main(argv: list[str] | None = None) -> int:
     import gymnasium as gym
 
     from common.policy import Policy, PolicyConfig
-    from common.wire.tensors import weights_from_state_dict
+    from common.wire.tensors import policy_to_bytes
 
     rng = np.random.default_rng(0)
     segments = [sparse_bev_segment(args.steps, i, rng) for i in range(8)]
     encode_ms = []
     for segment in segments * 3:
         started = time.perf_counter()
-        payload = encode(Rollout.of(segment))  # what the actor does, as does the decode below for the learner
+        payload = encode(segment)  # what the actor does, as does the decode below for the learner
         encode_ms.append(1000 * (time.perf_counter() - started))
-    payloads = [encode(Rollout.of(s)) for s in segments]
+    payloads = [encode(s) for s in segments]
+    # What the learner's intake checks: its spaces, the segment length, the bounds of the numbers.
+    bounds = RolloutBounds({"bev": ((15, 192, 192), "uint8"), "measurements": ((6,), "float32")}, 2, args.steps,
+                           1000.0, 1e6, 1e6, 1e9)
     decode_ms = []
     for payload in payloads * 3:
         started = time.perf_counter()
-        Segment(**decode(payload, Rollout).to_dict())
+        decode_rollout(payload, bounds)
         decode_ms.append(1000 * (time.perf_counter() - started))
     raw = segments[0].observations["bev"].nbytes / args.steps
     print(f"segment of {args.steps} steps: {len(payloads[0]) / args.steps:.0f} B/step on the wire "
@@ -156,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
             round_trips = []
             for version in range(args.broadcasts + 3):
                 started = time.perf_counter()
-                publisher.put(encode(weights_from_state_dict(policy.state_dict(), version)))
+                publisher.put(policy_to_bytes(policy.state_dict(), policy.config, version))
                 while acks.recv().payload.to_bytes() != str(version).encode():
                     pass
                 if version >= 3:  # warm-up

@@ -20,7 +20,6 @@ from common.wire.schema import (
     Rollout,
     Weights,
     WireError,
-    check_spec,
 )
 
 T = 8
@@ -56,8 +55,8 @@ def test_weights_round_trip_keeps_names_dtypes_and_shapes():
         "head.bias": np.array([0.5, -1.5], np.float16),
         "norm.num_batches_tracked": np.array(7, np.int64),
     }
-    back = decode(encode(Weights(version=5, arrays=arrays, env_steps=1234)), Weights)
-    assert back.version == 5 and back.env_steps == 1234
+    back = decode(encode(Weights(version=5, arrays=arrays, policy={"mlp_hidden": [64, 64]}, env_steps=1234)), Weights)
+    assert back.version == 5 and back.env_steps == 1234 and back.policy == {"mlp_hidden": [64, 64]}
     assert list(back.arrays) == list(arrays)
     for name, array in arrays.items():
         assert back.arrays[name].dtype == array.dtype and back.arrays[name].shape == array.shape
@@ -84,11 +83,11 @@ def test_plain_messages_round_trip(message):
     assert decode(encode(message), type(message)) == message
 
 
-def test_a_rollout_the_wire_would_refuse_cannot_be_built(make_rollout):
+def test_a_rollout_the_wire_refuses_is_refused_on_arrival(make_rollout):
     with pytest.raises(WireError, match="NaN"):
-        make_rollout(rewards=np.full(T, np.nan, np.float32))
+        decode(encode(make_rollout(rewards=np.full(T, np.nan, np.float32))), Rollout)
     with pytest.raises(WireError, match=r"\[0, 1\]"):
-        make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32))
+        decode(encode(make_rollout(unit_actions=np.full((T, 2), 1.5, np.float32))), Rollout)
 
 
 def test_wrong_envelope_version_is_refused(make_rollout):
@@ -108,7 +107,7 @@ def test_an_envelope_from_before_per_kind_versions_is_refused_by_its_version(mak
 def test_another_version_of_a_kind_is_refused_naming_both_versions(make_rollout):
     messages = [
         make_rollout(),
-        Weights(version=1, arrays={"w": np.zeros(2, np.float32)}),
+        Weights(version=1, arrays={"w": np.zeros(2, np.float32)}, policy={"head_hidden": 8}),
         CheckpointAnnouncement(step=1, version=1, path="/ckpt/a.pt", created=1.7e9),
         Heartbeat(service="actor", instance="actor-0", time=1.7e9),
     ]
@@ -173,21 +172,11 @@ def test_inconsistent_rollouts_are_refused_with_the_reason(edit, reason, make_ro
         decode(_tamper(encode(make_rollout()), edit), Rollout)
 
 
-def test_spec_check_refuses_other_observation_shapes_and_action_sizes(make_rollout):
-    rollout = make_rollout()
-    spec = {"bev": ((15, 192, 192), "uint8"), "measurements": ((6,), "float32")}
-    check_spec(rollout, spec, action_dim=2)
-    with pytest.raises(WireError, match="measurements"):
-        check_spec(rollout, {**spec, "measurements": ((7,), "float32")}, action_dim=2)
-    with pytest.raises(WireError, match="dimensions"):
-        check_spec(rollout, spec, action_dim=3)
-
-
 def test_nan_weights_are_refused():
     arrays = {"w": np.array([1.0, np.nan], np.float32)}
     payload = msgpack.packb(
         {"schema": ENVELOPE_VERSION, "kind": "weights", "version": Weights.VERSION,
-         "body": {"version": 1, "env_steps": 0, "arrays": {"w": codec.pack_array(arrays["w"])}}}
+         "body": {"version": 1, "env_steps": 0, "arrays": {"w": codec.pack_array(arrays["w"])}, "policy": {"a": 1}}}
     )
     with pytest.raises(WireError, match="NaN"):
         decode(payload, Weights)
