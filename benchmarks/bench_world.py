@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from common.sim.referee import refereed
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl, VehicleGeometry
 
 

@@ -2,7 +2,7 @@
 
     python -m benchmarks.check_routes [--carla ../shared/carla] [suite ...]
 
-Planning alone, as ``common.sim.world`` does it (lane graph of the town, ``plan_route`` through the
+Planning alone, as ``common.sim.sumo.world`` does it (lane graph of the town, ``plan_route`` through the
 waypoints); no SUMO run. For each planned route it also prints how far the route's start and end lie
 from the first and last waypoint, which shows a dropped or misplaced piece.
 """
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from common.sim import suites
-from common.sim.road_map import read_net
+from common.sim.sumo.road_map import read_net
 from common.sim.routes import LaneGraph, RouteError, RoutesConfig, plan_route
-from common.sim.towns import load_town
+from common.sim.sumo.towns import load_town
 
 CARLA_SUITES = ["leaderboard_training", "leaderboard_testing"] + [
     f"nocrash_{level}_{town}" for town in ("Town01", "Town02") for level in ("empty", "regular", "dense")

@@ -124,8 +124,8 @@ def drive_route(env: Any, actor: Actor, index: int, seed: int, repetition: int =
     act, start = actor
     start(seed)
     from common.sim.routes import RouteError
-    from common.sim.towns import TownError
-    from common.sim.world import WorldError
+    from common.sim.sumo.towns import TownError
+    from common.sim.sumo.world import WorldError
 
     try:
         observation, _ = env.reset(seed=seed, options={"route_index": index, "repetition": repetition})

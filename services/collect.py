@@ -76,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def resolve_town(town: str, carla: Path) -> str:
-    from common.sim.towns import TOWNS
+    from common.sim.sumo.towns import TOWNS
 
     if town in TOWNS:
         return town

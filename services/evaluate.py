@@ -130,7 +130,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     data_dir = carla_dir(args.carla_dir)
     from common.sim.suites import load_suite, suite_names
-    from common.sim.towns import TownError
+    from common.sim.sumo.towns import TownError
 
     if args.list_suites:
         print("\n".join(suite_names(data_dir)))

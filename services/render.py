@@ -34,7 +34,7 @@ PICTURE_PX = 576
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="planrl render", description=__doc__.split("\n")[0])
     parser.add_argument("--out", type=Path, default=Path("episode.mp4"), help="output file, .mp4 or .gif")
-    parser.add_argument("--town", default="grid_small", help="town name (common.sim.towns) or map path")
+    parser.add_argument("--town", default="grid_small", help="town name (common.sim.sumo.towns) or map path")
     parser.add_argument("--suite", help="drive a route of this suite in evaluation mode instead of --town")
     parser.add_argument("--route", type=int, default=0, help="with --suite: the route's index (default 0)")
     parser.add_argument("--carla-dir", help=f"CARLA data for CARLA suites (default ${CARLA_DIR_VARIABLE}, else "
@@ -96,8 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from common.sim.render import VideoWriter
     from common.sim.routes import RouteError
     from common.sim.scripted import ScriptedDriver
-    from common.sim.towns import TownError
-    from common.sim.world import WorldError
+    from common.sim.sumo.towns import TownError
+    from common.sim.sumo.world import WorldError
 
     try:
         settings, checkpoint = _env_settings(args)

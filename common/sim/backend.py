@@ -1,6 +1,6 @@
 """The seam between the env and a simulator: what ``PlanRLEnv`` and ``TownVectorEnv`` need of a world.
 
-SUMO's ``common.sim.world.World`` is the one implementation shipped; ``sumo_world`` builds it, loading
+SUMO's ``common.sim.sumo.world.World`` is the one implementation shipped; ``sumo_world`` builds it, loading
 libsumo only when called, so importing the env, its reward, BEV and rules loads no simulator package.
 A world only reports state: it hands back ``Snapshot``s (``common.sim.state``, simulator-free) and a
 ``RoadMap``. Everything else is the env's: the rules, which the referee (``common.sim.referee``) applies
@@ -26,7 +26,7 @@ from typing import Protocol
 import numpy as np
 
 from common.sim.state import RoadMap, Route, Snapshot
-from common.sim.world_config import WorldConfig
+from common.sim.sumo.world_config import WorldConfig
 from common.vehicle import VehicleControl
 
 RouteWish = Route | np.ndarray | None
@@ -77,7 +77,7 @@ class WorldBackend(EgoView, Protocol):
 
 
 def sumo_world(config: WorldConfig) -> WorldBackend:
-    """SUMO's world (``common.sim.world``), imported only here so the env's modules stay simulator-free."""
-    from common.sim.world import World
+    """SUMO's world (``common.sim.sumo.world``), imported only here so the env's modules stay simulator-free."""
+    from common.sim.sumo.world import World
 
     return World(config)

@@ -19,7 +19,7 @@ import numpy as np
 
 from common.sim.routes import LaneGraph, RoutesConfig, plan_route
 from common.sim.state import Route
-from common.sim.towns import carla_to_net
+from common.sim.sumo.towns import carla_to_net
 
 
 CARLA_XODR = {"Town01": "Town01.xodr", "Town02": "Town02.xodr", "Town03": "Town03_pre0910.xodr",

@@ -1,5 +1,5 @@
 """A town's drivable area as a raster, for fast point-in-road tests: neutral geometry that the rules
-read, built from any backend's ``RoadMap`` (SUMO's in ``common.sim.town_index``)."""
+read, built from any backend's ``RoadMap`` (SUMO's in ``common.sim.sumo.town_index``)."""
 
 from __future__ import annotations
 

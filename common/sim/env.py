@@ -2,7 +2,7 @@
 
 ## Description
 An ego car drives a route through a SUMO town with vehicles, pedestrians, traffic lights and stop
-signs (``common.sim.world``), seen as Roach's bird's-eye view; the rules judge it on the env's side
+signs (``common.sim.sumo.world``), seen as Roach's bird's-eye view; the rules judge it on the env's side
 (``common.sim.referee``). The policy either plans (the PlanRL
 paper: a longitudinal acceleration and a lateral offset become a 1 s Frenet trajectory, checked for
 kinematic feasibility and tracked by PID) or drives directly (Roach's [acceleration, steer]).

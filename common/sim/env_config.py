@@ -12,7 +12,7 @@ from common.sim.bev import BevConfig
 from common.sim.reward import RewardConfig
 from common.sim.rule_brake import RuleBrakeConfig
 from common.sim.rules import RulesConfig
-from common.sim.world_config import WorldConfig
+from common.sim.sumo.world_config import WorldConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +29,7 @@ class EnvConfig:
     """Training (random towns and traffic, endless route, training terminations) or evaluation (a suite
     route, fixed traffic, leaderboard ending)."""
     towns: tuple[str, ...] = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
-    """Training: towns drawn uniformly per episode (``common.sim.towns`` names or map paths); "carla":
+    """Training: towns drawn uniformly per episode (``common.sim.sumo.towns`` names or map paths); "carla":
     CARLA's Town01-06 from ``carla_dir`` with Roach's traffic ranges (``common.sim.training_towns``)."""
     vehicles: tuple[int, int] = (0, 80)
     """Training: NPC vehicle count drawn uniformly from [low, high) per episode."""

@@ -14,7 +14,7 @@ from common.sim.backend import WorldBackend, sumo_world
 from common.sim.env_config import EnvConfig
 from common.sim.lane_search import RouteError
 from common.sim.referee import Refereed
-from common.sim.world_config import WorldConfig
+from common.sim.sumo.world_config import WorldConfig
 
 if TYPE_CHECKING:
     from common.sim.suites import Suite, SuiteEntry

@@ -3,7 +3,7 @@
     envs = gymnasium.make_vec("PlanRL/Town-v0", num_envs=8, vectorization_mode="vector_entry_point",
                               towns=["grid_two_lane"], vehicles=[80, 81], pedestrians=[80, 81])
 
-One process, one SUMO town (``common.sim.world``), ``num_envs`` egos in it. Each ego is a ``PlanRLEnv``
+One process, one SUMO town (``common.sim.sumo.world``), ``num_envs`` egos in it. Each ego is a ``PlanRLEnv``
 of its own (``PlanRLEnv.sharing``): its own route, rules, reward, BEV history, planner, PID and episode,
 with the observation, action, reward and info of PlanRLEnv's docstring; the other egos are vehicles in
 its BEV and its rules. A step plans and controls every ego, moves the town once, has each ego's

@@ -23,7 +23,7 @@ import numpy as np
 from common.sim import lane_search
 from common.polyline import arc_length, cut, nearest_on_segments, point_at, polyline_length, project, resample, smooth
 from common.sim.lane_search import LanePiece, RouteError, RoutesConfig, plan_route
-from common.sim.road_map import is_car_lane
+from common.sim.sumo.road_map import is_car_lane
 from common.sim.state import Route
 
 __all__ = ["LaneGraph", "LanePiece", "RouteError", "RoutesConfig", "extend_route", "plan_route", "point_at",

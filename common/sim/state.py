@@ -1,6 +1,6 @@
 """What the world hands to the env every step: plain, frozen data, no simulator handles.
 
-The world (``common.sim.world``) produces these; the raster (``bev``), the reward and the pictures
+The world (``common.sim.sumo.world``) produces these; the raster (``bev``), the reward and the pictures
 consume them. All positions are in the world frame of the loaded SUMO net: x east, y north, metres;
 yaw counter-clockwise from +x in radians. Boxes are centre-based.
 """

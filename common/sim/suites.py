@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from common.sim.carla import CARLA_XODR as _XODR, read_route_file
-from common.sim.towns import import_opendrive, net_offset
-from common.sim.traffic import NOCRASH_TRAFFIC
+from common.sim.sumo.towns import import_opendrive, net_offset
+from common.sim.sumo.traffic import NOCRASH_TRAFFIC
 
 SUITE_DIR = Path(__file__).with_name("suites")
 

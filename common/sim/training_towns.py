@@ -29,7 +29,7 @@ CARLA = "carla"
 """The ``EnvConfig.towns`` entry that stands for CARLA's Town01–06."""
 
 PROCEDURAL_TOWNS = ("grid_small", "grid_one_lane", "grid_two_lane", "curvy_grid")
-"""The procedural training towns (``common.sim.towns``), the default without CARLA data."""
+"""The procedural training towns (``common.sim.sumo.towns``), the default without CARLA data."""
 
 ROACH_TRAFFIC: dict[str, tuple[tuple[int, int], tuple[int, int]]] = {
     "Town01": ((0, 150), (0, 300)), "Town02": ((0, 100), (0, 200)), "Town03": ((0, 120), (0, 120)),

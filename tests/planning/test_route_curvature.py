@@ -8,9 +8,9 @@ import pytest
 
 from common.planning import ReferencePath
 from common.sim import suites
-from common.sim.road_map import read_net
+from common.sim.sumo.road_map import read_net
 from common.sim.routes import LaneGraph, plan_route
-from common.sim.towns import load_town
+from common.sim.sumo.towns import load_town
 
 WINDOW = 8.0
 """The lane's turning rate is measured over this much road [m]: exact for a polyline, whatever its chords."""

@@ -7,12 +7,12 @@ import pytest
 
 from common.sim import suites
 from common.sim.carla import heading_matches, read_route_file
-from common.sim.road_map import read_net
+from common.sim.sumo.road_map import read_net
 from common.sim.routes import LaneGraph
-from common.sim.towns import import_opendrive, junction_kinds, net_offset
+from common.sim.sumo.towns import import_opendrive, junction_kinds, net_offset
 from common.sim.routes import plan_route
 from common.sim.referee import refereed
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from common.sim import suites
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, offset_polyline, read_net
+from common.sim.sumo.road_map import DrivableArea, build_road_map, is_car_lane, offset_polyline, read_net
 from common.sim.routes import LaneGraph, plan_route, point_at
-from common.sim.towns import load_town
+from common.sim.sumo.towns import load_town
 
 CARLA_SUITES = ["leaderboard_training", "leaderboard_testing"] + [
     f"nocrash_{level}_{town}" for town in ("Town01", "Town02") for level in ("empty", "regular", "dense")

@@ -15,7 +15,7 @@ from common.sim.env import INFRACTION_KEYS, EnvConfig, PlanRLEnv
 from common.sim.rule_brake import RuleBrakeConfig
 from common.sim.rules import RulesConfig
 from common.sim.scripted import ScriptedDriver
-from common.sim.world import WorldConfig
+from common.sim.sumo.world import WorldConfig
 
 TOWN = "grid_small"
 EMPTY = dict(towns=(TOWN,), vehicles=(0, 1), pedestrians=(0, 1))

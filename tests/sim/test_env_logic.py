@@ -151,7 +151,7 @@ def test_sumo_and_the_fake_world_both_offer_every_member_of_the_seam():
     from common.sim.backend import EgoView, WorldBackend, sumo_world
     from common.sim.referee import Refereed
     from common.sim.rules import RulesConfig
-    from common.sim.world_config import WorldConfig
+    from common.sim.sumo.world_config import WorldConfig
 
     members = {name for name in dir(WorldBackend) if not name.startswith("_")}
     assert {"reset", "reset_egos", "step", "step_egos", "replace_ego", "ego", "close", "road_map", "route",

@@ -12,7 +12,7 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics
 
 import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
 from common.sim.multi_env import TownVectorEnv
-from common.sim.sumo_ego import ego_id
+from common.sim.sumo.ego_vehicle import ego_id
 
 SMALL = dict(towns=["grid_small"], vehicles=[6, 7], pedestrians=[4, 5], bev={"size_px": 48})
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from common.sim.opendrive import OpenDriveError, prepare
-from common.sim.road_map import is_car_lane, read_net
+from common.sim.sumo.opendrive import OpenDriveError, prepare
+from common.sim.sumo.road_map import is_car_lane, read_net
 from common.sim.routes import LaneGraph, plan_route
-from common.sim.towns import TownError, import_opendrive
+from common.sim.sumo.towns import TownError, import_opendrive
 
 
 def _lanes(parking: bool) -> str:

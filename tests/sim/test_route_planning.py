@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from common.sim import towns
+from common.sim.sumo import towns
 from common.polyline import resample
-from common.sim.road_map import DrivableArea, lane_polygon, read_net
+from common.sim.sumo.road_map import DrivableArea, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, plan_route, point_at
 from common.sim.rules import RouteTracker
 from common.sim.state import RoadMap

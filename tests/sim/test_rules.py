@@ -89,7 +89,7 @@ def test_route_record_and_suite_summary_known_answers():
 
 
 def test_leaderboard_deviation_counts_distance_driven_off_route():
-    from common.sim.road_map import DrivableArea
+    from common.sim.sumo.road_map import DrivableArea
     from common.sim.rules import RuleChecker, RulesConfig
 
     area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
@@ -105,7 +105,7 @@ def test_leaderboard_deviation_counts_distance_driven_off_route():
 
 
 def _stop_rules():
-    from common.sim.road_map import DrivableArea
+    from common.sim.sumo.road_map import DrivableArea
     from common.sim.rules import RuleChecker, RulesConfig, StopLine
 
     area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
@@ -147,7 +147,7 @@ def test_a_served_stop_stays_served_until_the_line_is_approached_anew():
 def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_stop_short_time(town_cache, stop_short_time):
     from common.sim.referee import refereed
     from common.sim.rules import RulesConfig
-    from common.sim.world import World, WorldConfig
+    from common.sim.sumo.world import World, WorldConfig
     from common.vehicle import VehicleControl
     from tests.sim.test_world import TOWN, approach_route, lines_with_room
 

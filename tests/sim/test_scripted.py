@@ -21,7 +21,7 @@ from common.sim.scripted import ScriptedDriver
 from common.sim.scripted_hazards import HazardConfig, Obstacle, RouteWindow, signal_obstacles, vehicle_obstacles
 from common.sim.state import Route
 from common.sim.referee import refereed
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl, VehicleGeometry
 from tests.sim.staged import boxes, ego_state, light, snapshot as staged_snapshot, straight_route
 

@@ -9,12 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
-from common.sim import towns
+from common.sim.sumo import towns
 from common.sim.bev import BevMap
-from common.sim.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
+from common.sim.sumo.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.suites import SUITE_DIR, load_suite
-from common.sim.towns import JUNCTION_KINDS, TownSpec
+from common.sim.sumo.towns import JUNCTION_KINDS, TownSpec
 
 
 @pytest.fixture(scope="module")

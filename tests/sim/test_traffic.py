@@ -6,8 +6,8 @@ from __future__ import annotations
 import libsumo
 import pytest
 
-from common.sim.traffic import TrafficConfig
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.traffic import TrafficConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
 

@@ -70,7 +70,7 @@ def test_the_default_is_carla_only_where_all_six_maps_are(tmp_path):
 @pytest.mark.slow
 def test_a_training_episode_drives_a_carla_town_with_its_traffic(carla_dir, town_cache):
     from common.sim.env import EnvConfig, PlanRLEnv
-    from common.sim.world import WorldConfig
+    from common.sim.sumo.world import WorldConfig
 
     config = EnvConfig(towns=("carla",), carla_dir=str(carla_dir), world=WorldConfig(cache_dir=town_cache))
     env = PlanRLEnv(config)

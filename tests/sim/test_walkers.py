@@ -9,11 +9,11 @@ import libsumo
 import numpy as np
 import pytest
 
-from common.sim.road_map import read_net
+from common.sim.sumo.road_map import read_net
 from common.sim.routes import LanePiece
 from common.sim.state import Route
 from common.sim.referee import refereed
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
 

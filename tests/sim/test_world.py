@@ -16,7 +16,7 @@ from common.config import ConfigError, from_dict
 from common.sim.referee import refereed
 from common.sim.rules import RulesConfig, route_time_limit
 from common.sim.state import StepEvents
-from common.sim.world import World, WorldConfig, WorldError
+from common.sim.sumo.world import World, WorldConfig, WorldError
 from common.vehicle import VehicleControl
 
 TOWN = "grid_two_lane"

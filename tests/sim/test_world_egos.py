@@ -9,7 +9,7 @@ import pytest
 
 from common.sim.routes import LanePiece
 from common.sim.referee import refereed
-from common.sim.world import World, WorldConfig
+from common.sim.sumo.world import World, WorldConfig
 from common.vehicle import VehicleControl
 
 TOWN = "grid_small"

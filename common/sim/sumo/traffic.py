@@ -27,7 +27,7 @@ import libsumo
 import numpy as np
 
 from common.sim.routes import point_at
-from common.sim.world_config import TrafficConfig  # re-exported: the settings live apart from SUMO
+from common.sim.sumo.world_config import TrafficConfig  # re-exported: the settings live apart from SUMO
 
 NOCRASH_TRAFFIC: dict[str, dict[str, tuple[int, int]]] = {
     "empty": {"Town01": (0, 0), "Town02": (0, 0)},

@@ -21,7 +21,7 @@ import sumolib
 
 from common.sim.drivable import DrivableArea  # re-exported: older imports name it here
 from common.sim.state import RoadMap
-from common.sim.towns import TownError
+from common.sim.sumo.towns import TownError
 
 
 def read_net(net_path) -> sumolib.net.Net:

@@ -31,8 +31,8 @@ from libsumo import constants as tc
 
 from common.sim.rules import StopLine
 from common.sim.state import Boxes, Route, Signal, SignalState
-from common.sim.town_index import TownIndex
-from common.sim.walkers import Walker
+from common.sim.sumo.town_index import TownIndex
+from common.sim.sumo.walkers import Walker
 from common.vehicle import EgoState
 
 _VEHICLE_VARS = (tc.VAR_POSITION3D, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)

@@ -7,21 +7,21 @@
     world.close()
 
 Each step: the ego model (``common.sim.ego``) integrates the control over 0.1 s; the ego is mirrored into
-SUMO (``common.sim.sumo_ego``) so NPCs brake for it and yield to it (the sublane model is on, so a
+SUMO (``common.sim.sumo.ego_vehicle``) so NPCs brake for it and yield to it (the sublane model is on, so a
 lane-straddling ego is seen by both lanes, ``../shared/notes/sumo.md`` A3); SUMO advances; the agents
-within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.perception``).
+within ``perception_radius`` and the lights and stop signs near the ego are read (``common.sim.sumo.perception``).
 The world only reports that state: the rules judge it on the env side (``common.sim.referee``), so its
 snapshots carry no events; drive it through ``Refereed`` to have them. What a town holds that no episode changes is built once per town
-(``common.sim.town_index``). A reset starts SUMO afresh with the seed, so a seed and the same controls
+(``common.sim.sumo.town_index``). A reset starts SUMO afresh with the seed, so a seed and the same controls
 give the same episode (``loadState`` replays are not reproducible, sumo.md A4).
 
 SUMO's walkers keep to sidewalks, walking areas and crossings; one standing on a car lane (a staged
-jaywalker) is placed with ``hold_pedestrian`` and kept there each step (``common.sim.perception`` says
+jaywalker) is placed with ``hold_pedestrian`` and kept there each step (``common.sim.sumo.perception`` says
 why held walkers are read one by one). Walkers wait for the ego rather than walk into it
-(``common.sim.walkers``); NPC junction behaviour is set in a SUMO type file (``common.sim.traffic``).
+(``common.sim.sumo.walkers``); NPC junction behaviour is set in a SUMO type file (``common.sim.sumo.traffic``).
 Traffic is placed before SUMO's first step, so the reset's snapshot already shows it.
 
-A town may hold several egos at once (``reset_egos``, ``step_egos``; ``common.sim.world_ego`` holds
+A town may hold several egos at once (``reset_egos``, ``step_egos``; ``common.sim.sumo.world_ego`` holds
 what is each ego's own): one SUMO step moves them all, each sees the others as vehicles (they are
 vehicles to SUMO) and has its own route and episode clock; ``replace_ego`` starts a new episode
 for one ego on a new random route, away from the other egos and from traffic, while the town goes on.
@@ -42,16 +42,16 @@ import libsumo
 import numpy as np
 
 from common.sim.backend import RouteWish
-from common.sim.road_map import read_net
+from common.sim.sumo.road_map import read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, plan_route, point_at
 from common.sim.rules import StopLine
 from common.sim.state import RoadMap, Route, Snapshot
-from common.sim.sumo_ego import ego_id
-from common.sim.town_index import TownIndex
-from common.sim.towns import Town, TownError, load_town
-from common.sim.traffic import Traffic, vehicle_type_file
-from common.sim.world_config import WorldConfig  # re-exported: the settings live apart from SUMO
-from common.sim.world_ego import WorldEgo
+from common.sim.sumo.ego_vehicle import ego_id
+from common.sim.sumo.town_index import TownIndex
+from common.sim.sumo.towns import Town, TownError, load_town
+from common.sim.sumo.traffic import Traffic, vehicle_type_file
+from common.sim.sumo.world_config import WorldConfig  # re-exported: the settings live apart from SUMO
+from common.sim.sumo.world_ego import WorldEgo
 from common.vehicle import VehicleControl
 
 

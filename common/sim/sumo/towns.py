@@ -32,7 +32,7 @@ from typing import Literal
 
 import numpy as np
 
-from common.sim import opendrive
+from common.sim.sumo import opendrive
 
 JunctionKind = Literal["traffic_light", "allway_stop", "priority_stop", "priority", "right_before_left"]
 JUNCTION_KINDS: tuple[JunctionKind, ...] = (

@@ -1,6 +1,6 @@
 """One ego of a town: its car, its SUMO vehicle, its route and its episode clock.
 
-A ``World`` (``common.sim.world``) holds one of these per learning ego. Everything here belongs to one
+A ``World`` (``common.sim.sumo.world``) holds one of these per learning ego. Everything here belongs to one
 ego's episode: the ego model, the route (extended as it runs out), the route tracker, the walkers it
 holds back, and the time and distance since its episode began. What the town shares (SUMO, traffic,
 held walkers, the town index) stays with the World, which hands it in. The ego only reports its state:
@@ -15,13 +15,13 @@ import math
 import numpy as np
 
 from common.sim.ego import EgoModel
-from common.sim.perception import read_agents, read_signals, scan_agents, subscribe_agents
+from common.sim.sumo.perception import read_agents, read_signals, scan_agents, subscribe_agents
 from common.sim.routes import LanePiece, extend_route
 from common.sim.rules import RouteTracker
 from common.sim.state import RoadMap, Route, Snapshot, StepEvents
-from common.sim.sumo_ego import SumoEgo
-from common.sim.town_index import TownIndex
-from common.sim.walkers import Walker, WalkerYield
+from common.sim.sumo.ego_vehicle import SumoEgo
+from common.sim.sumo.town_index import TownIndex
+from common.sim.sumo.walkers import Walker, WalkerYield
 from common.vehicle import EgoState, VehicleControl
 
 

@@ -1,6 +1,6 @@
 """What the world needs to know about a town that no episode changes, read from its SUMO net once.
 
-The world (``common.sim.world``) builds a ``TownIndex`` the first time it loads a town and keeps it for
+The world (``common.sim.sumo.world``) builds a ``TownIndex`` the first time it loads a town and keeps it for
 every later reset there: the road map the BEV and the referee use, the lane graph
 routes are planned on, the stop lines of lights and stop signs, the sidewalks and crossings walkers
 use, and ``road_surface``, the raster that tells a walker standing on a car lane.
@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 
 from common.sim.drivable import DrivableArea
-from common.sim.road_map import build_road_map, is_car_lane, lane_polygon
+from common.sim.sumo.road_map import build_road_map, is_car_lane, lane_polygon
 from common.sim.routes import LaneGraph
 from common.sim.rules import StopLine
 from common.sim.state import RoadMap
-from common.sim.towns import Town
+from common.sim.sumo.towns import Town
 
 TURN_SWEPT_WIDTH = 3.0
 """Width of the band a car sweeps along a junction lane, its width with a margin for corner cutting [m]."""

@@ -29,7 +29,7 @@ import libsumo
 import numpy as np
 
 from common.sim.state import EgoState
-from common.sim.world_config import WalkerYieldConfig  # re-exported: the settings live apart from SUMO
+from common.sim.sumo.world_config import WalkerYieldConfig  # re-exported: the settings live apart from SUMO
 
 
 @dataclasses.dataclass(frozen=True)
