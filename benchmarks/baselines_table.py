@@ -7,6 +7,8 @@ Reads ``<suite>_<tag>.json`` (tags: the scripted expert's action modes by defaul
 checkpoint acted) for the procedural, NoCrash and Leaderboard suites and prints one markdown row per
 file found, plus the 76 Leaderboard routes pooled (means over routes, counts per km over all
 kilometres), with each row's failure categories: the infractions that failed a route, or how it ended.
+Files of ``planrl evaluate --repetitions N`` give each column as mean±std over the repetitions (the
+failure categories count every drive).
 """
 
 from __future__ import annotations
@@ -17,8 +19,8 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-from common.evaluation import summarize_suite
-from common.results import PAPER_COLUMNS
+from common.evaluation import summarize_repetitions
+from common.results import PAPER_COLUMNS, format_cell
 from common.sim.metrics import record_from_dict
 
 ROWS = (
@@ -54,8 +56,8 @@ def table(folder: Path, tags: tuple[str, ...] = TAGS) -> str:
             if not all(path.is_file() for path in paths):
                 continue
             records = [record for path in paths for record in json.loads(path.read_text())["routes"]]
-            summary = summarize_suite([record_from_dict(record) for record in records])
-            cells = [fmt.format(summary[key]) for key, _, fmt in PAPER_COLUMNS]
+            summary = summarize_repetitions([record_from_dict(record) for record in records])
+            cells = [format_cell(summary, column) for column in PAPER_COLUMNS]
             lines.append(f"| {label} | {tag} | " + " | ".join(cells) + f" | {failure_categories(records)} |")
     return "\n".join(lines)
 

@@ -198,7 +198,7 @@ def paper_columns(*keys: str) -> tuple[Column, ...]:
     return tuple(by_key[key] for key in keys)
 
 
-def _cell(metrics: dict, column: Column) -> str:
+def format_cell(metrics: dict, column: Column) -> str:
     """A metric, with its spread over repetitions where the result has one (``<name>/std``)."""
     if column.key not in metrics:
         return "-"
@@ -220,7 +220,7 @@ def format_table(results: list[EvaluationResult], best_step: int | None = None) 
         [
             str(r.step),
             str(r.version),
-            *[_cell(r.metrics, column) for column in columns],
+            *[format_cell(r.metrics, column) for column in columns],
             r.suite,
             "best" if r.step == best_step else "",
         ]

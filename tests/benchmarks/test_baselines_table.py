@@ -33,3 +33,12 @@ def test_rows_for_the_tags_asked_for(tmp_path):
     rows = table(tmp_path, ("sampled", "mode")).splitlines()[2:]
     assert [row.split(" | ")[:2] for row in rows] == [["| procedural_eval (24)", "sampled"],
                                                        ["| procedural_eval (24)", "mode"]]
+
+
+def test_repetitions_give_mean_and_spread(tmp_path):
+    routes = [{**record(success, 1.0), "repetition": repetition}
+              for repetition, success in ((0, 1), (1, 0), (2, 1))]
+    (tmp_path / "nocrash_dense_Town01_mode.json").write_text(json.dumps({"routes": routes}))
+    (row,) = table(tmp_path, ("mode",)).splitlines()[2:]
+    # SR per repetition 100, 0, 100: mean 67, sample std 58
+    assert row.split(" | ")[2] == "67±58"
