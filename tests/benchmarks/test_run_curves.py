@@ -1,0 +1,31 @@
+"""A run's curves from its progress.csv and the evaluator's results."""
+
+from __future__ import annotations
+
+import json
+
+from benchmarks.run_curves import main
+
+
+def test_curves_and_scores_of_a_run(tmp_path):
+    run = tmp_path / "run"
+    (run / "evaluation").mkdir(parents=True)
+    rows = ["step,episode_return,learning_rate", *(f"{2048 * k},{10.0 * k},0.0001" for k in range(1, 8))]
+    (run / "progress.csv").write_text("\n".join(rows) + "\n")
+    results = [{"step": step, "suite": "procedural_eval",
+                "metrics": {"driving_score": score, "sampled/driving_score": score / 2, "ended/blocked": 1.0}}
+               for step, score in ((8192, 40.0), (4096, 20.0))]
+    (run / "evaluation" / "results.jsonl").write_text("".join(json.dumps(result) + "\n" for result in results))
+
+    assert main([str(run), "--out", str(tmp_path / "out")]) == 0
+    names = {path.name for path in (tmp_path / "out").iterdir()}
+    assert names == {"training_return.png", "learning_rate.png", "evaluation_driving_score.png", "evaluation.json"}
+    scores = json.loads((tmp_path / "out" / "evaluation.json").read_text())
+    assert [(row["step"], row["driving_score"], row["sampled/driving_score"]) for row in scores] == [
+        (4096, 20.0, 10.0), (8192, 40.0, 20.0)]
+    assert "ended/blocked" not in scores[0]
+
+
+def test_a_folder_without_a_run_is_refused(tmp_path, capsys):
+    assert main([str(tmp_path), "--out", str(tmp_path / "out")]) == 2
+    assert "has no progress.csv" in capsys.readouterr().err
