@@ -100,7 +100,8 @@ def _in_memory(name: str, payload: dict[str, Any]) -> dict[str, Any]:
     if payload["format"] == 1:
         return payload
     try:
-        weights = policy_from_bytes(payload["policy"])
+        policy = payload["policy"]
+        weights = policy_from_bytes(policy.numpy().tobytes() if isinstance(policy, torch.Tensor) else policy)
     except KeyError:
         raise CheckpointReadError(f"{name}: no policy in it") from None
     except WireError as error:
@@ -117,7 +118,9 @@ def _in_file(payload: dict[str, Any]) -> dict[str, Any]:
     policy = policy_to_bytes(learner["policy"], payload["policy_config"], learner["update_count"],
                              learner["env_steps"])
     kept = {key: value for key, value in payload.items() if key != "policy_config"}
-    return {**kept, "format": FORMAT_VERSION, "policy": policy,
+    # As a uint8 tensor, stored raw: torch.save's pickle protocol 2 writes ``bytes`` as latin-1 text in
+    # UTF-8, half again their size, and torch.load's safe unpickler warns on the protocols that do not.
+    return {**kept, "format": FORMAT_VERSION, "policy": torch.frombuffer(bytearray(policy), dtype=torch.uint8),
             "learner": {key: value for key, value in learner.items() if key != "policy"}}
 
 

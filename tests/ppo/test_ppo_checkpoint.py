@@ -150,7 +150,8 @@ def test_a_checkpoint_holds_the_policy_as_policy_bytes_and_one_of_format_1_still
     path = save_checkpoint(tmp_path, learner)
     payload = torch.load(path, weights_only=True)
     assert payload["format"] == 2 and "policy" not in payload["learner"] and "policy_config" not in payload
-    carried = policy_from_bytes(payload["policy"])  # the bytes the weight broadcast and route workers use
+    # the bytes the weight broadcast and route workers use, kept as a uint8 tensor (stored raw)
+    carried = policy_from_bytes(payload["policy"].numpy().tobytes())
     assert carried.version == learner.update_count and carried.policy == to_dict(learner.policy.config)
     for name, tensor in learner.policy.state_dict().items():
         assert np.array_equal(carried.arrays[name], tensor.numpy()), name
@@ -216,6 +217,8 @@ def test_the_shipped_model_reads_the_same_once_exported_as_policy_bytes(tmp_path
     exported = export_policy(model, tmp_path / "again.pt")
     _, again = read_payload(exported)
     assert torch.load(exported, weights_only=True)["format"] == 2
+    # the policy bytes are stored raw: no larger than the format-1 file of the same weights
+    assert exported.stat().st_size < 1.02 * model.stat().st_size
     assert again["policy_config"] == shipped["policy_config"] and again["preset"] == shipped["preset"]
     assert again["learner"]["policy"].keys() == shipped["learner"]["policy"].keys()
     for name, tensor in shipped["learner"]["policy"].items():
