@@ -120,7 +120,7 @@ def test_suite_subsets_resume_and_merge(capsys, tmp_path):
 def test_an_interrupted_collection_resumes(tmp_path):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "services.cli", "collect", "--policy", "scripted", "--town", "grid_small",
-               "--episodes", "4", "--steps", "150", "--out", str(out), "--no-progress"]
+               "--episodes", "4", "--steps", "400", "--out", str(out), "--no-progress"]
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
@@ -133,7 +133,8 @@ def test_an_interrupted_collection_resumes(tmp_path):
     assert process.returncode == 130, output
     assert "run the same command again to resume" in output
     finished = _files(out)
-    # four episodes: on a busy machine this loop may wake late, and the interruption must still find one to go
+    # four long episodes: in full-suite runs 150-step ones (3 s each) were all written before this loop saw
+    # one done and the next one open
     assert 1 <= len(finished) < 4 and not list(out.glob(".*.tmp"))  # the file being written was dropped
 
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
