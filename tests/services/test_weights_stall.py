@@ -13,7 +13,7 @@ import time
 
 from common.wire import keys
 from common.wire.codec import decode, encode
-from common.wire.schema import Rollout, Weights
+from common.wire.schema import Weights
 from common.wire.session import declare_publisher
 from tests.services.conftest import TINY_PPO, TOY_ENV, Watcher, toy_segment, wait_until
 

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from common.sim import suites
-from common.sim.sumo.road_map import DrivableArea, build_road_map, is_car_lane, offset_polyline, read_net
+from common.sim.drivable import DrivableArea
+from common.sim.sumo.road_map import build_road_map, is_car_lane, offset_polyline, read_net
 from common.sim.routes import LaneGraph, plan_route, point_at
 from common.sim.sumo.towns import load_town
 

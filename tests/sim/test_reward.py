@@ -158,7 +158,7 @@ def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None):
     """Drive a training episode along +x towards a stop line at x = 50 with the per-step ``speeds``: (rewards,
     desired speeds, the event that ended it or None). The rules referee and the reward see the stop sign as
     the world shows it: 'stop' while owed, 'off' once served, gone once passed."""
-    from common.sim.sumo.road_map import DrivableArea
+    from common.sim.drivable import DrivableArea
     from common.sim.rules import RuleChecker, RulesConfig, StopLine
     from common.sim.state import StepEvents
 

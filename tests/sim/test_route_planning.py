@@ -10,7 +10,8 @@ import pytest
 
 from common.sim.sumo import towns
 from common.polyline import resample
-from common.sim.sumo.road_map import DrivableArea, lane_polygon, read_net
+from common.sim.drivable import DrivableArea
+from common.sim.sumo.road_map import lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, plan_route, point_at
 from common.sim.rules import RouteTracker
 from common.sim.state import RoadMap

@@ -89,7 +89,7 @@ def test_route_record_and_suite_summary_known_answers():
 
 
 def test_leaderboard_deviation_counts_distance_driven_off_route():
-    from common.sim.sumo.road_map import DrivableArea
+    from common.sim.drivable import DrivableArea
     from common.sim.rules import RuleChecker, RulesConfig
 
     area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
@@ -105,7 +105,7 @@ def test_leaderboard_deviation_counts_distance_driven_off_route():
 
 
 def _stop_rules():
-    from common.sim.sumo.road_map import DrivableArea
+    from common.sim.drivable import DrivableArea
     from common.sim.rules import RuleChecker, RulesConfig, StopLine
 
     area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)

@@ -11,7 +11,8 @@ import pytest
 
 from common.sim.sumo import towns
 from common.sim.bev import BevMap
-from common.sim.sumo.road_map import DrivableArea, build_road_map, is_car_lane, lane_polygon, read_net
+from common.sim.drivable import DrivableArea
+from common.sim.sumo.road_map import build_road_map, is_car_lane, lane_polygon, read_net
 from common.sim.routes import LaneGraph, LanePiece, RouteError, RoutesConfig, extend_route, plan_route, random_route
 from common.sim.suites import SUITE_DIR, load_suite
 from common.sim.sumo.towns import JUNCTION_KINDS, TownSpec

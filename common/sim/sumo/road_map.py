@@ -19,7 +19,6 @@ import cv2
 import numpy as np
 import sumolib
 
-from common.sim.drivable import DrivableArea  # re-exported: older imports name it here
 from common.sim.state import RoadMap
 from common.sim.sumo.towns import TownError
 
