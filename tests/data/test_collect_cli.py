@@ -120,8 +120,11 @@ def test_suite_subsets_resume_and_merge(capsys, tmp_path):
 def test_an_interrupted_collection_resumes(tmp_path):
     out = tmp_path / "out"
     command = [sys.executable, "-m", "services.cli", "collect", "--policy", "scripted", "--town", "grid_small",
-               "--episodes", "4", "--steps", "400", "--out", str(out), "--no-progress"]
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+               "--episodes", "3", "--steps", "150", "--out", str(out), "--no-progress"]
+    # An ignored SIGINT is inherited, and Python then installs no Ctrl-C handler: in full-suite runs the
+    # collection ran on through the interruption, so the child starts with the default disposition.
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         # one episode done and the next one being written: the interruption has a file to drop
@@ -133,15 +136,13 @@ def test_an_interrupted_collection_resumes(tmp_path):
     assert process.returncode == 130, output
     assert "run the same command again to resume" in output
     finished = _files(out)
-    # four long episodes: in full-suite runs 150-step ones (3 s each) were all written before this loop saw
-    # one done and the next one open
-    assert 1 <= len(finished) < 4 and not list(out.glob(".*.tmp"))  # the file being written was dropped
+    assert 1 <= len(finished) < 3 and not list(out.glob(".*.tmp"))  # the file being written was dropped
 
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    assert f"{len(finished)} of 4 already done" in result.stderr
+    assert f"{len(finished)} of 3 already done" in result.stderr
     after = _files(out)
-    assert len(after) == 4 and {name: after[name] for name in finished} == finished
+    assert len(after) == 3 and {name: after[name] for name in finished} == finished
 
 
 @pytest.mark.slow
