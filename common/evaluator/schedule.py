@@ -62,8 +62,8 @@ class Pending:
                 del self._by_step[step]
             if not self._by_step:
                 return None
-            scored = sorted({0, *(result.step for result in done.all())} if every > 0 else
-                            (result.step for result in done.all()))
+            steps = {result.step for result in done.all()}
+            scored = sorted(steps | {0} if every > 0 else steps)
             newest = max(self._by_step)
             if not scored or newest - scored[-1] >= least:
                 return self._by_step.pop(newest)
