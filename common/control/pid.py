@@ -60,7 +60,8 @@ class PidConfig:
     coast_decel: float = 0.15
     """Deceleration of drag and rolling resistance the throttle makes up for [m/s²]."""
     stop_speed: float = 0.1
-    """Planned and actual speeds below this mean "stand still": hold the brake [m/s]."""
+    """A plan whose speeds all stay below this, with the ego below it too, means "stand still": hold the
+    brake [m/s]."""
     hold_brake: float = 0.5
     """Brake held while standing still [0, 1]."""
 
@@ -141,7 +142,10 @@ class TrajectoryTracker:
             target_speed = speeds[index] + planned_accel * (t_ahead - times[index])
         else:
             planned_accel, target_speed = 0.0, speeds[0]
-        if target_speed < cfg.stop_speed and ego.speed < cfg.stop_speed:
+        # The whole plan decides, not its speed at t_ahead: from rest, any acceleration under
+        # stop_speed / speed_lookahead (0.5 m/s²) plans less than stop_speed there, and holding the brake
+        # on it made a gentle start impossible: a policy asking for 0.2 m/s² at a green light stood for good.
+        if max(speeds) < cfg.stop_speed and ego.speed < cfg.stop_speed:
             self._longitudinal.reset()
             return VehicleControl(throttle=0.0, steer=steer, brake=cfg.hold_brake)
         error = target_speed - ego.speed
