@@ -58,8 +58,16 @@ class EnvConfig:
     rule: RuleBrakeConfig = RuleBrakeConfig()
     episodes_per_town: int = 200
     """Training with several egos in one town (the vector env, ``common.sim.multi_env``): SUMO restarts,
-    with a new town and traffic drawn, once this many episodes have ended in it (the other egos'
-    episodes are then truncated). An ego env of its own restarts SUMO on every reset, as evaluation does."""
+    with a new town and traffic drawn, once this many episodes have ended in it or it has run
+    ``town_steps`` steps, whichever comes first (the other egos' episodes are then truncated). An ego env
+    of its own restarts SUMO on every reset, as evaluation does."""
+    town_steps: int = 1000
+    """The most steps (10 per simulated second; one step moves all its egos) a shared town runs before SUMO
+    restarts with a newly drawn one. Without it a town lived until ``episodes_per_town`` episodes had
+    ended, and once episodes lasted 2,000 steps that was hundreds of thousands of env steps: a
+    CARLA-towns run ran no red light from 700k to 950k steps (Town03 and Town05 have none), then 60 % of
+    its episodes ended at one once a restart drew other towns. 1000 steps cost a restart (0.3-3 s on
+    CARLA's towns) per 25-50 s of driving."""
 
     def __post_init__(self) -> None:
         if self.action_mode not in ("plan", "control"):
@@ -79,5 +87,7 @@ class EnvConfig:
             raise ValueError("max_episode_steps and route_index must not be negative")
         if self.episodes_per_town < 1:
             raise ValueError(f"episodes_per_town must be at least 1, got {self.episodes_per_town}")
+        if self.town_steps < 1:
+            raise ValueError(f"town_steps must be at least 1, got {self.town_steps}")
         if not math.isclose(self.world.step_length, 0.1):
             raise ValueError("the BEV history and the planner assume 10 Hz: world.step_length must be 0.1 s")

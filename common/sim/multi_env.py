@@ -15,7 +15,7 @@ the first observation of its next one, with the last observation and info in ``i
 ``infos["final_info"]`` (masks ``_final_obs``/``_final_info``); its reward, terminated and truncated are
 those of the ending step. The ego is re-placed on a new random route away from the others while the
 town goes on (``World.replace_ego``). Once ``EnvConfig.episodes_per_town`` episodes have ended in a town,
-SUMO restarts with a newly drawn town and traffic: the egos whose episodes had not ended are truncated
+or it has run ``EnvConfig.town_steps`` steps, SUMO restarts with a newly drawn town and traffic: the egos whose episodes had not ended are truncated
 on that step (their ``final_obs`` is that step's observation, so a truncation bootstrap stays right).
 
 ``reset(seed=s)`` draws the town, traffic counts and SUMO seed from a generator seeded with ``s`` (then
@@ -84,6 +84,7 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": AutoresetMode.SAME_STEP}
         self.town = ""
         self.episodes_in_town = 0
+        self.steps_in_town = 0
         self.town_restarts = 0
         """SUMO starts since construction (the first one included)."""
         self.timings: dict[str, float] = {"restart": 0.0, "replace": 0.0}
@@ -120,7 +121,9 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
         infos = [result[4] for result in results]
         ended = terminated | truncated
         self.episodes_in_town += int(ended.sum())
-        restart = bool(ended.any()) and self.episodes_in_town >= self.config.episodes_per_town
+        self.steps_in_town += 1
+        restart = ((bool(ended.any()) and self.episodes_in_town >= self.config.episodes_per_town)
+                   or self.steps_in_town >= self.config.town_steps)
         if restart:
             truncated |= ~ended  # the town goes: every episode in it ends here
             ended[:] = True
@@ -149,7 +152,7 @@ class TownVectorEnv(gymnasium.vector.VectorEnv):
             self.config, self._np_random, self._fixed_town or None,
             lambda name, seed, vehicles, pedestrians: self.world.reset_egos(name, seed, vehicles, pedestrians,
                                                                             [None] * self.num_envs))
-        self.town, self.episodes_in_town = town, 0
+        self.town, self.episodes_in_town, self.steps_in_town = town, 0, 0
         self.town_restarts += 1
         self.timings["restart"] += time.perf_counter() - started
         firsts = [ego.begin_episode(snapshot, town) for ego, snapshot in zip(self.egos, snapshots)]

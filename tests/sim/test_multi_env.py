@@ -99,6 +99,18 @@ def test_the_town_restarts_after_its_episodes_and_truncates_the_rest():
         envs.close()
 
 
+def test_the_town_restarts_after_its_steps_whether_or_not_episodes_end():
+    envs = make(egos=2, episodes_per_town=1000, town_steps=25)
+    try:
+        envs.reset(seed=1)
+        for step, (_, (_, _, terminated, truncated, infos)) in enumerate(random_steps(envs, 60, seed=2), 1):
+            assert envs.town_restarts == 1 + step // 25
+            if step % 25 == 0:
+                assert (terminated | truncated).all() and infos["_final_obs"].all()
+    finally:
+        envs.close()
+
+
 def rollout(envs, seed):
     observations, infos = envs.reset(seed=seed)
     data = [observations, infos]
