@@ -208,8 +208,8 @@ def _serve(env_id: str, kwargs: dict[str, Any], count: int, offset: int, total: 
                 answer = (rewards, terminated, truncated, infos)
             _write(rows, observations, offset, count)
             pipe.send(("ok", answer))
-    except (KeyboardInterrupt, EOFError, BrokenPipeError):
-        pass  # the parent stopped, or is stopping
+    except (KeyboardInterrupt, EOFError, ConnectionError):
+        pass  # the parent stopped, or is stopping, or died (a reset connection, not only an EOF)
     except Exception as error:  # noqa: BLE001 - reported to the parent, which decides
         pipe.send(("error", f"{type(error).__name__}: {error}"))
     finally:

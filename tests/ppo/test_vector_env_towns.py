@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -76,6 +81,25 @@ def test_a_dead_env_process_is_an_error_naming_it():
             envs.step(np.zeros((4, 2), np.float32))
     finally:
         envs.close(terminate=True)
+
+
+def test_env_processes_of_a_killed_parent_exit_without_a_traceback():
+    """kill -9 of an actor leaves its env processes reading a reset connection: they must go quietly."""
+    with subprocess.Popen(
+        [sys.executable, "-c", "import sys; from common.ppo.vector_env import ProcessVectorEnv\n"
+         f"envs = ProcessVectorEnv({TOY!r}, 2, 1); envs.reset(seed=0)\n"
+         "for pipe in envs._pipes: pipe.send(('step', envs.single_action_space.sample()[None]))\n"
+         "print(*(p.pid for p in envs._processes), flush=True); sys.stdin.read()"],  # dies with answers unread
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    ) as parent:
+        children = [int(pid) for pid in parent.stdout.readline().split()]
+        assert len(children) == 2, parent.stderr.read()
+        parent.kill()
+        errors = parent.stderr.read()  # to EOF: every env process, which shares this pipe, has closed it
+    assert "Traceback" not in errors, errors
+    for pid in children:  # gone, or a zombie waiting for init to reap it
+        status = Path(f"/proc/{pid}/status")
+        assert not status.exists() or "\nState:\tZ" in status.read_text()
 
 
 def test_the_collector_cuts_a_town_of_egos_into_one_segment_per_ego():
