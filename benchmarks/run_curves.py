@@ -4,7 +4,7 @@
 
 Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation/results.jsonl`` (one
 line per scored checkpoint) of a ``planrl up`` or ``planrl train`` run and writes ``training_return.png``,
-``learning_rate.png`` and ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled
+``training_reward_per_step.png``, ``learning_rate.png`` and ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled
 actions) to ``--out``, with ``evaluation.json``: the scores per checkpoint, for a table.
 """
 
@@ -43,6 +43,12 @@ def write(run_dir: Path, out: Path) -> list[Path]:
     if plot(out / "training_return.png", "training return (mean of 5 updates)", "episode return",
             {name: [smoothed_curve(progress, RETURN)]}):
         written.append(out / "training_return.png")
+    if "episode_length" in progress and RETURN in progress:
+        # Comparable when episodes are cut (shared towns restart every town_steps), unlike the return.
+        progress["reward_per_step"] = progress[RETURN] / progress["episode_length"]
+        if plot(out / "training_reward_per_step.png", "training reward per step (episode return / length)",
+                "reward per step", {name: [smoothed_curve(progress, "reward_per_step")]}):
+            written.append(out / "training_reward_per_step.png")
     if "learning_rate" in progress and plot(out / "learning_rate.png", "learning rate (KL schedule)", "Adam step size",
                                             {name: [(progress["step"], progress["learning_rate"])]}):
         written.append(out / "learning_rate.png")
