@@ -4,8 +4,9 @@
 
 Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation/results.jsonl`` (one
 line per scored checkpoint) of a ``planrl up`` or ``planrl train`` run and writes ``training_return.png``,
-``training_reward_per_step.png``, ``learning_rate.png`` and ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled
-actions) to ``--out``, with ``evaluation.json``: the scores per checkpoint, for a table.
+``training_reward_per_step.png``, ``learning_rate.png`` and ``evaluation_driving_score.png`` (by the mode
+and, where scored, by sampled actions) to ``--out``, with ``evaluation.json``: the scores per checkpoint,
+for a table.
 """
 
 from __future__ import annotations

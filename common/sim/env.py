@@ -84,7 +84,8 @@ Render modes: ``"rgb_array"`` only; ``render_mode="human"`` works through gymnas
 wrapper, which ``gymnasium.make`` applies with a warning and which needs pygame (not a dependency here).
 For training, ``gymnasium.make_vec("PlanRL/Town-v0", num_envs=K, vectorization_mode="vector_entry_point")``
 drives K egos in one shared town, re-placing an ego whose episode ends while the town goes on
-(``common.sim.multi_env``, same-step autoreset); ``EnvConfig.episodes_per_town`` and ``town_steps`` say when SUMO restarts.
+(``common.sim.multi_env``, same-step autoreset); ``EnvConfig.episodes_per_town`` and ``town_steps`` say
+when SUMO restarts.
 
 ## Info
 | key             | content                                                                          |

@@ -15,8 +15,9 @@ the first observation of its next one, with the last observation and info in ``i
 ``infos["final_info"]`` (masks ``_final_obs``/``_final_info``); its reward, terminated and truncated are
 those of the ending step. The ego is re-placed on a new random route away from the others while the
 town goes on (``World.replace_ego``). Once ``EnvConfig.episodes_per_town`` episodes have ended in a town,
-or it has run ``EnvConfig.town_steps`` steps, SUMO restarts with a newly drawn town and traffic: the egos whose episodes had not ended are truncated
-on that step (their ``final_obs`` is that step's observation, so a truncation bootstrap stays right).
+or it has run ``EnvConfig.town_steps`` steps, SUMO restarts with a newly drawn town and traffic: the egos
+whose episodes had not ended are truncated on that step (their ``final_obs`` is that step's observation,
+so a truncation bootstrap stays right).
 
 ``reset(seed=s)`` draws the town, traffic counts and SUMO seed from a generator seeded with ``s`` (then
 from the same generator at each restart); ``options={"town": name}`` fixes the town until the next reset.
