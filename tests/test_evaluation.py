@@ -6,12 +6,12 @@ import json
 import pytest
 
 import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
-from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.sim.suites import load_suite
 from common.evaluation import evaluate_suite
 from common.sim.metrics import record_from_dict, record_to_dict
 from common.wire.schema import EvaluationResult
+from tests.standing import standing_policy
 
 ENV = {"mode": "eval", "suite": "procedural_smoke", "evaluation_rules": {"blocked_time": 3.0}}
 
@@ -20,8 +20,7 @@ def test_a_standing_policy_is_scored_blocked_on_the_full_route_length():
     env = EnvFactory("PlanRL/Town-v0", ENV)()
     spaces = env.observation_space, env.action_space
     env.close()
-    policy = Policy.build(PolicyConfig(), *spaces).eval()
-    # The initial policy's mode asks for almost no acceleration, so the car stands still until blocked.
+    policy = standing_policy(*spaces)  # stands still until blocked
     summary, records = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], in_process=True)
     (record,) = records
     entry = load_suite("procedural_smoke").entries[0]
@@ -51,7 +50,7 @@ def test_a_pool_keeps_its_env_processes_from_one_suite_to_the_next():
     env = EnvFactory("PlanRL/Town-v0", ENV)()
     spaces = env.observation_space, env.action_space
     env.close()
-    policy = Policy.build(PolicyConfig(), *spaces).eval()
+    policy = standing_policy(*spaces)
     fresh = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0])
     with RoutePool("PlanRL/Town-v0", ENV, 1) as pool:
         first = evaluate_suite(policy, "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], pool=pool)

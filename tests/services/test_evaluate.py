@@ -12,6 +12,7 @@ import pytest
 
 from services import evaluate as command
 from services.drivers import parse_routes
+from tests.standing import standing_policy
 
 SHORT = [[177.75, 230.65], [177.75, 250.65]]
 """20 m straight north on grid_small."""
@@ -79,16 +80,15 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
     import gymnasium as gym
 
     import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
-    from common.policy import Policy, PolicyConfig
     from common.ppo.checkpoint import save_checkpoint
     from common.ppo.update import PRESETS, Learner
 
     env = gym.make("PlanRL/Town-v0", action_mode="plan")
     spaces = env.observation_space, env.action_space
     env.close()
-    learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
+    learner = Learner(standing_policy(*spaces), PRESETS["small"], "cpu", seed=0)
     # The run's env settings travel with the checkpoint; the training towns do not, a short blocked time
-    # (an evaluation setting) does, which keeps the standing initial policy's route short.
+    # (an evaluation setting) does, which keeps the standing policy's route short.
     run_env = {"action_mode": "plan", "towns": ["grid_small"], "evaluation_rules": {"blocked_time": 3.0}}
     extra = {"train_config": {"env_id": "PlanRL/Town-v0", "env": run_env}}
     checkpoint = save_checkpoint(tmp_path / "checkpoints", learner, extra)

@@ -14,7 +14,6 @@ from common.wire.schema import CheckpointAnnouncement
 def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, endpoint, tmp_path):
     import common.sim  # noqa: F401  (registers PlanRL/Town-v0)
     from common.evaluation import evaluate_suite
-    from common.policy import Policy, PolicyConfig
     from common.ppo.checkpoint import load_policy, save_checkpoint
     from common.ppo.update import PRESETS, Learner
     from common.ppo.vector_env import EnvFactory
@@ -26,14 +25,15 @@ def test_a_lead_a_helper_and_a_dying_helper_score_as_one_evaluator(services, end
     from common.evaluator.book import suite_tag
     from services.results import query_results
     from tests.services.conftest import Watcher, wait_until
+    from tests.standing import standing_policy
 
     run, seed = "sharing", 100
-    # The initial policy stands still: with a short blocked time each route ends within seconds.
+    # A standing policy: with a short blocked time each route ends within seconds.
     env = {"mode": "eval", "suite": "procedural_smoke", "evaluation_rules": {"blocked_time": 3.0}}
     probe = EnvFactory("PlanRL/Town-v0", env)()
     spaces = probe.observation_space, probe.action_space
     probe.close()
-    learner = Learner(Policy.build(PolicyConfig(), *spaces), PRESETS["small"], "cpu", seed=0)
+    learner = Learner(standing_policy(*spaces), PRESETS["small"], "cpu", seed=0)
     checkpoint = save_checkpoint(tmp_path / "run" / "checkpoints", learner)
     # Two repetitions: the book numbers (route, repetition) runs, lead and helpers alike.
     _, alone = evaluate_suite(load_policy(checkpoint, *spaces), "PlanRL/Town-v0", env, 1, seed, in_process=True,
