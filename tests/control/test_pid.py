@@ -48,11 +48,15 @@ def test_standing_still_holds_the_brake() -> None:
     assert control.throttle == 0.0 and control.brake == PidConfig().hold_brake
 
 
+def straight_reference() -> ReferencePath:
+    """100 m of road along x."""
+    return ReferencePath.from_points(np.column_stack([np.arange(0.0, 100.0), np.zeros(100)]))
+
+
 @pytest.mark.parametrize("accel_lon", [0.15, 0.3, 1.0])
 def test_a_gentle_start_from_rest_gets_going(accel_lon) -> None:
     """The planned speed 0.2 s ahead of a start at 0.3 m/s² is under stop_speed; the plan still moves."""
-    reference = ReferencePath.from_points(np.column_stack([np.arange(0.0, 100.0), np.zeros(100)]))
-    model, tracker = EgoModel(), TrajectoryTracker()
+    reference, model, tracker = straight_reference(), EgoModel(), TrajectoryTracker()
     ego = model.reset(10.0, 0.0, 0.0, speed=0.0)
     for _ in range(30):
         ego = model.step(tracker.control(ego, plan_trajectory(reference, ego, accel_lon, 0.0, PlannerConfig())), 0.1)
@@ -60,7 +64,7 @@ def test_a_gentle_start_from_rest_gets_going(accel_lon) -> None:
 
 
 def test_a_plan_that_stays_at_rest_holds_the_brake() -> None:
-    reference = ReferencePath.from_points(np.column_stack([np.arange(0.0, 100.0), np.zeros(100)]))
+    reference = straight_reference()
     ego = EgoModel().reset(10.0, 0.0, 0.0, speed=0.0)
     for accel_lon in (-3.2, -0.5, 0.0, 0.05):
         control = TrajectoryTracker().control(ego, plan_trajectory(reference, ego, accel_lon, 0.0, PlannerConfig()))

@@ -12,7 +12,6 @@ from common.policy import Policy, PolicyConfig
 from common.ppo.vector_env import EnvFactory
 from common.wire import keys
 from common.wire.codec import Rejections, encode
-
 from common.wire.session import declare_publisher
 from common.wire.tensors import policy_from_bytes, policy_to_bytes
 from services.actor.main import load_weights
