@@ -143,7 +143,8 @@ class Progress:
             self._base_step, self._base_time = self.bar.n, time.monotonic()
         self.bar.n = steps
         postfix = {"v": status.get("version"), "learner": status.get("phase"), "actors": status.get("actors"),
-                   "ret": f"{float(status.get('episode_return', 0.0)):.2f}", "stale": status.get("stale_segments")}
+                   "ret": f"{float(status.get('episode_return', 0.0)):.2f}",
+                   "r/step": f"{float(status.get('reward_per_step', 0.0)):.3f}", "stale": status.get("stale_segments")}
         waiting = self.waiting_actors()
         if waiting:
             postfix["waiting for weights"] = waiting

@@ -156,7 +156,9 @@ class _Progress(Hooks):
         learner = self.training.learner
         self.log.write(learner.env_steps, metrics)
         if self.training.mean_return is not None:
-            self.bar.set_postfix(ret=f"{self.training.mean_return:.2f}", upd=learner.update_count, refresh=False)
+            self.bar.set_postfix({"ret": f"{self.training.mean_return:.2f}",
+                                  "r/step": f"{self.training.reward_per_step or 0.0:.3f}", "upd": learner.update_count},
+                                 refresh=False)
         self.bar.update(sum(segment.length for segment in segments))
 
 

@@ -241,10 +241,13 @@ class Minibatcher:
 
 
 def episode_statistics(segments: Sequence[Segment]) -> dict[str, float]:
-    """Means of the episodes that ended in these segments, and event counts, for the training log."""
+    """Means of the episodes that ended in these segments, the mean reward per step, and event counts, for
+    the training log. The reward per step compares across runs whose episodes are cut at other lengths."""
     returns = np.concatenate([s.episode_returns for s in segments]) if segments else np.zeros(0)
     lengths = np.concatenate([s.episode_lengths for s in segments]) if segments else np.zeros(0)
     stats: dict[str, float] = {"episodes": float(len(returns))}
+    if segments:
+        stats["reward_per_step"] = float(np.mean(np.concatenate([s.rewards for s in segments])))
     if len(returns):
         stats["episode_return"] = float(np.mean(returns))
         stats["episode_length"] = float(np.mean(lengths))

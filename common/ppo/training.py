@@ -201,6 +201,8 @@ class Training:
     def __init__(self, learner: Learner, checkpoints: Checkpoints, total_steps: int) -> None:
         self.learner, self.checkpoints, self.total_steps = learner, checkpoints, total_steps
         self.recent_returns: collections.deque[float] = collections.deque(maxlen=RECENT_EPISODES)
+        self.reward_per_step: float | None = None
+        """Mean reward per env step of the last update's samples."""
         self.nonfinite_updates = 0
         """Updates dropped because they made weights or optimiser state non-finite."""
         self.unreadable: list[str] = []
@@ -260,6 +262,7 @@ class Training:
             for segment in segments:
                 self.recent_returns.extend(segment.episode_returns.tolist())
             metrics.update(episode_statistics(segments))
+            self.reward_per_step = metrics.get("reward_per_step")
             metrics.update(experience.metrics)
             # Checkpoint before the hooks publish: actors then never act with weights a resumed run lacks.
             if self.checkpoints.due(learner.update_count):

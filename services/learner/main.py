@@ -113,6 +113,7 @@ class ServiceHooks(Hooks):
             "duplicate_segments": intake.duplicate_segments, "nonfinite_updates": self.training.nonfinite_updates,
             "checkpoint_failures": self.checkpoints.write_failures, "dropped_payloads": sum(intake.dropped.values()),
             "dropped_mib": intake.dropped_bytes / MIB, "episode_return": self.training.mean_return or 0.0,
+            "reward_per_step": self.training.reward_per_step or 0.0,
             **self.timer.mean_ms(),
         }
 

@@ -123,6 +123,8 @@ def test_episode_statistics_summarise_finished_episodes():
     a, b = make_segment(5), make_segment(5, env_index=1)
     a = dataclasses.replace(a, episode_returns=np.array([1.0, 3.0]), episode_lengths=np.array([10, 20]),
                             event_counts={"collision": 1})
+    b = dataclasses.replace(b, rewards=np.array([0.0, 1.0, 1.0, 1.0, 2.0], np.float32))
     stats = episode_statistics([a, b])
     assert stats["episodes"] == 2 and stats["episode_return"] == 2.0 and stats["episode_length"] == 15.0
+    assert stats["reward_per_step"] == pytest.approx((a.rewards.sum() + 5.0) / 10)
     assert stats["events/collision"] == 1 and stats["events/blocked"] == 0

@@ -116,9 +116,11 @@ def test_off_a_terminal_a_line_per_version_says_the_pace(capsys):
     progress.render()
     progress.latest["evaluator/evaluator"] = Heartbeat("evaluator", "evaluator", time.time(), {"idle": 1})
     progress.latest["learner/learner"] = Heartbeat("learner", "learner", time.time(),
-                                                   {"version": 4, "env_steps": 8192, "pending_steps": 0})
+                                                   {"version": 4, "env_steps": 8192, "pending_steps": 0,
+                                                    "episode_return": 12.5, "reward_per_step": 0.4567})
     progress.render()
     progress.close()
     lines = capsys.readouterr().err.strip().splitlines()
     assert lines[0].startswith("env steps 4096/1000000  ? steps/s"), lines
     assert re.match(r"env steps 8192/1000000  \d+ steps/s, [\d:]+ left  .*eval idle", lines[1]), lines
+    assert "ret 12.50  r/step 0.457" in lines[1], lines
