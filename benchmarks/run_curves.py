@@ -1,12 +1,14 @@
-"""Curves of one training run: the return from its progress.csv and the evaluator's scores, as PNGs.
+"""Curves of training runs: the return from their progress.csv and the evaluator's scores, as PNGs.
 
     python -m benchmarks.run_curves runs/up --out docs/results/carla_run
+    python -m benchmarks.run_curves runs/k8 runs/k1 --out docs/results/egos_per_town   # side by side
 
 Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation/results.jsonl`` (one
-line per scored checkpoint) of a ``planrl up`` or ``planrl train`` run and writes ``training_return.png``,
-``training_reward_per_step.png``, ``learning_rate.png`` and ``evaluation_driving_score.png`` (by the mode
-and, where scored, by sampled actions) to ``--out``, with ``evaluation.json``: the scores per checkpoint,
-for a table.
+line per scored checkpoint) of each ``planrl up`` or ``planrl train`` run and writes
+``training_return.png``, ``training_reward_per_step.png``, ``learning_rate.png`` and
+``evaluation_driving_score.png`` (by the mode and, where scored, by sampled actions; one line per run,
+named after its folder) to ``--out``, with ``evaluation.json``: the scores per run and checkpoint, for a
+table.
 """
 
 from __future__ import annotations
@@ -35,30 +37,35 @@ def scores(run_dir: Path) -> list[dict]:
     return sorted(rows, key=lambda row: row["step"])
 
 
-def write(run_dir: Path, out: Path) -> list[Path]:
+def write(run_dirs: list[Path], out: Path) -> list[Path]:
     """The PNGs that have data and evaluation.json, in ``out``; returns the paths written."""
     out.mkdir(parents=True, exist_ok=True)
-    progress = read_progress(run_dir / "progress.csv")
+    progress = {run_dir.name: read_progress(run_dir / "progress.csv") for run_dir in run_dirs}
     written = []
-    name = run_dir.name
     if plot(out / "training_return.png", "training return (mean of 5 updates)", "episode return",
-            {name: [smoothed_curve(progress, RETURN)]}):
+            {name: [smoothed_curve(rows, RETURN)] for name, rows in progress.items()}):
         written.append(out / "training_return.png")
-    if "episode_length" in progress and RETURN in progress:
-        # Comparable when episodes are cut (shared towns restart every town_steps), unlike the return.
-        progress["reward_per_step"] = progress[RETURN] / progress["episode_length"]
-        if plot(out / "training_reward_per_step.png", "training reward per step (episode return / length)",
-                "reward per step", {name: [smoothed_curve(progress, "reward_per_step")]}):
-            written.append(out / "training_reward_per_step.png")
-    if "learning_rate" in progress and plot(out / "learning_rate.png", "learning rate (KL schedule)", "Adam step size",
-                                            {name: [(progress["step"], progress["learning_rate"])]}):
+    per_step = {}
+    for name, rows in progress.items():
+        if "episode_length" in rows and RETURN in rows:
+            # Comparable when episodes are cut (shared towns restart every town_steps), unlike the return.
+            rows["episode_reward_per_step"] = rows[RETURN] / rows["episode_length"]
+            per_step[name] = [smoothed_curve(rows, "episode_reward_per_step")]
+    if plot(out / "training_reward_per_step.png", "training reward per step (episode return / length)",
+            "reward per step", per_step):
+        written.append(out / "training_reward_per_step.png")
+    if plot(out / "learning_rate.png", "learning rate (KL schedule)", "Adam step size",
+            {name: [(rows["step"], rows["learning_rate"])] for name, rows in progress.items() if "learning_rate" in rows}):
         written.append(out / "learning_rate.png")
-    rows = scores(run_dir)
-    curves = {f"{name}, {kind}": [(np.array([row["step"] for row in rows if key in row], float),
-                                   np.array([row[key] for row in rows if key in row], float))]
-              for kind, key in (("mode", "driving_score"), ("sampled", "sampled/driving_score"))}
-    suite = rows[0]["suite"] if rows else ""
-    if plot(out / "evaluation_driving_score.png", f"driving score on {suite}", "DS %", curves):
+    rows, curves = [], {}
+    for run_dir in run_dirs:
+        scored = scores(run_dir)
+        rows += [{"run": run_dir.name, **row} for row in scored]
+        for kind, key in (("mode", "driving_score"), ("sampled", "sampled/driving_score")):
+            curves[f"{run_dir.name}, {kind}"] = [(np.array([row["step"] for row in scored if key in row], float),
+                                                  np.array([row[key] for row in scored if key in row], float))]
+    suites = sorted({row["suite"] for row in rows})
+    if plot(out / "evaluation_driving_score.png", f"driving score on {', '.join(suites)}", "DS %", curves):
         written.append(out / "evaluation_driving_score.png")
     (out / "evaluation.json").write_text(json.dumps(rows, indent=1) + "\n")
     return [*written, out / "evaluation.json"]
@@ -66,13 +73,19 @@ def write(run_dir: Path, out: Path) -> list[Path]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.run_curves", description=__doc__.split("\n")[0])
-    parser.add_argument("run_dir", type=Path, help="the run's folder (planrl up --run-dir)")
+    parser.add_argument("run_dirs", type=Path, nargs="+", metavar="run_dir",
+                        help="the runs' folders (planrl up --run-dir); each is a line named after its folder")
     parser.add_argument("--out", type=Path, required=True, help="folder for the PNGs and evaluation.json")
     args = parser.parse_args(argv)
-    if not (args.run_dir / "progress.csv").is_file():
-        print(f"run_curves: {args.run_dir} has no progress.csv", file=sys.stderr)
+    for run_dir in args.run_dirs:
+        if not (run_dir / "progress.csv").is_file():
+            print(f"run_curves: {run_dir} has no progress.csv", file=sys.stderr)
+            return 2
+    names = [run_dir.name for run_dir in args.run_dirs]
+    if len(set(names)) < len(names):
+        print(f"run_curves: the runs' folders need different names, got {', '.join(names)}", file=sys.stderr)
         return 2
-    for path in write(args.run_dir, args.out):
+    for path in write(args.run_dirs, args.out):
         print(f"wrote {path}")
     return 0
 

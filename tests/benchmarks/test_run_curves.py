@@ -1,4 +1,4 @@
-"""A run's curves from its progress.csv and the evaluator's results."""
+"""Runs' curves from their progress.csv and the evaluator's results."""
 
 from __future__ import annotations
 
@@ -23,9 +23,24 @@ def test_curves_and_scores_of_a_run(tmp_path):
     assert names == {"training_return.png", "training_reward_per_step.png", "learning_rate.png",
                      "evaluation_driving_score.png", "evaluation.json"}
     scores = json.loads((tmp_path / "out" / "evaluation.json").read_text())
-    assert [(row["step"], row["driving_score"], row["sampled/driving_score"]) for row in scores] == [
-        (4096, 20.0, 10.0), (8192, 40.0, 20.0)]
+    assert [(row["run"], row["step"], row["driving_score"], row["sampled/driving_score"]) for row in scores] == [
+        ("run", 4096, 20.0, 10.0), ("run", 8192, 40.0, 20.0)]
     assert "ended/blocked" not in scores[0]
+
+    other = tmp_path / "other"  # a second run, without scores: a line of its own in the training curves
+    other.mkdir()
+    (other / "progress.csv").write_text("step,episode_return\n2048,1.0\n4096,2.0\n")
+    assert main([str(run), str(other), "--out", str(tmp_path / "both")]) == 0
+    assert [row["run"] for row in json.loads((tmp_path / "both" / "evaluation.json").read_text())] == ["run", "run"]
+    assert (tmp_path / "both" / "training_return.png").stat().st_size > 0
+
+
+def test_runs_of_the_same_folder_name_are_refused(tmp_path, capsys):
+    for parent in ("a", "b"):
+        (tmp_path / parent / "up").mkdir(parents=True)
+        (tmp_path / parent / "up" / "progress.csv").write_text("step,episode_return\n2048,1.0\n")
+    assert main([str(tmp_path / "a" / "up"), str(tmp_path / "b" / "up"), "--out", str(tmp_path / "out")]) == 2
+    assert "need different names" in capsys.readouterr().err
 
 
 def test_a_folder_without_a_run_is_refused(tmp_path, capsys):
