@@ -9,7 +9,10 @@ from common.sim import suites
 from common.sim.carla import heading_matches, read_route_file
 from common.sim.sumo.road_map import read_net
 from common.sim.routes import LaneGraph
-from common.sim.sumo.towns import import_opendrive, junction_kinds, net_offset
+from common.sim.sumo.town_index import traffic_lights
+from common.sim.sumo.towns import (
+    LIGHT_MATCH_RADIUS, import_opendrive, junction_kinds, net_offset, traffic_light_positions,
+)
 from common.sim.routes import plan_route
 from common.sim.referee import refereed
 from common.sim.sumo.world import World, WorldConfig
@@ -30,6 +33,26 @@ def test_carla_maps_import_and_nocrash_routes_load_onto_them(carla_dir, town_cac
         assert np.linalg.norm(planned.points[0] - points[0]) < 2.0
         assert np.linalg.norm(planned.points[-1] - points[-1]) < 2.0
         assert heading_matches(planned, headings)
+
+
+@pytest.mark.parametrize("town, lights", [("Town03", 11), ("Town05", 15)])
+def test_carla_maps_without_signals_take_the_lights_of_the_folders_nets(carla_dir, town_cache, tmp_path, town, lights):
+    xodr = carla_dir / "maps" / "xodr" / f"{town}_pre0910.xodr"
+    imported = import_opendrive(xodr, town_cache)
+    lit = [junction for junction, kind in junction_kinds(imported.net_path).items() if kind == "traffic_light"]
+    assert len(lit) == lights
+    net = read_net(imported.net_path)
+    ours = np.array([net.getNode(junction).getCoord()[:2] for junction in lit]) - net_offset(imported.net_path)
+    for light in traffic_light_positions(carla_dir / "maps" / "sumo_net" / f"{town}.net.xml"):
+        assert np.hypot(*(ours - light).T).min() < LIGHT_MATCH_RADIUS
+    assert {light.tls for light in traffic_lights(net)} == set(lit)  # every light stops car lanes
+
+    alone = tmp_path / "xodr" / xodr.name  # no sumo_net beside it: nothing to take the lights from
+    alone.parent.mkdir()
+    alone.write_bytes(xodr.read_bytes())
+    unlit = read_net(import_opendrive(alone, town_cache).net_path)
+    assert not unlit.getTrafficLights()
+    assert {e.getID() for e in unlit.getEdges(withInternal=False)} == {e.getID() for e in net.getEdges(withInternal=False)}
 
 
 def test_leaderboard_routes_load(carla_dir, town_cache):

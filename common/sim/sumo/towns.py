@@ -12,7 +12,8 @@ second load only reads the file and concurrent builders never see half a net.
 
 CARLA maps: ``import_opendrive(path)`` converts a ``.xodr`` (after ``opendrive.prepare``'s fix-ups: the
 roads' speed limits, one-sided links; parking lanes left out); the net keeps OpenDRIVE coordinates
-shifted by its ``netOffset``, and CARLA (x, y) = OpenDRIVE (x, −y) (``carla_to_net`` does both).
+shifted by its ``netOffset``, and CARLA (x, y) = OpenDRIVE (x, −y) (``carla_to_net`` does both). A map
+that declares no signals takes its traffic lights from a net of the same town beside it (``_light_donor``).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import importlib.metadata
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -198,9 +200,13 @@ def import_opendrive(xodr: Path, cache_dir: Path | None = None) -> Town:
     xodr = Path(xodr)
     if not xodr.is_file():
         raise TownError(f"OpenDRIVE map {xodr} does not exist")
-    digest = hashlib.sha256(xodr.read_bytes()).hexdigest()[:16]
+    content = xodr.read_bytes()
+    key = {"kind": "opendrive", "sha256": hashlib.sha256(content).hexdigest()[:16], "import": _OPENDRIVE_IMPORT}
+    donor = _light_donor(xodr, content)
+    if donor is not None:
+        key["lights"] = hashlib.sha256(donor.read_bytes()).hexdigest()[:16]
     name = xodr.name.removesuffix(".xodr")
-    folder = _cache_folder(cache_dir, name, {"kind": "opendrive", "sha256": digest, "import": _OPENDRIVE_IMPORT})
+    folder = _cache_folder(cache_dir, name, key)
     net = folder / "town.net.xml"
     if not net.is_file():
 
@@ -210,20 +216,70 @@ def import_opendrive(xodr: Path, cache_dir: Path | None = None) -> Town:
             except opendrive.OpenDriveError as error:
                 raise TownError(str(error)) from error
             (work / "types.xml").write_text(OPENDRIVE_TYPES)
-            _run(
-                [
-                    sumo_binary("netconvert"), "--opendrive-files", str(work / "prepared.xodr"),
-                    "--type-files", str(work / "types.xml"), "--no-turnarounds",
-                    # netconvert imports only driving lanes; guessed sidewalks give pedestrians a place.
-                    "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings",
-                    "-o", str(work / "town.net.xml"),
-                ],
-                f"importing {xodr}",
-            )
+            command = [
+                sumo_binary("netconvert"), "--opendrive-files", str(work / "prepared.xodr"),
+                "--type-files", str(work / "types.xml"), "--no-turnarounds",
+                # netconvert imports only driving lanes; guessed sidewalks give pedestrians a place.
+                "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings",
+                "-o", str(work / "town.net.xml"),
+            ]
+            _run(command, f"importing {xodr}")
+            if donor is not None:
+                # The same import again with the lights set, so that nothing else in the net differs.
+                lit = matching_junctions(work / "town.net.xml", traffic_light_positions(donor))
+                if lit:
+                    _run(command + ["--tls.set", ",".join(lit)], f"importing {xodr} with the lights of {donor}")
             (work / "prepared.xodr").unlink()
 
         _build_atomically(folder, convert)
     return Town(name, net, "opendrive")
+
+
+LIGHT_MATCH_RADIUS = 10.0
+"""Farthest a junction of the imported map may lie from the donor's traffic light it takes [m]. CARLA's
+pre-0.9.10 Town03 and Town05 put their lit junctions within 8 m of where the 0.9.10 maps have them."""
+
+
+def _light_donor(xodr: Path, content: bytes) -> Path | None:
+    """The net a map without signals takes its traffic lights from: ``<maps>/sumo_net/<town>.net.xml``
+    for ``<maps>/xodr/<town>[_suffix].xodr``, the layout of the CARLA data folder.
+
+    CARLA's pre-0.9.10 Town03 and Town05 declare no signals (CARLA places their lights as actors of
+    the level, not in the map), so netconvert makes none; the folder's nets, converted from the 0.9.10
+    maps, hold 11 and 15 of them.
+    """
+    if re.search(rb"<signal\b", content):
+        return None
+    donor = xodr.parent.parent / "sumo_net" / f"{xodr.stem.split('_')[0]}.net.xml"
+    return donor if donor.is_file() else None
+
+
+def traffic_light_positions(net_path: Path) -> np.ndarray:
+    """(N, 2) positions of a net's traffic-light junctions in the source map's frame (netOffset taken off)."""
+    offset = np.asarray(net_offset(net_path))
+    points = [(float(element.get("x")), float(element.get("y")))
+              for _, element in ET.iterparse(net_path, events=("start",))
+              if element.tag == "junction" and element.get("type") == "traffic_light"]
+    return np.asarray(points, dtype=float).reshape(-1, 2) - offset
+
+
+def matching_junctions(net_path: Path, positions: np.ndarray, radius: float = LIGHT_MATCH_RADIUS) -> list[str]:
+    """Ids of the net's junctions nearest to ``positions`` (source map frame), those within ``radius``."""
+    offset = np.asarray(net_offset(net_path))
+    ids, points = [], []
+    for _, element in ET.iterparse(net_path, events=("start",)):
+        if element.tag == "junction" and element.get("type") not in ("internal", "dead_end"):
+            ids.append(element.get("id"))
+            points.append((float(element.get("x")), float(element.get("y"))))
+    if not ids:
+        return []
+    centres = np.asarray(points) - offset
+    chosen = []
+    for position in positions:
+        distances = np.hypot(*(centres - position).T)
+        if distances.min() <= radius and ids[distances.argmin()] not in chosen:
+            chosen.append(ids[distances.argmin()])
+    return chosen
 
 
 def net_offset(net_path: Path) -> tuple[float, float]:
