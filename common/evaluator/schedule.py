@@ -45,7 +45,7 @@ class Pending:
         with self._lock:
             self._by_step.setdefault(announcement.step, announcement)
 
-    def next(self, done: ResultStore, every: int) -> CheckpointAnnouncement | None:
+    def next(self, done: ResultStore, every: int, last_step: int = 0) -> CheckpointAnnouncement | None:
         """The checkpoint to score next, or None when none is due.
 
         The newest, when it lies at least ``every`` env steps past the newest scored one (the evaluator
@@ -54,7 +54,8 @@ class Pending:
         scored one are never due and are dropped. The untrained step 0 counts as scored without being
         driven: its score says nothing, and the first score, at ``every``, leaves training the cores while
         it starts (a first score at step 2048 took 25 minutes of a busy 2-core machine on NoCrash).
-        ``every`` 0: all, newest first.
+        ``every`` 0: all, newest first. A checkpoint at or past ``last_step`` (the learner's budget, when
+        known) is the run's last: always due, so that a run's final policy has a score.
         """
         least = max(every, 1)
         with self._lock:
@@ -65,7 +66,7 @@ class Pending:
             steps = {result.step for result in done.all()}
             scored = sorted(steps | {0} if every > 0 else steps)
             newest = max(self._by_step)
-            if not scored or newest - scored[-1] >= least:
+            if not scored or newest - scored[-1] >= least or 0 < last_step <= newest:
                 return self._by_step.pop(newest)
 
             def distance(step: int) -> int:

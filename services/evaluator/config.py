@@ -34,6 +34,9 @@ class EvaluatorConfig:
     """Env steps between scored checkpoints. Behind the learner, the evaluator scores the newest checkpoint
     first, then fills the widest gaps; one closer than this to a scored checkpoint is skipped. 0: every
     checkpoint, newest first."""
+    total_steps: int = 0
+    """The learner's env-step budget (planrl up sets it): the checkpoint that reaches it, the run's last,
+    is scored even when it lies within ``eval_every`` of a scored one. 0: not known."""
     sampled: bool = False
     """Also score each checkpoint by sampled actions (metrics ``sampled/<name>``), beside the mode's
     score that "best" is judged by: early in training the mode can stand still where samples drive."""
@@ -89,6 +92,8 @@ class EvaluatorConfig:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.eval_every < 0:
             raise ConfigError(f"eval_every must be 0 or more env steps, got {self.eval_every}")
+        if self.total_steps < 0:
+            raise ConfigError(f"total_steps must be 0 or more env steps, got {self.total_steps}")
         if self.rescan_seconds <= 0:
             raise ConfigError(f"rescan_seconds must be positive, got {self.rescan_seconds}")
         check_folder("results_dir", self.results_dir)

@@ -60,7 +60,7 @@ class Lead:
                         for payload in query(session, keys.checkpoints_query(run), timeout=5.0)[0]:
                             self.pending.offer("checkpoints query", payload)
                     last_scan = time.monotonic()
-                announcement = self.pending.next(self.store, self.config.eval_every)
+                announcement = self.pending.next(self.store, self.config.eval_every, self.config.total_steps)
                 if announcement is None:
                     self._idle()
                     continue

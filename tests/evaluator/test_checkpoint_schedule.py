@@ -38,3 +38,16 @@ def test_the_schedule_scores_the_newest_first_then_fills_the_widest_gaps(tmp_pat
     assert scored_in_order(300) == [1500]
     announce(0, 1600)
     assert scored_in_order(0) == [1600, 0]  # every 0: all of them, the untrained one too
+
+
+def test_the_checkpoint_that_reaches_the_budget_is_scored_however_close_to_a_scored_one(tmp_path):
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    pending, store = Pending(folder), ResultStore(tmp_path / "evaluation", step_budget=10_000)
+    store.add(result(2560, 1.0))
+    for step in (2600, 3010):
+        pending.offer("test", encode(CheckpointAnnouncement(step, step // 100, str(folder / f"checkpoint_{step:09d}.pt"), 1.0)))
+    assert pending.next(store, 500, last_step=3500) is None  # 2600 and 3010 lie within 500 of 2560
+    pending.offer("test", encode(CheckpointAnnouncement(3510, 35, str(folder / "checkpoint_000003510.pt"), 1.0)))
+    assert pending.next(store, 1000, last_step=3500).step == 3510  # the last: past the budget
+    assert pending.next(store, 1000, last_step=3500) is None
