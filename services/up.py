@@ -120,7 +120,8 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     env = run.env.with_settings({"mode": "eval", "suite": evaluation.suite}) if run.env.planrl else run.env
     evaluator = {**shared, "env": env, "results_dir": str(run_dir / "evaluation"), "episodes": evaluation.episodes,
                  "in_process": run.topology.in_process_envs, "eval_every": evaluation.every,
-                 "total_steps": run.total_steps, "sampled": evaluation.sampled, "niceness": EVALUATOR_NICENESS if _few_cores() else 0}
+                 "total_steps": run.total_steps, "sampled": evaluation.sampled,
+                 "niceness": EVALUATOR_NICENESS if _few_cores() else 0}
     configs["evaluator"] = from_dict(EvaluatorConfig, merged(evaluator, run.evaluator), where="evaluator")
     for index in range(evaluation.helpers):
         helper = {**evaluator, "role": "helper", "evaluator_id": f"helper-{index}"}

@@ -58,6 +58,7 @@ data:
     episodes = 10
     num_envs = 2
     step_budget = 10_000_000
+    total_steps = 10_000_000  # the learner's budget: its last checkpoint is always scored
 
     [wire]
     run = "default"
