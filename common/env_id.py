@@ -62,3 +62,25 @@ def import_env_module(name: str) -> None:
     except BaseException:
         sys.modules.pop(top, None)
         raise
+
+
+def missing_env(env_id: str) -> str | None:
+    """Why gymnasium would not find ``env_id`` (its module does not import, or no such id is registered), or
+    None; PlanRL's own ids are not looked up here (that would load the simulator)."""
+    module, sep, name = env_id.rpartition(":")
+    if not sep and env_id.startswith("PlanRL/"):
+        return None
+    if sep:
+        try:
+            import_env_module(module)
+        except Exception as error:  # noqa: BLE001 - whatever the user's module raises is the answer
+            return f"importing its module {module} failed: {type(error).__name__}: {error}"
+        if module not in sys.modules:
+            return f"its module {module} is neither installed nor in the working directory {os.getcwd()}"
+    import gymnasium
+
+    try:
+        gymnasium.spec(name)
+    except gymnasium.error.Error as error:
+        return str(error)
+    return None

@@ -40,6 +40,7 @@ from typing import Any
 from common.atomic_file import write_atomically
 from common.cli_options import add_options, given_overrides
 from common.config import ConfigError, from_dict, read_file, to_dict, to_toml, toml_value
+from common.env_id import missing_env
 from common.presets import merged
 from common.results import format_table
 from common.run_config import RunConfig
@@ -344,6 +345,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         config = load_run_config(args.config, [*given_overrides(args), *args.set])
+        # Every service makes the env at start: one that cannot be found would crash them all, restart by restart.
+        missing = missing_env(config.env.id)
+        if missing:
+            raise ConfigError(f"env {config.env.id!r} cannot be made: {missing}")
         lock = RunLock(config.run_dir, f"router {config.endpoint}")
         lock.acquire()
     except ConfigError as error:

@@ -42,6 +42,14 @@ def test_a_setting_a_service_refuses_stops_up_before_anything_starts(tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
+def test_an_env_that_cannot_be_made_stops_up_before_anything_starts(tmp_path, capsys):
+    for env_id, says in (("no_such_module:PlanRLTest/TargetReach-v0", "its module no_such_module is neither installed"),
+                         ("tests.toy_envs:PlanRLTest/NoSuch-v0", "NoSuch"), ("NoSuchSpace/Env-v0", "NoSuchSpace")):
+        error = refusal(capsys, ["--run-dir", str(tmp_path / "run"), "--env-id", env_id])
+        assert f"planrl up: env {env_id!r} cannot be made: " in error and says in error, error
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_resumed_run_keeps_its_run_toml_and_refuses_other_fixed_settings(tmp_path, capsys):
     run_dir = tmp_path / "run"
     up.write_run(RunConfig.load(None, [f"run_dir={str(run_dir)!r}", f"env_id={TOY_ENV!r}", "preset=compact",
