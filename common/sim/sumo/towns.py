@@ -256,30 +256,32 @@ def _light_donor(xodr: Path, content: bytes) -> Path | None:
 
 def traffic_light_positions(net_path: Path) -> np.ndarray:
     """(N, 2) positions of a net's traffic-light junctions in the source map's frame (netOffset taken off)."""
-    offset = np.asarray(net_offset(net_path))
-    points = [(float(element.get("x")), float(element.get("y")))
-              for _, element in ET.iterparse(net_path, events=("start",))
-              if element.tag == "junction" and element.get("type") == "traffic_light"]
-    return np.asarray(points, dtype=float).reshape(-1, 2) - offset
+    lit = [(x, y) for _, kind, x, y in _junctions(net_path) if kind == "traffic_light"]
+    return np.asarray(lit, dtype=float).reshape(-1, 2)
 
 
 def matching_junctions(net_path: Path, positions: np.ndarray, radius: float = LIGHT_MATCH_RADIUS) -> list[str]:
     """Ids of the net's junctions nearest to ``positions`` (source map frame), those within ``radius``."""
-    offset = np.asarray(net_offset(net_path))
-    ids, points = [], []
-    for _, element in ET.iterparse(net_path, events=("start",)):
-        if element.tag == "junction" and element.get("type") not in ("internal", "dead_end"):
-            ids.append(element.get("id"))
-            points.append((float(element.get("x")), float(element.get("y"))))
-    if not ids:
+    junctions = [(junction, x, y) for junction, kind, x, y in _junctions(net_path) if kind != "dead_end"]
+    if not junctions:
         return []
-    centres = np.asarray(points) - offset
+    centres = np.array([(x, y) for _, x, y in junctions])
     chosen = []
     for position in positions:
         distances = np.hypot(*(centres - position).T)
-        if distances.min() <= radius and ids[distances.argmin()] not in chosen:
-            chosen.append(ids[distances.argmin()])
+        nearest = junctions[int(distances.argmin())][0]
+        if distances.min() <= radius and nearest not in chosen:
+            chosen.append(nearest)
     return chosen
+
+
+def _junctions(net_path: Path) -> list[tuple[str, str, float, float]]:
+    """(id, SUMO type, x, y) of a net's non-internal junctions, in the source map's frame (netOffset taken off)."""
+    offset_x, offset_y = net_offset(net_path)
+    return [(element.get("id"), element.get("type"), float(element.get("x")) - offset_x,
+             float(element.get("y")) - offset_y)
+            for _, element in ET.iterparse(net_path, events=("start",))
+            if element.tag == "junction" and element.get("type") != "internal"]
 
 
 def net_offset(net_path: Path) -> tuple[float, float]:
@@ -299,11 +301,7 @@ def carla_to_net(xy: np.ndarray, offset: tuple[float, float]) -> np.ndarray:
 
 def junction_kinds(net_path: Path) -> dict[str, str]:
     """Junction id → SUMO type for the non-internal junctions of a net."""
-    kinds = {}
-    for _, element in ET.iterparse(net_path, events=("start",)):
-        if element.tag == "junction" and element.get("type") != "internal":
-            kinds[element.get("id")] = element.get("type")
-    return kinds
+    return {junction: kind for junction, kind, _, _ in _junctions(net_path)}
 
 
 # --- building ---------------------------------------------------------------------------------------
