@@ -19,7 +19,6 @@ Two ways, both with the deterministic policy (the Beta mode), ``num_envs`` envs 
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -125,24 +124,8 @@ def evaluate(
     try:
         records = run_episodes(policy, envs, episodes, seed, sample)
     finally:
-        close_envs(envs)
+        envs.close()
     return summarize(records), records
-
-
-def close_envs(envs: gym.vector.VectorEnv) -> None:
-    """Close ``envs``, whose worker processes may be gone already: a stop signal reaches the whole process
-    group, and a step still pending then ends in EOFError, which gymnasium raises from ``close`` and,
-    with the envs left open, again from ``__del__`` as a traceback in the log."""
-    try:
-        with warnings.catch_warnings():  # a step left pending by an interruption is what is expected here
-            warnings.filterwarnings("ignore", message=".*while waiting for a pending call")
-            envs.close()
-    except (EOFError, BrokenPipeError, ConnectionResetError):
-        for process in getattr(envs, "processes", ()):
-            if process.is_alive():
-                process.terminate()
-            process.join(timeout=5.0)
-        envs.closed = True
 
 
 def evaluate_suite(

@@ -118,23 +118,3 @@ def test_each_route_is_driven_once_per_repetition_with_its_own_seed():
     with pytest.raises(ValueError, match="repetitions"):
         evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], repetitions=0)
 
-
-def test_envs_whose_workers_died_during_a_step_close_without_a_traceback(capfd):
-    import gc
-
-    import gymnasium as gym
-    import numpy as np
-
-    from common.evaluation import close_envs
-
-    envs = gym.vector.AsyncVectorEnv([EnvFactory("tests.toy_envs:PlanRLTest/TargetReach-v0", {})] * 2, context="spawn")
-    envs.reset(seed=0)
-    envs.step_async(np.stack([envs.single_action_space.sample()] * 2))
-    for process in envs.processes:  # as a stop signal to the process group does, mid-step
-        process.kill()
-        process.join()
-    close_envs(envs)
-    assert envs.closed
-    del envs
-    gc.collect()
-    assert "Traceback" not in capfd.readouterr().err

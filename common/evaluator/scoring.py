@@ -15,6 +15,7 @@ from gymnasium.vector import AutoresetMode
 
 from common.evaluation import evaluate, evaluate_suite, suite_entries, summarize_repetitions
 from common.evaluator.book import RouteBook, drive_book
+from common.evaluator.envs import Envs as EvaluatorEnvs
 from common.evaluator.envs import worker as env_worker
 from common.ppo.vector_env import EnvFactory
 from common.route_workers import DriverSpec, RoutePool
@@ -113,5 +114,4 @@ class Scorer:
         factories = [EnvFactory(self.env_id, self.env)] * self.num_envs
         if self.in_process:
             return gym.vector.SyncVectorEnv(factories, autoreset_mode=AutoresetMode.DISABLED)
-        return gym.vector.AsyncVectorEnv(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED,
-                                         worker=env_worker)
+        return EvaluatorEnvs(factories, context="spawn", autoreset_mode=AutoresetMode.DISABLED, worker=env_worker)
