@@ -13,12 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from common.ppo.segment import Segment
 from common.wire import keys
 from common.wire.codec import decode
 from common.wire.schema import Heartbeat, WireError
-from common.wire.session import WireConfig, free_tcp_endpoint, open_session
+from common.wire.session import Stream, WireConfig, declare_publisher, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[2]
 TOY_ENV = "tests.toy_envs:PlanRLTest/TargetReach-v0"
@@ -146,6 +147,16 @@ class Watcher:
         with self._lock:
             beat = self.latest.get(instance)
         return dict(beat.status) if beat is not None else {}
+
+    def publisher(self, key: str, stream: Stream, timeout: float = 30.0) -> zenoh.Publisher:
+        """A publisher on ``key`` once the router has matched it with a subscriber.
+
+        A client drops what it puts before the router's answer about subscribers arrives, so a
+        test's one-shot burst right after declaring would be lost on a slow machine.
+        """
+        publisher = declare_publisher(self.session, key, stream)
+        wait_until(lambda: publisher.matching_status.matching, timeout, f"a subscriber of {key}")
+        return publisher
 
     def close(self) -> None:
         self._subscriber.undeclare()

@@ -20,7 +20,6 @@ from common.ppo.checkpoint import latest_checkpoint
 from common.wire import keys
 from common.wire.codec import encode, pack_array
 from common.wire.schema import Rollout
-from common.wire.session import declare_publisher
 from services.results import query_results
 from tests.services.conftest import CRASHING_ENV, TINY_PPO, TOY_ENV, Watcher, toy_segment, wait_until
 
@@ -76,7 +75,7 @@ def test_actors_learner_evaluator_survive_crashes(services, endpoint, tmp_path):
                    "actor-1 publishing after the crash", services.logs)
 
         # Bad messages are rejected and counted; the learner keeps updating.
-        publisher = declare_publisher(watcher.session, keys.rollout(RUN, "intruder"), "experience")
+        publisher = watcher.publisher(keys.rollout(RUN, "intruder"), "experience")
         for payload in bad_payloads():
             publisher.put(payload)
         version = learner()["version"]

@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 
 from common.wire import keys
-from common.wire.session import declare_publisher
 from tests.services.conftest import TOY_ENV, Watcher, wait_until
 
 RUN = "flood"
@@ -34,7 +33,7 @@ def test_a_flood_from_one_source_is_dropped_and_counted(services, endpoint, tmp_
     try:
         wait_until(status, 60, "the learner", services.logs)
         before = rss_mib(learner.pid)
-        publisher = declare_publisher(watcher.session, keys.rollout(RUN, "intruder"), "experience")
+        publisher = watcher.publisher(keys.rollout(RUN, "intruder"), "experience")
         for index in range(20):
             publisher.put(bytes([index]) * (8 * MIB))
         wait_until(lambda: status().get("dropped_payloads", 0) >= 15, 30, "the flood to be dropped", services.logs)

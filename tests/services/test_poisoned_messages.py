@@ -49,7 +49,7 @@ def test_poisoned_rollouts_are_counted_and_the_learner_goes_on(services, endpoin
     status = lambda: watcher.status("learner/learner")  # noqa: E731
     try:
         wait_until(lambda: status().get("version") == 0, 60, "the learner up", services.logs)
-        publisher = declare_publisher(watcher.session, keys.rollout(RUN, "mallory"), "experience")
+        publisher = watcher.publisher(keys.rollout(RUN, "mallory"), "experience")
         valid = toy_segment(actor_id="mallory", steps=32)
         extreme = dataclasses.replace(valid, sequence=1, rewards=np.full(32, 1e30, np.float32))
         huge_return = dataclasses.replace(valid, sequence=2, episode_returns=np.array([1e300]),
