@@ -221,10 +221,16 @@ class RuleChecker:
         self._note_ahead(time, ego, others.xy if len(others) else np.zeros((0, 2)))
         if len(others) == 0:
             return ()
-        corners = box_corners(others.xy[:, 0], others.xy[:, 1], others.yaw, others.length, others.width)
-        touching = boxes_overlap(self.ego_corners(ego), corners)
+        # Only boxes whose circumcircles meet the ego's can touch it: most agents in range are far.
+        reach = math.hypot(self.length, self.width) / 2 + np.hypot(others.length, others.width) / 2
+        near = np.flatnonzero(np.hypot(others.xy[:, 0] - ego.x, others.xy[:, 1] - ego.y) <= reach)
+        if len(near) == 0:
+            return ()
+        corners = box_corners(others.xy[near, 0], others.xy[near, 1], others.yaw[near], others.length[near],
+                              others.width[near])
+        touching = near[boxes_overlap(self.ego_corners(ego), corners)]
         hits = []
-        for agent in (others.ids[i] for i in np.flatnonzero(touching)):
+        for agent in (others.ids[i] for i in touching):
             last = self._last_hit.get(agent)
             if last is None or time - last > self.config.collision_repeat_time:
                 hits.append(agent)

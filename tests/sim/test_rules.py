@@ -7,9 +7,19 @@ import math
 import numpy as np
 import pytest
 
+from common.sim.drivable import DrivableArea
 from common.sim.metrics import RouteRecorder, summarize
-from common.sim.rules import RouteTracker, box_corners, box_corners_one, boxes_overlap, segments_cross
+from common.sim.rules import (
+    RouteTracker,
+    RuleChecker,
+    RulesConfig,
+    box_corners,
+    box_corners_one,
+    boxes_overlap,
+    segments_cross,
+)
 from common.sim.state import Boxes, EgoState, Route, RouteProgress, Snapshot, StepEvents
+from tests.sim.staged import boxes, ego_state
 
 
 def test_oriented_boxes_overlap_by_separating_axes():
@@ -30,6 +40,16 @@ def test_box_corners_go_front_left_rear_left_rear_right_front_right():
     x, y, yaw, length, width = rng.normal(size=(5, 6))
     assert np.allclose(box_corners(x, y, yaw, length, width),
                        [box_corners_one(*box) for box in zip(x, y, yaw, length, width)])
+
+
+def test_collisions_find_a_long_vehicle_touching_by_its_end_and_not_the_agents_beside_it():
+    rules = RuleChecker(RulesConfig(), DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0), 4.0, 2.0)
+    ego = ego_state()
+    # b0: a 16 m trailer whose rear end reaches 0.1 m into the ego's nose: its centre lies 9.9 m ahead, further
+    # than a car's reach; b1: a car 0.2 m clear beside the ego; b2: a car 30 m away
+    others = boxes((9.9, 0.0, 0.0, 16.0, 2.5), (0.0, 2.2, 0.0, 4.0, 2.0), (30.0, 0.0, 0.0, 4.0, 2.0))
+    assert rules.collisions(1.0, ego, others) == ("b0",)
+    assert rules.collisions(1.1, ego, others) == ()  # the same contact is not a new collision
 
 
 def test_segments_cross():
