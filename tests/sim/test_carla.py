@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from xml.etree import ElementTree
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,28 @@ def test_carla_maps_without_signals_take_the_lights_of_the_folders_nets(carla_di
     unlit = read_net(import_opendrive(alone, town_cache).net_path)
     assert not unlit.getTrafficLights()
     assert {e.getID() for e in unlit.getEdges(withInternal=False)} == {e.getID() for e in net.getEdges(withInternal=False)}
+
+
+@pytest.mark.parametrize("town", ["Town01", "Town03_pre0910"])
+def test_a_lit_junction_gives_green_to_one_approach_at_a_time_as_carla_does(carla_dir, town_cache, town):
+    imported = import_opendrive(carla_dir / "maps" / "xodr" / f"{town}.xodr", town_cache)
+    root = ElementTree.parse(imported.net_path).getroot()
+    programs = root.findall("tlLogic")
+    assert programs
+    for program in programs:
+        # link index -> the car edge it leaves; links from walking areas (":...") are crossings
+        links = {int(c.get("linkIndex")): c.get("from") for c in root.iter("connection")
+                 if c.get("tl") == program.get("id") and not c.get("from").startswith(":")}
+        phases = [(float(p.get("duration")), p.get("state")) for p in program.iter("phase")]
+        turns = [{links[i] for i, state in enumerate(states) if i in links and state in "Gg"} for _, states in phases]
+        for (_, states), green in zip(phases, turns):
+            assert len(green) <= 1, f"{town} light {program.get('id')}: {states} lets {sorted(green)} go together"
+        approaches = set().union(*turns)
+        assert len(approaches) >= 2
+        for approach in approaches:  # each in its turn: 10 s green, then 3 s yellow
+            mine = [i for i, edge in links.items() if edge == approach]
+            assert sum(duration for (duration, _), green in zip(phases, turns) if approach in green) == 10
+            assert sum(duration for duration, states in phases if any(states[i] == "y" for i in mine)) == 3
 
 
 def test_leaderboard_routes_load(carla_dir, town_cache):

@@ -188,7 +188,13 @@ them (31 % of Town03's spawn weight). Giving a type file replaces all of netconv
 so only these two are known and no other lane type is imported (CARLA's maps use no stop, mwyEntry,
 mwyExit or special1 lanes). The default speed is for lanes whose road carries no speed record."""
 
-_OPENDRIVE_IMPORT = 2
+CARLA_LIGHT_CYCLE = ["--tls.layout", "incoming", "--tls.green.time", "10", "--tls.yellow.time", "3",
+                     "--tls.allred.time", "2"]
+"""netconvert's light programs as CARLA runs a junction's lights: one approach green at a time, in turn
+(10 s green, 3 s yellow, 2 s all red: CARLA's defaults). netconvert's own layout gives opposite approaches
+green together, with left turns yielding to oncoming traffic, a conflict CARLA's towns never pose."""
+
+_OPENDRIVE_IMPORT = 3
 """Version of the import settings above and of ``opendrive.prepare``: part of the cache key."""
 
 
@@ -220,8 +226,8 @@ def import_opendrive(xodr: Path, cache_dir: Path | None = None) -> Town:
                 sumo_binary("netconvert"), "--opendrive-files", str(work / "prepared.xodr"),
                 "--type-files", str(work / "types.xml"), "--no-turnarounds",
                 # netconvert imports only driving lanes; guessed sidewalks give pedestrians a place.
-                "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", "--no-warnings",
-                "-o", str(work / "town.net.xml"),
+                "--sidewalks.guess", "--crossings.guess", "--junctions.corner-detail", "5", *CARLA_LIGHT_CYCLE,
+                "--no-warnings", "-o", str(work / "town.net.xml"),
             ]
             _run(command, f"importing {xodr}")
             if donor is not None:
