@@ -117,4 +117,3 @@ def test_each_route_is_driven_once_per_repetition_with_its_own_seed():
     assert [(r.route_index, r.repetition) for r in records] == [(0, 0), (0, 1)]
     with pytest.raises(ValueError, match="repetitions"):
         evaluate_suite("scripted", "PlanRL/Town-v0", ENV, num_envs=1, seed=0, routes=[0], repetitions=0)
-
