@@ -57,30 +57,50 @@ def import_env_module(name: str) -> None:
         if spec.loader is not None:  # None: a namespace package, a folder without __init__.py
             spec.loader.exec_module(package)
         importlib.import_module(name)
-    except ModuleNotFoundError:  # the package is there, not the module: gymnasium's import says so
+    except ModuleNotFoundError as error:
         sys.modules.pop(top, None)
+        if error.name is None or not (name == error.name or name.startswith(f"{error.name}.")):
+            raise  # the module is there and lacks something it imports
+        # the package is there, not the module: gymnasium's import says so
     except BaseException:
         sys.modules.pop(top, None)
         raise
 
 
-def missing_env(env_id: str) -> str | None:
-    """Why gymnasium would not find ``env_id`` (its module does not import, or no such id is registered), or
-    None; PlanRL's own ids are not looked up here (that would load the simulator)."""
-    module, sep, name = env_id.rpartition(":")
-    if not sep and env_id.startswith("PlanRL/"):
-        return None
-    if sep:
-        try:
-            import_env_module(module)
-        except Exception as error:  # noqa: BLE001 - whatever the user's module raises is the answer
-            return f"importing its module {module} failed: {type(error).__name__}: {error}"
-        if module not in sys.modules:
-            return f"its module {module} is neither installed nor in the working directory {os.getcwd()}"
+def env_spec(env_id: str):
+    """The gymnasium spec registered under ``env_id``, its module imported first (``import_env_module``; for a
+    bare PlanRL id the simulator's); ValueError saying why gymnasium cannot make it otherwise."""
     import gymnasium
 
+    module, sep, name = env_id.rpartition(":")
+    if not sep and env_id.startswith("PlanRL/"):
+        module = REGISTERING_MODULE
+    if module:
+        try:
+            import_env_module(module)
+            if module not in sys.modules:  # left to the importer to report: ask it why
+                importlib.import_module(module)
+        except ModuleNotFoundError as error:
+            if error.name is not None and (module == error.name or module.startswith(f"{error.name}.")):
+                raise ValueError(f"env {env_id!r} cannot be made: its module {module} is neither installed nor in "
+                                 f"the working directory {os.getcwd()}") from None
+            raise ValueError(f"env {env_id!r} cannot be made: importing its module {module} failed: {error}") from None
+        except Exception as error:  # noqa: BLE001 - whatever the user's module raises is the answer
+            raise ValueError(f"env {env_id!r} cannot be made: importing its module {module} failed: "
+                             f"{type(error).__name__}: {error}") from None
     try:
-        gymnasium.spec(name)
+        return gymnasium.spec(name)
     except gymnasium.error.Error as error:
+        raise ValueError(f"env {env_id!r} cannot be made: {error}") from None
+
+
+def missing_env(env_id: str) -> str | None:
+    """Why gymnasium would not find ``env_id`` (``env_spec``'s message), or None; PlanRL's own ids are not
+    looked up here (that would load the simulator)."""
+    if ":" not in env_id and env_id.startswith("PlanRL/"):
+        return None
+    try:
+        env_spec(env_id)
+    except ValueError as error:
         return str(error)
     return None

@@ -348,7 +348,7 @@ def main(argv: list[str] | None = None) -> int:
         # Every service makes the env at start: one that cannot be found would crash them all, restart by restart.
         missing = missing_env(config.env.id)
         if missing:
-            raise ConfigError(f"env {config.env.id!r} cannot be made: {missing}")
+            raise ConfigError(missing)
         lock = RunLock(config.run_dir, f"router {config.endpoint}")
         lock.acquire()
     except ConfigError as error:

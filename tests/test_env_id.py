@@ -7,7 +7,7 @@ import sys
 import gymnasium as gym
 import pytest
 
-from common.env_id import gymnasium_id
+from common.env_id import env_spec, gymnasium_id, missing_env
 
 
 ENV_MODULE = '''
@@ -50,3 +50,22 @@ def test_a_module_nowhere_is_left_to_gymnasium_to_report(folder_package):
     assert folder_package not in sys.modules
     with pytest.raises(ModuleNotFoundError):
         gym.make(env_id)
+
+
+def test_env_spec_finds_an_env_in_the_working_directory_and_says_why_one_cannot_be_made(folder_package, tmp_path):
+    (tmp_path / folder_package / "broken.py").write_text("import no_such_dependency\n")
+    (tmp_path / folder_package / "raising.py").write_text("raise RuntimeError('no licence')\n")
+    for module, env, says in (
+            (f"{folder_package}.missing", "Still-v0",
+             f"its module {folder_package}.missing is neither installed nor in the working directory"),
+            ("no_such_package.envs", "Still-v0", "its module no_such_package.envs is neither installed"),
+            (f"{folder_package}.broken", "Still-v0", "failed: No module named 'no_such_dependency'"),
+            (f"{folder_package}.raising", "Still-v0", "failed: RuntimeError: no licence"),
+            (f"{folder_package}.envs", "Moving-v0", "Moving")):
+        env_id = f"{module}:{folder_package}/{env}"
+        with pytest.raises(ValueError, match="cannot be made") as raised:
+            env_spec(env_id)
+        assert str(raised.value).startswith(f"env {env_id!r} cannot be made: ") and says in str(raised.value)
+        assert missing_env(env_id) == str(raised.value)
+    assert env_spec(f"{folder_package}.envs:{folder_package}/Still-v0").id == f"{folder_package}/Still-v0"
+    assert missing_env("PlanRL/Anything-v9") is None  # the simulator's own ids are not looked up there

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import importlib
 import multiprocessing
 from collections.abc import Mapping
 from typing import Any
@@ -25,7 +24,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space, create_shared_memory, read_from_shared_memory
 
-from common.env_id import gymnasium_id
+from common.env_id import env_spec, gymnasium_id
 
 DEFAULT_EGOS_PER_ENV = 8
 """Envs per env process for an env with a vector entry point (PlanRL/Town-v0: egos sharing one town):
@@ -58,7 +57,7 @@ def make_vector_env(
     envs: ``num_envs × egos_per_env`` slots in all (see the module docstring)."""
     if num_envs < 1 or egos_per_env < 1:
         raise ValueError(f"num_envs and egos_per_env must be at least 1, got {num_envs} and {egos_per_env}")
-    _spec(env_id)  # here first, so a missing env is one clear error rather than one per process
+    env_spec(env_id)  # here first, so a missing env is one clear error rather than one per process
     kwargs = dict(env_kwargs or {})
     if egos_per_env > 1:
         if not asynchronous:  # one process: one batch of every slot (PlanRL: one town with all the egos)
@@ -75,28 +74,14 @@ def egos_per_env(env_id: str, wanted: int = 0) -> int:
     point and 1 (a process each) for any other: copies of such an env gain nothing by sharing a process."""
     if wanted:
         return wanted
-    return DEFAULT_EGOS_PER_ENV if _spec(env_id).vector_entry_point is not None else 1
-
-
-def _spec(env_id: str) -> gym.envs.registration.EnvSpec:
-    """The registered spec of ``env_id``, its module imported first ("module:id"); ValueError naming what is
-    missing otherwise."""
-    module, _, name = gymnasium_id(env_id).rpartition(":")
-    try:
-        if module:  # the caller's choice of env: gym.spec takes the bare id once the module registered it
-            importlib.import_module(module)
-        return gym.spec(name)
-    except ModuleNotFoundError as error:
-        raise ValueError(f"env {env_id!r} needs the module {module!r}, which cannot be imported: {error}") from None
-    except gym.error.Error as error:
-        raise ValueError(f"env {env_id!r}: {error}") from None
+    return DEFAULT_EGOS_PER_ENV if env_spec(env_id).vector_entry_point is not None else 1
 
 
 def make_env_batch(env_id: str, count: int, env_kwargs: Mapping[str, Any] | None = None) -> gym.vector.VectorEnv:
     """``count`` envs stepped in this process, same-step autoreset: through the env's vector entry point
     when it has one (``gymnasium.make_vec``), else as a SyncVectorEnv of copies."""
     kwargs = dict(env_kwargs or {})
-    if _spec(env_id).vector_entry_point is not None:
+    if env_spec(env_id).vector_entry_point is not None:
         return gym.make_vec(gymnasium_id(env_id), num_envs=count, vectorization_mode="vector_entry_point", **kwargs)
     return gym.vector.SyncVectorEnv([EnvFactory(env_id, kwargs)] * count, autoreset_mode=AutoresetMode.SAME_STEP)
 
