@@ -25,11 +25,11 @@ T = TypeVar("T")
 
 
 def env_world(config: EnvConfig, backend: WorldBackend | None = None) -> Refereed:
-    """The world an env drives, judged by the rules of its mode (``evaluation_rules`` in evaluation):
-    ``backend``, or SUMO's built from ``config.world``."""
+    """The world an env drives, judged by the rules of its mode (``evaluation_rules`` in evaluation) and
+    its reward's desired speed: ``backend``, or SUMO's built from ``config.world``."""
     world_config = env_world_config(config)
     world = backend if backend is not None else sumo_world(world_config)
-    return Refereed(world, world_config.rules, world_config.ego.geometry, world_config.step_length)
+    return Refereed(world, world_config.rules, world_config.ego.geometry, world_config.step_length, config.reward)
 
 
 def env_world_config(config: EnvConfig) -> WorldConfig:

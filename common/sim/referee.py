@@ -6,7 +6,8 @@ the lights and stop signs near it with their stop lines, its progress along its 
 drivable area (``common.sim.drivable``, rasterised from the road map), red lights, stop signs, route
 deviation, blockage, completion and the route timeout become the step's ``Snapshot.events``, and a stop
 sign reads "stop" while the ego still owes it a stop, "off" after (as the rules stood before the step, so
-one step late at most). A backend may report events of its own (a simulator's collision sensor, the
+one step late at most). A standing ego is idle, for the training blockage, where the reward's desired speed
+is the road's own (``common.sim.reward.asks_to_wait``): the reward's judgement of what it must wait for. A backend may report events of its own (a simulator's collision sensor, the
 tests' scripted fake world); the referee adds what the rules find to them.
 
 ``Refereed`` wraps a world and judges every snapshot it hands out, one ``Referee`` per ego: PlanRLEnv and
@@ -20,6 +21,7 @@ from typing import Any
 
 from common.sim.backend import EgoView, RouteWish, WorldBackend
 from common.sim.drivable import DrivableArea
+from common.sim.reward import RewardConfig, asks_to_wait
 from common.sim.rules import RuleChecker, RulesConfig, route_time_limit
 from common.sim.state import RoadMap, Route, Signal, Snapshot, StepEvents
 from common.vehicle import VehicleControl, VehicleGeometry
@@ -28,8 +30,9 @@ from common.vehicle import VehicleControl, VehicleGeometry
 class Referee:
     """The rules of one ego's episode: ``start`` on its first snapshot, ``judge`` on every later one."""
 
-    def __init__(self, rules: RulesConfig, geometry: VehicleGeometry, step_length: float) -> None:
-        self.rules, self.geometry, self.step_length = rules, geometry, step_length
+    def __init__(self, rules: RulesConfig, geometry: VehicleGeometry, step_length: float,
+                 reward: RewardConfig = RewardConfig()) -> None:
+        self.rules, self.geometry, self.step_length, self.reward = rules, geometry, step_length, reward
         self._checker: RuleChecker | None = None
         self._previous = None
         self._time_limit: float | None = None
@@ -56,7 +59,8 @@ class Referee:
         red_lines = [s.stop for s in signals if s.kind == "light" and s.state == "red" and s.stop is not None]
         stop_lines = [s.stop for s in signals if s.kind == "stop_sign" and s.stop is not None]
         driven = 0.5 * (ego.speed + previous.speed) * self.step_length
-        # The order matters: collisions and red lights note what stands ahead for the stop-short rule.
+        idle = (self.rules.idle_time is not None and ego.speed < self.rules.blocked_speed
+                and not asks_to_wait(dataclasses.replace(snapshot, signals=signals), self.reward))
         found = StepEvents(
             collision_vehicle=rules.collisions(time, ego, snapshot.vehicles),
             collision_pedestrian=rules.collisions(time, ego, snapshot.pedestrians),
@@ -64,7 +68,7 @@ class Referee:
             red_light=rules.red_light(previous, ego, red_lines),
             stop_sign=rules.stop_sign(previous, ego, stop_lines),
             route_deviation=rules.deviation(snapshot.progress, driven, self._route_length),
-            blocked=rules.blocked(time, ego),
+            blocked=rules.blocked(time, ego, idle),
             route_completed=rules.completed(snapshot.progress, ego, route),
             timeout=rules.timeout(time, self._time_limit),
         )
@@ -96,9 +100,9 @@ class Refereed:
     member (SUMO's ``hold_pedestrian``, ``lane_graph``, ...) is the wrapped world's."""
 
     def __init__(self, world: WorldBackend, rules: RulesConfig, geometry: VehicleGeometry,
-                 step_length: float) -> None:
+                 step_length: float, reward: RewardConfig = RewardConfig()) -> None:
         self.world = world
-        self.rules, self.geometry, self.step_length = rules, geometry, step_length
+        self.rules, self.geometry, self.step_length, self.reward = rules, geometry, step_length, reward
         self._referees: list[Referee] = []
         self._areas: dict[int, tuple[RoadMap, DrivableArea]] = {}
         """id(road map) -> (the map, kept so the id stays its own; its drivable area)."""
@@ -127,7 +131,7 @@ class Refereed:
                    routes: list[RouteWish] | tuple[RouteWish, ...] = (None,)) -> list[Snapshot]:
         snapshots = self.world.reset_egos(town, seed, vehicles, pedestrians, routes)
         while len(self._referees) < len(snapshots):
-            self._referees.append(Referee(self.rules, self.geometry, self.step_length))
+            self._referees.append(Referee(self.rules, self.geometry, self.step_length, self.reward))
         drivable = self.drivable()
         return [self._referees[k].start(snapshot, self.world.ego(k).route, drivable)
                 for k, snapshot in enumerate(snapshots)]

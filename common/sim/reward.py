@@ -190,6 +190,12 @@ def desired_speed(snapshot: Snapshot, config: RewardConfig = RewardConfig()) -> 
     )
 
 
+def asks_to_wait(snapshot: Snapshot, config: RewardConfig = RewardConfig()) -> bool:
+    """A light, an owed stop sign, a vehicle or a pedestrian lowers v* below the road's own speed: what
+    the rules' idle blockage (``RulesConfig.idle_time``) lets an ego stand for."""
+    return desired_speed(snapshot, config) < min(config.max_speed, snapshot.progress.speed_limit) - 1e-9
+
+
 def terminal_reward(event: TerminalEvent | None, speed: float, config: RewardConfig = RewardConfig()) -> float:
     """R_term (eq. 6): -1 - v for a collision or traffic infraction, -1 for deviation or blockage, else 0."""
     if event is None:

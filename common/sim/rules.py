@@ -15,9 +15,9 @@ check is ours, following ``../shared/notes/roach_facts.md`` §3 and §6:
   until the ego approaches that line anew from beyond its zone, or the line drops out of the nearby ones;
 - route deviation: lateral distance to the route beyond ``route_deviation_distance``, or (leaderboard,
   with ``off_route_distance`` set) more than ``off_route_fraction`` of the route driven beyond it;
-- blocked: speed below ``blocked_speed`` for ``blocked_time``; in training also (``stop_short_time``)
-  standing that long before a stop sign still owed, farther from its line than the stop zone, with no
-  agent nor red light in between: a stop that can never be served, so never followed by going on;
+- blocked: speed below ``blocked_speed`` for ``blocked_time``; in training also (``idle_time``) standing
+  that long in all, since the ego last moved, while nothing asks it to wait (the referee's judgement,
+  from the reward's desired speed): before a stop sign beyond its zone, through a green light;
 - route completion (> 99 % and within ``completion_distance`` of the goal) and timeout.
 """
 
@@ -63,12 +63,14 @@ class RulesConfig:
     the stop and v* goes back up; a shorter zone pays standing just outside it for good."""
     stop_speed: float = 0.1
     """Speed that counts as standing at a stop sign [m/s]."""
-    stop_short_time: float | None = 20.0
-    """Training: standing this long short of an owed stop line (beyond its zone, within
-    ``stop_short_reach``, nothing in between) is 'blocked' [s]; None: off (evaluation). Roach's 90 s
-    blockage alone leaves standing there almost free: its -1 comes 900 steps on, 0.99^900 = 1e-4."""
-    stop_short_reach: float = 30.0
-    """Stop lines farther than this do not count for ``stop_short_time`` (the BEV shows 30.4 m ahead) [m]."""
+    idle_time: float | None = 10.0
+    """Training: standing this long in all, since the ego last moved, while nothing asks it to wait (no
+    light, owed stop sign, vehicle or pedestrian lowers the reward's desired speed) is 'blocked' [s];
+    None: off (evaluation). Standing there earns nothing, yet Roach's 90 s blockage alone never ends a
+    training episode: a town's restart cuts episodes at 100 s (``EnvConfig.town_steps``), and where one
+    did run on, its -1 came 900 steps later (0.99^900 = 1e-4). Trained without it, policies stood for good
+    short of stop signs, and through green lights by the mode of their distribution. Time at a red light
+    or behind a car does not count, nor is it reset: missed greens add up."""
     red_light_rear_fraction: float = 0.8
     """The red-light test point sits this many half-lengths behind the ego's centre (Roach: 0.8)."""
     progress_window: float = 40.0
@@ -87,8 +89,8 @@ class RulesConfig:
             raise ValueError(f"off_route_distance must be positive or None, got {self.off_route_distance}")
         if not 0.0 < self.off_route_fraction <= 1.0:
             raise ValueError(f"off_route_fraction must be in (0, 1], got {self.off_route_fraction}")
-        if self.stop_short_time is not None and self.stop_short_time <= 0:
-            raise ValueError(f"stop_short_time must be positive or None, got {self.stop_short_time}")
+        if self.idle_time is not None and self.idle_time <= 0:
+            raise ValueError(f"idle_time must be positive or None, got {self.idle_time}")
         if self.max_time is not None and self.max_time <= 0:
             raise ValueError(f"max_time must be positive or None, got {self.max_time}")
         if self.blocked_speed < 0 or self.stop_speed < 0 or self.offroad_tolerance < 0:
@@ -200,25 +202,19 @@ class RuleChecker:
         self._last_hit: dict[str, float] = {}
         self._off_road = False
         self._standing_since: float | None = 0.0  # the ego starts standing at t = 0
+        self._idle = 0.0  # seconds stood with nothing to wait for, since the ego last moved
+        self._last_time = 0.0
         self._stop_served: set[str] = set()
         self._deviated = False
         self._off_route_driven = 0.0
         self._completed = False
         self._timed_out = False
-        # What this step showed ahead in the ego's lane, for the stop-short rule: the nearest agent and red
-        # line (noted by ``collisions`` and ``red_light``, which the referee calls before ``stop_sign``) and
-        # whether the ego stands short of an owed stop line (noted by ``stop_sign``, read by ``blocked``).
-        self._step_time: float | None = None
-        self._nearest_ahead = math.inf
-        self._stands_short = False
-        self._short_since: float | None = None
 
     def ego_corners(self, ego: EgoState) -> np.ndarray:
         return box_corners_one(ego.x, ego.y, ego.yaw, self.length, self.width)
 
     def collisions(self, time: float, ego: EgoState, others: Boxes) -> tuple[str, ...]:
-        """Ids of agents newly touching the ego (and, for the stop-short rule, the nearest one ahead)."""
-        self._note_ahead(time, ego, others.xy if len(others) else np.zeros((0, 2)))
+        """Ids of agents newly touching the ego."""
         if len(others) == 0:
             return ()
         # Only boxes whose circumcircles meet the ego's can touch it: most agents in range are far.
@@ -237,19 +233,6 @@ class RuleChecker:
             self._last_hit[agent] = time
         return tuple(hits)
 
-    def _note_ahead(self, time: float, ego: EgoState, points: np.ndarray) -> None:
-        """Keep the distance to the nearest of ``points`` in a corridor ahead of the ego, per step."""
-        if self._step_time != time:
-            self._step_time, self._nearest_ahead = time, math.inf
-        if len(points) == 0:
-            return
-        offset = points - np.array([ego.x, ego.y])
-        forward = offset @ np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
-        side = offset @ np.array([-math.sin(ego.yaw), math.cos(ego.yaw)])
-        ahead = forward[(forward > 0.0) & (np.abs(side) < self.width / 2 + 1.0)]
-        if len(ahead):
-            self._nearest_ahead = min(self._nearest_ahead, float(ahead.min()))
-
     def off_road(self, ego: EgoState) -> bool:
         """True on the step the ego box leaves the drivable area."""
         corners = self.ego_corners(ego)
@@ -267,8 +250,6 @@ class RuleChecker:
         """The rear point crossed a red stop line this step, driving along its lane."""
         before, after = self._rear_point(previous), self._rear_point(ego)
         heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
-        own = [stop.middle for stop in red_lines if heading @ stop.direction > 0]
-        self._note_ahead(self._step_time, ego, np.array(own).reshape(-1, 2))
         return any(
             heading @ stop.direction > 0 and segments_cross(before, after, stop.line[0], stop.line[1])
             for stop in red_lines
@@ -285,16 +266,12 @@ class RuleChecker:
         heading = np.array([math.cos(ego.yaw), math.sin(ego.yaw)])
         self._stop_served &= {stop.lane for stop in stop_lines}
         ran = False
-        self._stands_short = False
         for stop in stop_lines:
             if heading @ stop.direction <= 0 or stop.lateral(after) > stop.half_width + 1.0:
                 continue
             distance = stop.signed_distance(after)
             if distance > self.config.stop_zone_length:
                 self._stop_served.discard(stop.lane)
-                self._stands_short |= (ego.speed < self.config.blocked_speed
-                                       and distance <= self.config.stop_short_reach
-                                       and self._nearest_ahead > distance)
             elif distance >= 0.0:
                 if ego.speed < self.config.stop_speed:
                     self._stop_served.add(stop.lane)
@@ -319,23 +296,22 @@ class RuleChecker:
         self._deviated = deviated
         return fired
 
-    def blocked(self, time: float, ego: EgoState) -> bool:
-        """Standing for ``blocked_time``, or (training) short of an owed stop sign for ``stop_short_time``."""
-        limit = self.config.stop_short_time
-        if limit is not None and self._stands_short:
-            self._short_since = time if self._short_since is None else self._short_since
-            if time - self._short_since >= limit - 1e-9:
-                self._short_since = self._standing_since = time  # count the next blockage afresh
-                return True
-        else:
-            self._short_since = None
+    def blocked(self, time: float, ego: EgoState, idle: bool = False) -> bool:
+        """Standing for ``blocked_time``, or (training) for ``idle_time`` in all while ``idle``: nothing
+        asks the ego to wait (the referee's judgement)."""
+        step, self._last_time = time - self._last_time, time
         if ego.speed >= self.config.blocked_speed:
-            self._standing_since = None
+            self._standing_since, self._idle = None, 0.0
             return False
         if self._standing_since is None:
             self._standing_since = time
+        if idle and self.config.idle_time is not None:
+            self._idle += step
+            if self._idle >= self.config.idle_time - 1e-9:
+                self._standing_since, self._idle = time, 0.0  # count the next blockage afresh
+                return True
         if time - self._standing_since >= self.config.blocked_time - 1e-9:
-            self._standing_since = time  # count the next blockage afresh
+            self._standing_since, self._idle = time, 0.0
             return True
         return False
 

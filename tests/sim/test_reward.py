@@ -15,6 +15,7 @@ from common.sim.reward import (
     hazard_vehicle_distance,
     terminal_reward,
 )
+from common.sim.rules import RulesConfig
 from tests.sim.staged import boxes, ego_state, light, snapshot
 
 CAR = (4.5, 1.9)
@@ -148,18 +149,20 @@ def test_config_rejects_nonsense():
         RewardConfig(candidate_count=0)
 
 
-# --- the stop-sign trap: standing short of a stop sign must not pay ------------------------------------
+# --- standing where nothing asks to wait must not pay: short of a stop sign, through green lights -------
 
 _LINE_X = 50.0
 _STEP = 0.1
 
 
-def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None):
+def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None, light_state=None):
     """Drive a training episode along +x towards a stop line at x = 50 with the per-step ``speeds``: (rewards,
-    desired speeds, the event that ended it or None). The rules referee and the reward see the stop sign as
-    the world shows it: 'stop' while owed, 'off' once served, gone once passed."""
+    desired speeds, the event that ended it or None). The line is a stop sign's, which the rules and the
+    reward see as the world shows it ('stop' while owed, 'off' once served, gone once passed), or, with
+    ``light_state`` (time -> state), a light's. A standing ego is idle as the referee judges it."""
     from common.sim.drivable import DrivableArea
-    from common.sim.rules import RuleChecker, RulesConfig, StopLine
+    from common.sim.reward import asks_to_wait
+    from common.sim.rules import RuleChecker, StopLine
     from common.sim.state import StepEvents
 
     rules = RuleChecker(rules_config or RulesConfig(), DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0),
@@ -172,14 +175,20 @@ def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None):
         time = (k + 1) * _STEP
         x += speed * _STEP
         ego = ego_state(x, speed=speed)
-        owed = rules.owes_stop("in")  # as the world reads it: the rules as they stood before this step
-        events = StepEvents(collision_vehicle=rules.collisions(time, ego, queue),
-                            stop_sign=rules.stop_sign(previous, ego, [line]), blocked=rules.blocked(time, ego))
         ahead = x < _LINE_X
-        sign = light(_LINE_X, "stop" if owed else "off", distance=_LINE_X - x if ahead else math.inf,
-                     kind="stop_sign", affects_ego=ahead)
+        if light_state is None:
+            owed = rules.owes_stop("in")  # as the world reads it: the rules as they stood before this step
+            sign = light(_LINE_X, "stop" if owed else "off", distance=_LINE_X - x if ahead else math.inf,
+                         kind="stop_sign", affects_ego=ahead)
+        else:
+            sign = light(_LINE_X, light_state(time), distance=_LINE_X - x if ahead else math.inf, affects_ego=ahead)
+        scene = snapshot(ego, vehicles=queue, signals=(sign,), time=time)
+        idle = ego.speed < 0.1 and not asks_to_wait(scene)
+        events = StepEvents(collision_vehicle=rules.collisions(time, ego, queue),
+                            stop_sign=rules.stop_sign(previous, ego, [line] if light_state is None else []),
+                            blocked=rules.blocked(time, ego, idle))
         event = events.terminal_event()
-        terms = compute_reward(snapshot(ego, signals=(sign,), time=time), 0.0, 0.0, event)
+        terms = compute_reward(scene, 0.0, 0.0, event)
         rewards.append(terms.total)
         targets.append(terms.desired_speed)
         previous = ego
@@ -214,20 +223,18 @@ def test_stopping_at_a_stop_sign_and_driving_on_pays_and_never_going_does_not():
     assert rewards[-1] == pytest.approx(1.0)
 
     # standing for good where the shipped policy does (18 m short) or just outside the zone (11 m short):
-    # training calls it blocked after stop_short_time, not after Roach's 90 s, and it earns far less
+    # training calls it blocked after idle_time, not after Roach's 90 s, and it earns far less
     for stand_x in (32.0, 39.0):
         never = _approach_and_stand(stand_x, 80.0)
         never_rewards, _, never_event = _stop_sign_episode(never)
         assert never_event == "blocked"
         stand_start = next(k for k, v in enumerate(never) if v == 0.0)
-        assert (len(never_rewards) - stand_start) * _STEP == pytest.approx(20.0, abs=0.15)
+        assert (len(never_rewards) - stand_start) * _STEP == pytest.approx(RulesConfig().idle_time, abs=0.15)
         assert never_rewards[-1] < -0.5  # R_term
         assert _discounted(never_rewards) < _discounted(rewards) - 40.0
 
 
 def test_the_stop_zone_covers_the_stretch_where_a_stop_sign_lowers_the_desired_speed():
-    from common.sim.rules import RulesConfig
-
     reward = RewardConfig()
     assert RulesConfig().stop_zone_length >= reward.stop_sign_stop_distance + reward.speed_ramp
 
@@ -238,10 +245,31 @@ def test_standing_behind_a_queue_before_a_stop_sign_is_not_cut_short():
     assert event is None
 
 
-def test_the_stop_short_rule_is_off_where_its_time_is_none():
-    from common.sim.rules import RulesConfig
-
-    rewards, _, event = _stop_sign_episode(_approach_and_stand(32.0, 80.0), rules_config=RulesConfig(stop_short_time=None))
+def test_the_idle_rule_is_off_where_its_time_is_none():
+    rewards, _, event = _stop_sign_episode(_approach_and_stand(32.0, 80.0), rules_config=RulesConfig(idle_time=None))
     assert event is None and len(rewards) > 800
-    with pytest.raises(ValueError, match="stop_short_time"):
-        RulesConfig(stop_short_time=0.0)
+    with pytest.raises(ValueError, match="idle_time"):
+        RulesConfig(idle_time=0.0)
+
+
+def _cycle(red: float, green: float):
+    """A light that is red for ``red`` s, then green for ``green`` s, over and over."""
+    return lambda time: "red" if time % (red + green) < red else "green"
+
+
+def test_standing_at_a_light_through_its_greens_is_blocked_once_the_greens_add_up_and_waiting_at_red_is_not():
+    limit = RulesConfig().idle_time
+    standing = _approach_and_stand(42.0, 80.0)  # 8 m before the line, where the CARLA-trained policy stood
+    stand_start = next(k for k, v in enumerate(standing) if v == 0.0)
+    red_for = (stand_start + 1) * _STEP + 30.0  # red from the approach on, then 30 s standing at red
+    # greens of 0.7 x idle_time: the second one missed fills it, the red between them neither counts nor resets
+    rewards, _, event = _stop_sign_episode(standing, light_state=_cycle(red_for, 0.7 * limit))
+    assert event == "blocked"
+    assert len(rewards) * _STEP == pytest.approx(red_for + 0.7 * limit + red_for + 0.3 * limit, abs=0.15)
+    # red all along: waiting is what the light asks for, so only Roach's 90 s would end it
+    _, _, event = _stop_sign_episode(standing[:stand_start + int(60 / _STEP)], light_state=lambda time: "red")
+    assert event is None
+    # going at each green, however late within it, never adds up
+    go = standing[:stand_start] + ([0.0] * int(0.6 * limit / _STEP) + [1.0] * 5) * 4
+    _, _, event = _stop_sign_episode(go, light_state=lambda time: "green")
+    assert event is None

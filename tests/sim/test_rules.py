@@ -163,15 +163,15 @@ def test_a_served_stop_stays_served_until_the_line_is_approached_anew():
     assert rules.owes_stop("in")
 
 
-@pytest.mark.parametrize("stop_short_time", [20.0, None])
-def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_stop_short_time(town_cache, stop_short_time):
+@pytest.mark.parametrize("idle_time", [10.0, None])
+def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_idle_time(town_cache, idle_time):
     from common.sim.referee import refereed
     from common.sim.rules import RulesConfig
     from common.sim.sumo.world import World, WorldConfig
     from common.vehicle import VehicleControl
     from tests.sim.test_world import TOWN, approach_route, lines_with_room
 
-    rules = RulesConfig(stop_short_time=stop_short_time)
+    rules = RulesConfig(idle_time=idle_time)
     with refereed(World(WorldConfig(cache_dir=town_cache, rules=rules))) as world:
         world.reset(TOWN, seed=0)
         _, stop = lines_with_room(world, "stop_sign")[0]
@@ -182,7 +182,7 @@ def test_in_sumo_standing_short_of_a_stop_sign_is_blocked_after_the_stop_short_t
         while blocked_at is None and snapshot.time < 40.0:
             snapshot = world.step(VehicleControl(brake=1.0))
             blocked_at = snapshot.time if snapshot.events.blocked else None
-    if stop_short_time is None:
+    if idle_time is None:
         assert blocked_at is None  # only Roach's 90 s blockage is left
     else:
-        assert blocked_at == pytest.approx(20.0, abs=0.15)
+        assert blocked_at == pytest.approx(idle_time, abs=0.15)
