@@ -60,7 +60,8 @@ episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one 
 
 ## Episode end
 Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
-run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s). Never truncated (no time limit) unless
+run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s, or for 10 s in all while nothing asks the
+ego to wait: ``RulesConfig.idle_time``). Never truncated (no time limit) unless
 ``EnvConfig.max_episode_steps`` is set. Evaluation, as the leaderboard: *terminated* on route completion,
 blockage or route deviation (> 30 m); *truncated* on the route timeout or ``EnvConfig.max_episode_steps``;
 collisions and red lights are counted, not ended on.
