@@ -8,6 +8,10 @@ import importlib.machinery
 import importlib.util
 import os
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import gymnasium
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
@@ -67,7 +71,7 @@ def import_env_module(name: str) -> None:
         raise
 
 
-def env_spec(env_id: str):
+def env_spec(env_id: str) -> gymnasium.envs.registration.EnvSpec:
     """The gymnasium spec registered under ``env_id``, its module imported first (``import_env_module``; for a
     bare PlanRL id the simulator's); ValueError saying why gymnasium cannot make it otherwise."""
     import gymnasium

@@ -6,9 +6,10 @@ the lights and stop signs near it with their stop lines, its progress along its 
 drivable area (``common.sim.drivable``, rasterised from the road map), red lights, stop signs, route
 deviation, blockage, completion and the route timeout become the step's ``Snapshot.events``, and a stop
 sign reads "stop" while the ego still owes it a stop, "off" after (as the rules stood before the step, so
-one step late at most). A standing ego is idle, for the training blockage, where the reward's desired speed
-is the road's own (``common.sim.reward.asks_to_wait``): the reward's judgement of what it must wait for. A backend may report events of its own (a simulator's collision sensor, the
-tests' scripted fake world); the referee adds what the rules find to them.
+one step late at most). A standing ego is idle, for the training blockage, where the reward's desired
+speed is the road's own (``common.sim.reward.asks_to_wait``): nothing the ego must wait for. A backend may
+report events of its own (a simulator's collision sensor, the tests' scripted fake world); the referee adds
+what the rules find to them.
 
 ``Refereed`` wraps a world and judges every snapshot it hands out, one ``Referee`` per ego: PlanRLEnv and
 TownVectorEnv drive their world through it (``common.sim.env_start.env_world``), and so can a test.
