@@ -29,7 +29,7 @@ def gymnasium_id(env_id: str) -> str:
     """The id to hand gymnasium: a bare PlanRL id with the module that registers it, so that any process (a
     freshly spawned env process too) finds it without importing the simulator itself; any other id as given,
     its module imported first (``import_env_module``)."""
-    if ":" not in env_id and env_id.startswith("PlanRL/"):
+    if _own(env_id):
         return f"{REGISTERING_MODULE}:{env_id}"
     module, sep, _ = env_id.partition(":")
     if sep:
@@ -63,7 +63,7 @@ def import_env_module(name: str) -> None:
         importlib.import_module(name)
     except ModuleNotFoundError as error:
         sys.modules.pop(top, None)
-        if error.name is None or not (name == error.name or name.startswith(f"{error.name}.")):
+        if not _not_there(error, name):
             raise  # the module is there and lacks something it imports
         # the package is there, not the module: gymnasium's import says so
     except BaseException:
@@ -76,8 +76,8 @@ def env_spec(env_id: str) -> gymnasium.envs.registration.EnvSpec:
     bare PlanRL id the simulator's); ValueError saying why gymnasium cannot make it otherwise."""
     import gymnasium
 
-    module, sep, name = env_id.rpartition(":")
-    if not sep and env_id.startswith("PlanRL/"):
+    module, _, name = env_id.rpartition(":")
+    if _own(env_id):
         module = REGISTERING_MODULE
     if module:
         try:
@@ -85,7 +85,7 @@ def env_spec(env_id: str) -> gymnasium.envs.registration.EnvSpec:
             if module not in sys.modules:  # left to the importer to report: ask it why
                 importlib.import_module(module)
         except ModuleNotFoundError as error:
-            if error.name is not None and (module == error.name or module.startswith(f"{error.name}.")):
+            if _not_there(error, module):
                 raise ValueError(f"env {env_id!r} cannot be made: its module {module} is neither installed nor in "
                                  f"the working directory {os.getcwd()}") from None
             raise ValueError(f"env {env_id!r} cannot be made: importing its module {module} failed: {error}") from None
@@ -101,10 +101,21 @@ def env_spec(env_id: str) -> gymnasium.envs.registration.EnvSpec:
 def missing_env(env_id: str) -> str | None:
     """Why gymnasium would not find ``env_id`` (``env_spec``'s message), or None; PlanRL's own ids are not
     looked up here (that would load the simulator)."""
-    if ":" not in env_id and env_id.startswith("PlanRL/"):
+    if _own(env_id):
         return None
     try:
         env_spec(env_id)
     except ValueError as error:
         return str(error)
     return None
+
+
+def _own(env_id: str) -> bool:
+    """A bare PlanRL id: registered by ``REGISTERING_MODULE``."""
+    return ":" not in env_id and env_id.startswith("PlanRL/")
+
+
+def _not_there(error: ModuleNotFoundError, module: str) -> bool:
+    """The import of ``module`` failed because it, or a package above it, is not there (not because
+    something it imports is missing)."""
+    return error.name is not None and (module == error.name or module.startswith(f"{error.name}."))

@@ -60,8 +60,8 @@ class Referee:
         red_lines = [s.stop for s in signals if s.kind == "light" and s.state == "red" and s.stop is not None]
         stop_lines = [s.stop for s in signals if s.kind == "stop_sign" and s.stop is not None]
         driven = 0.5 * (ego.speed + previous.speed) * self.step_length
-        idle = (self.rules.idle_time is not None and ego.speed < self.rules.blocked_speed
-                and not asks_to_wait(dataclasses.replace(snapshot, signals=signals), self.reward))
+        idle = (ego.speed < self.rules.blocked_speed  # the snapshot built only for a standing ego
+                and stands_idle(dataclasses.replace(snapshot, signals=signals), self.rules, self.reward))
         found = StepEvents(
             collision_vehicle=rules.collisions(time, ego, snapshot.vehicles),
             collision_pedestrian=rules.collisions(time, ego, snapshot.pedestrians),
@@ -82,6 +82,13 @@ class Referee:
         owes = self._checker.owes_stop
         return tuple(dataclasses.replace(s, state="stop" if owes(s.stop.lane) else "off")
                      if s.kind == "stop_sign" and s.stop is not None else s for s in signals)
+
+
+def stands_idle(snapshot: Snapshot, rules: RulesConfig, reward: RewardConfig) -> bool:
+    """The ego stands where nothing asks it to wait, for the training blockage (``RulesConfig.idle_time``);
+    ``snapshot`` as the reward sees it (stop signs in the states the rules give them)."""
+    return (rules.idle_time is not None and snapshot.ego.speed < rules.blocked_speed
+            and not asks_to_wait(snapshot, reward))
 
 
 def _together(reported: StepEvents, found: StepEvents) -> StepEvents:

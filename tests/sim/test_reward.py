@@ -161,7 +161,7 @@ def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None, 
     reward see as the world shows it ('stop' while owed, 'off' once served, gone once passed), or, with
     ``light_state`` (time -> state), a light's. A standing ego is idle as the referee judges it."""
     from common.sim.drivable import DrivableArea
-    from common.sim.reward import asks_to_wait
+    from common.sim.referee import stands_idle
     from common.sim.rules import RuleChecker, StopLine
     from common.sim.state import StepEvents
 
@@ -183,10 +183,9 @@ def _stop_sign_episode(speeds, queue_x: float | None = None, rules_config=None, 
         else:
             sign = light(_LINE_X, light_state(time), distance=_LINE_X - x if ahead else math.inf, affects_ego=ahead)
         scene = snapshot(ego, vehicles=queue, signals=(sign,), time=time)
-        idle = ego.speed < 0.1 and not asks_to_wait(scene)
         events = StepEvents(collision_vehicle=rules.collisions(time, ego, queue),
                             stop_sign=rules.stop_sign(previous, ego, [line] if light_state is None else []),
-                            blocked=rules.blocked(time, ego, idle))
+                            blocked=rules.blocked(time, ego, stands_idle(scene, rules.config, RewardConfig())))
         event = events.terminal_event()
         terms = compute_reward(scene, 0.0, 0.0, event)
         rewards.append(terms.total)
