@@ -15,6 +15,12 @@ if TYPE_CHECKING:
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
+WORLD_REVISION = 3
+"""The revision of the world behind ``DEFAULT_ENV_ID``, raised whenever a change makes scores before and
+after it incomparable, so that a run's evaluator does not rank checkpoints across it:
+2: CARLA's Town03 and Town05 got their traffic lights (9b24c8e); 3: CARLA's towns cycle their lights as
+CARLA does, one approach green at a time (eea603c)."""
+
 REGISTERING_MODULE = "common.sim"
 """The module whose import registers ``DEFAULT_ENV_ID`` with gymnasium (common/sim/__init__.py)."""
 

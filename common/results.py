@@ -1,10 +1,14 @@
 """Durable evaluation results: one JSON line per evaluated checkpoint, appended and fsync'ed.
 
-Each line also names the commit the evaluator ran on and the sha256 of the checkpoint bytes it scored.
+Each line also names the commit the evaluator ran on, the world's revision (``WORLD_REVISION``) and the
+sha256 of the checkpoint bytes it scored.
 A restarted evaluator reads the file back and does not evaluate a checkpoint again. A torn last line
 (the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
-score among those within the env-step budget (paper: the best within 10M steps); its file is copied
-beside the results as ``best.pt`` so it survives the learner's pruning of old checkpoints.
+score among those within the env-step budget (paper: the best within 10M steps) that were scored in this
+world's revision; its file is copied beside the results as ``best.pt`` so it survives the learner's
+pruning of old checkpoints. Results scored in an older world (or before lines named it) stay on file and
+in the tables, but do not compete: after a change of the world, the first checkpoint scored in the new
+one becomes the best.
 
 The evaluator service writes the store; ``planrl serial`` keeps one too, and ``planrl results``,
 ``planrl up`` and serial print results with ``format_table``.
@@ -22,6 +26,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 from common.atomic_file import write_atomically
+from common.env_id import WORLD_REVISION
 from common.wire.schema import EvaluationResult, WireError
 
 log = logging.getLogger(__name__)
@@ -75,7 +80,7 @@ def result_to_json(result: EvaluationResult) -> dict:
     }
 
 
-_PROVENANCE = ("commit", "policy_sha256")
+_PROVENANCE = ("commit", "world", "policy_sha256")
 """Keys of a results.jsonl line beside the EvaluationResult's own fields."""
 
 
@@ -87,7 +92,7 @@ def result_from_json(data: dict) -> EvaluationResult:
 class ResultStore:
     """Results by checkpoint step, backed by ``<directory>/results.jsonl``."""
 
-    def __init__(self, directory: str | Path, step_budget: int) -> None:
+    def __init__(self, directory: str | Path, step_budget: int, world: int = WORLD_REVISION) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path = self.directory / "results.jsonl"
@@ -95,15 +100,24 @@ class ResultStore:
         self.step_budget = step_budget
         self.commit = code_commit()
         """The commit of the code writing this store's new lines."""
+        self.world = world
+        """The world's revision new lines are scored in; only results of it compete for best."""
         self._results: dict[int, EvaluationResult] = {}
+        self._worlds: dict[int, int | None] = {}
         if self.path.exists():
             for number, line in enumerate(self.path.read_text().splitlines(), 1):
                 try:
-                    result = result_from_json(json.loads(line))
+                    data = json.loads(line)
+                    result = result_from_json(data)
                 except (json.JSONDecodeError, TypeError, KeyError, WireError) as error:
                     log.warning("%s line %d unreadable, ignored: %s", self.path, number, error)
                     continue
                 self._results[result.step] = result
+                self._worlds[result.step] = data.get("world")
+        older = sum(world != self.world for world in self._worlds.values())
+        if older:
+            log.info("%s: %d of %d results were scored in another world than revision %d; they do not compete "
+                     "for best", self.path, older, len(self._worlds), self.world)
 
     def __contains__(self, step: int) -> bool:
         return step in self._results
@@ -118,8 +132,8 @@ class ResultStore:
         return [self._results[step] for step in sorted(self._results)]
 
     def best(self) -> EvaluationResult | None:
-        """Highest score within the step budget; the earlier checkpoint wins a tie."""
-        within = [r for r in self.all() if r.step <= self.step_budget]
+        """Highest score within the step budget in this world; the earlier checkpoint wins a tie."""
+        within = [r for r in self.all() if r.step <= self.step_budget and self._worlds[r.step] == self.world]
         return max(within, key=score_of) if within else None
 
     def select(self, best: bool = False, step: str | None = None) -> list[EvaluationResult]:
@@ -143,6 +157,7 @@ class ResultStore:
         were scored) is written to best.pt: the learner may have pruned the file since."""
         previous = self.best()
         self._results[result.step] = result
+        self._worlds[result.step] = self.world
         became_best = self.best() is result and result is not previous
         try:
             # best.pt first: a crash between the two writes then re-evaluates this checkpoint on restart
@@ -150,13 +165,13 @@ class ResultStore:
             if became_best and checkpoint is not None:
                 write_atomically(self.best_path, lambda stream: stream.write(checkpoint))
             with self.path.open("a") as stream:
-                line = {**result_to_json(result), "commit": self.commit,
+                line = {**result_to_json(result), "commit": self.commit, "world": self.world,
                         "policy_sha256": sha256_of(checkpoint) if checkpoint is not None else None}
                 stream.write(json.dumps(line) + "\n")
                 stream.flush()
                 os.fsync(stream.fileno())
         except BaseException:
-            del self._results[result.step]
+            del self._results[result.step], self._worlds[result.step]
             raise
         return became_best
 

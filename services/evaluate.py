@@ -12,8 +12,8 @@ and rule brake follow the run's saved settings) or ``scripted``, the privileged 
 ``--envs`` processes, each with its own env and driver. A route that cannot be planned scores zero and
 is listed; the exit status is 0 whenever the suite ran, 2 for bad input. ``--repetitions N`` drives each
 route N times with other traffic seeds and prints each column as mean ± std over the repetitions. The
-``--out`` file holds one record per route and repetition, the commit the code ran on and the policy
-file's sha256.
+``--out`` file holds one record per route and repetition, the commit the code ran on, the world's
+revision (``common.env_id.WORLD_REVISION``) and the policy file's sha256.
 """
 
 from __future__ import annotations
@@ -204,6 +204,7 @@ def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args:
 def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dict[str, float],
            records: list[RouteRecord], seconds: float) -> None:
     from common.atomic_file import write_atomically
+    from common.env_id import WORLD_REVISION
     from common.results import code_commit, sha256_of
     from common.sim.metrics import record_to_dict
 
@@ -214,6 +215,7 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
         "policy": args.policy,
         "policy_sha256": None if args.policy == "scripted" else sha256_of(args.policy),
         "commit": code_commit(),
+        "world": WORLD_REVISION,
         "repetitions": args.repetitions,
         "driver": who,
         "env": env,

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from common.env_id import WORLD_REVISION
 from services import evaluate as command
 from services.drivers import parse_routes
 from tests.standing import standing_policy
@@ -138,7 +139,7 @@ def test_repetitions_drive_each_route_with_other_traffic_and_print_mean_and_std(
     assert "driving_score/std" in report["summary"] and report["policy_sha256"] is None
     commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()
-    assert report["commit"].removesuffix("+dirty") == commit
+    assert report["commit"].removesuffix("+dirty") == commit and report["world"] == WORLD_REVISION
 
 
 @pytest.mark.slow

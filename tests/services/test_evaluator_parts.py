@@ -53,6 +53,18 @@ def test_each_stored_result_names_its_commit_and_the_scored_bytes(tmp_path):
     assert [r.step for r in ResultStore(tmp_path / "evaluation", step_budget=1000).all()] == [100, 200]
 
 
+def test_results_of_another_world_stay_on_file_but_do_not_compete(tmp_path):
+    older = ResultStore(tmp_path / "evaluation", step_budget=1000, world=2)
+    assert older.add(result(100, 9.0), b"old world")
+    store = ResultStore(tmp_path / "evaluation", step_budget=1000, world=3)
+    assert store.best() is None and [r.step for r in store.all()] == [100]
+    assert store.add(result(200, 1.0), b"new world"), "the first score in a new world is its best"
+    assert store.best().step == 200 and (tmp_path / "evaluation" / "best.pt").read_bytes() == b"new world"
+    assert store.select(best=True)[0].step == 200
+    reopened = ResultStore(tmp_path / "evaluation", step_budget=1000, world=3)
+    assert reopened.best().step == 200 and 100 in reopened
+
+
 def toy_policy_and_envs(count: int):
     """A seeded untrained policy of the toy env, and a maker of ``count`` of its envs in this process."""
     torch.manual_seed(0)
