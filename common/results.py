@@ -4,11 +4,11 @@ Each line also names the commit the evaluator ran on, the world's revision (``WO
 sha256 of the checkpoint bytes it scored.
 A restarted evaluator reads the file back and does not evaluate a checkpoint again. A torn last line
 (the process died mid-write) is ignored with a warning. The best checkpoint is the one with the highest
-score among those within the env-step budget (paper: the best within 10M steps) that were scored in this
-world's revision; its file is copied beside the results as ``best.pt`` so it survives the learner's
-pruning of old checkpoints. Results scored in an older world (or before lines named it) stay on file and
-in the tables, but do not compete: after a change of the world, the first checkpoint scored in the new
-one becomes the best.
+score among those within the env-step budget (paper: the best within 10M steps) that were scored like
+the new ones: on the same suite, in the same revision of the world. Its file is copied beside the results
+as ``best.pt`` so it survives the learner's pruning of old checkpoints. Results scored on another suite (a
+resumed run may change it) or in an older world (or before lines named it) stay on file and in the
+tables, but do not compete: after such a change, the first checkpoint scored the new way becomes the best.
 
 The evaluator service writes the store; ``planrl serial`` keeps one too, and ``planrl results``,
 ``planrl up`` and serial print results with ``format_table``.
@@ -92,7 +92,7 @@ def result_from_json(data: dict) -> EvaluationResult:
 class ResultStore:
     """Results by checkpoint step, backed by ``<directory>/results.jsonl``."""
 
-    def __init__(self, directory: str | Path, step_budget: int, world: int = WORLD_REVISION) -> None:
+    def __init__(self, directory: str | Path, step_budget: int, suite: str = "", world: int = WORLD_REVISION) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.path = self.directory / "results.jsonl"
@@ -100,6 +100,8 @@ class ResultStore:
         self.step_budget = step_budget
         self.commit = code_commit()
         """The commit of the code writing this store's new lines."""
+        self.suite = suite
+        """The suite new results are scored on; only results of it compete for best. Empty: any suite."""
         self.world = world
         """The world's revision new lines are scored in; only results of it compete for best."""
         self._results: dict[int, EvaluationResult] = {}
@@ -114,10 +116,11 @@ class ResultStore:
                     continue
                 self._results[result.step] = result
                 self._worlds[result.step] = data.get("world")
-        older = sum(world != self.world for world in self._worlds.values())
-        if older:
-            log.info("%s: %d of %d results were scored in another world than revision %d; they do not compete "
-                     "for best", self.path, older, len(self._worlds), self.world)
+        apart = len(self._results) - len(self._competing())
+        if apart:
+            log.info("%s: %d of %d results were scored on another suite than %s or in another world than "
+                     "revision %d; they do not compete for best", self.path, apart, len(self._results),
+                     self.suite or "any", self.world)
 
     def __contains__(self, step: int) -> bool:
         return step in self._results
@@ -132,9 +135,13 @@ class ResultStore:
         return [self._results[step] for step in sorted(self._results)]
 
     def best(self) -> EvaluationResult | None:
-        """Highest score within the step budget in this world; the earlier checkpoint wins a tie."""
-        within = [r for r in self.all() if r.step <= self.step_budget and self._worlds[r.step] == self.world]
+        """Highest score within the step budget among those scored like new ones; the earlier checkpoint wins
+        a tie."""
+        within = [r for r in self._competing() if r.step <= self.step_budget]
         return max(within, key=score_of) if within else None
+
+    def _competing(self) -> list[EvaluationResult]:
+        return [r for r in self.all() if self._worlds[r.step] == self.world and self.suite in ("", r.suite)]
 
     def select(self, best: bool = False, step: str | None = None) -> list[EvaluationResult]:
         """A results query's answer: the best result (naming best.pt where it is on disk), the result of

@@ -49,11 +49,11 @@ def run_evaluator(config: EvaluatorConfig, stop: StopSignal) -> int:
         os.nice(config.niceness)  # before the env processes start, so they inherit it
     torch.set_num_threads(config.torch_threads)
     run = config.wire.run
-    store = ResultStore(config.results_dir, config.step_budget)
     scorer = Scorer(config.env.id, config.env.settings, stop, suite=config.suite, episodes=config.episodes,
                     num_envs=config.num_envs, seed=config.seed, repetitions=config.repetitions,
                     sampled=config.sampled, in_process=config.in_process, lead=config.evaluator_id,
                     claim_timeout_s=config.claim_timeout_s)
+    store = ResultStore(config.results_dir, config.step_budget, scorer.suite)
     with open_session(config.wire) as session:
         token = session.liveliness().declare_token(keys.alive(run, "evaluator", config.evaluator_id))
         heartbeats = Heartbeats(session, run, "evaluator", config.evaluator_id)

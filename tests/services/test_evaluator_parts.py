@@ -3,6 +3,8 @@ deterministic scoring of a policy on parallel envs."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import torch
 from gymnasium.vector import AutoresetMode
@@ -53,16 +55,18 @@ def test_each_stored_result_names_its_commit_and_the_scored_bytes(tmp_path):
     assert [r.step for r in ResultStore(tmp_path / "evaluation", step_budget=1000).all()] == [100, 200]
 
 
-def test_results_of_another_world_stay_on_file_but_do_not_compete(tmp_path):
-    older = ResultStore(tmp_path / "evaluation", step_budget=1000, world=2)
+def test_results_of_another_world_or_suite_stay_on_file_but_do_not_compete(tmp_path):
+    older = ResultStore(tmp_path / "evaluation", step_budget=1000, suite="toy", world=2)
     assert older.add(result(100, 9.0), b"old world")
-    store = ResultStore(tmp_path / "evaluation", step_budget=1000, world=3)
+    store = ResultStore(tmp_path / "evaluation", step_budget=1000, suite="toy", world=3)
     assert store.best() is None and [r.step for r in store.all()] == [100]
     assert store.add(result(200, 1.0), b"new world"), "the first score in a new world is its best"
     assert store.best().step == 200 and (tmp_path / "evaluation" / "best.pt").read_bytes() == b"new world"
     assert store.select(best=True)[0].step == 200
-    reopened = ResultStore(tmp_path / "evaluation", step_budget=1000, world=3)
-    assert reopened.best().step == 200 and 100 in reopened
+    other_suite = dataclasses.replace(result(300, 5.0), suite="harder")
+    assert not store.add(other_suite) and store.best().step == 200
+    reopened = ResultStore(tmp_path / "evaluation", step_budget=1000, suite="harder", world=3)
+    assert reopened.best().step == 300 and 100 in reopened and 200 in reopened
 
 
 def toy_policy_and_envs(count: int):
