@@ -59,9 +59,10 @@ episode. Evaluation (``mode="eval"``): the town, route, traffic and seed of one 
 ``options={"repetition": k}`` drives the route with the traffic seed of repetition k.
 
 ## Episode end
-Training: *terminated* on the first collision (vehicle, pedestrian, off-road), red light run, stop sign
-run, route deviation (> 3.5 m) or blockage (< 0.1 m/s for 90 s, or for 10 s in all while nothing asks the
-ego to wait: ``RulesConfig.idle_time``). Never truncated (no time limit) unless
+Training: *terminated* on the first collision (vehicle, off-road, or pedestrian, its box grown as the BEV
+draws it: ``RulesConfig.pedestrian_box_scale``), red light run, stop sign run, route deviation (> 3.5 m) or
+blockage (< 0.1 m/s for 90 s, or for 10 s in all while nothing asks the ego to wait:
+``RulesConfig.idle_time``). Never truncated (no time limit) unless
 ``EnvConfig.max_episode_steps`` is set. Evaluation, as the leaderboard: *terminated* on route completion,
 blockage or route deviation (> 30 m); *truncated* on the route timeout or ``EnvConfig.max_episode_steps``;
 collisions and red lights are counted, not ended on.

@@ -47,9 +47,9 @@ class EnvConfig:
     world: WorldConfig = WorldConfig()
     """The world; its rule thresholds are the training ones (3.5 m deviation, 90 s blocked, no timeout)."""
     evaluation_rules: RulesConfig = RulesConfig(route_deviation_distance=30.0, blocked_time=90.0,
-                                                route_timeout=True, idle_time=None)
+                                                route_timeout=True, idle_time=None, pedestrian_box_scale=None)
     """Rule thresholds in evaluation mode (leaderboard deviation 30 m, Roach's 90 s blocked, route timeout,
-    no training-only idle blockage)."""
+    none of training's idle blockage and grown pedestrian boxes)."""
     bev: BevConfig = BevConfig()
     reward: RewardConfig = RewardConfig()
     planner: PlannerConfig = PlannerConfig()

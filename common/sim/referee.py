@@ -64,7 +64,7 @@ class Referee:
                 and stands_idle(dataclasses.replace(snapshot, signals=signals), self.rules, self.reward))
         found = StepEvents(
             collision_vehicle=rules.collisions(time, ego, snapshot.vehicles),
-            collision_pedestrian=rules.collisions(time, ego, snapshot.pedestrians),
+            collision_pedestrian=rules.pedestrian_collisions(time, ego, snapshot.pedestrians),
             collision_static=rules.off_road(ego),
             red_light=rules.red_light(previous, ego, red_lines),
             stop_sign=rules.stop_sign(previous, ego, stop_lines),

@@ -4,7 +4,8 @@ SUMO's own collision detection does not see our ego properly (``../shared/notes/
 check is ours, following ``../shared/notes/roach_facts.md`` §3 and §6:
 
 - collision with a vehicle or pedestrian: oriented boxes overlap (separating-axis test); one agent counts
-  again only after ``collision_repeat_time`` (CARLA ignores the same actor for 5 s);
+  again only after ``collision_repeat_time`` (CARLA ignores the same actor for 5 s); in training
+  pedestrians' boxes are grown first (``pedestrian_box_scale``, Roach's collision_px);
 - static collision: a corner or side midpoint of the ego box leaves the drivable area; it counts again
   only after the box has been wholly back on the road;
 - red light: the ego's rear point (0.8 half-lengths behind its centre, as Roach) crosses the stop line of
@@ -31,6 +32,11 @@ import numpy as np
 from common.polyline import nearest_on_segments
 from common.sim.drivable import DrivableArea
 from common.sim.state import Boxes, EgoState, Route, RouteProgress, StopLine  # StopLine re-exported
+
+
+PEDESTRIAN_MIN_HALF_EXTENT = 0.8
+"""Training's grown pedestrian boxes are at least this wide and long on each side of their centre [m], as
+the BEV draws them (Roach)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +77,11 @@ class RulesConfig:
     did run on, its -1 came 900 steps later (0.99^900 = 1e-4). Trained without it, policies stood for good
     short of stop signs, and through green lights by the mode of their distribution. Time at a red light
     or behind a car does not count, nor is it reset: missed greens add up."""
+    pedestrian_box_scale: float | None = 2.0
+    """Training: pedestrians' boxes grow by this factor, each half-extent at least
+    ``PEDESTRIAN_MIN_HALF_EXTENT``, before the collision test: Roach's training-only collision_px, the
+    ego touching a walker as the BEV draws it. An ego that passes a walker that close ends its episode
+    as for a collision. None: real boxes (evaluation)."""
     red_light_rear_fraction: float = 0.8
     """The red-light test point sits this many half-lengths behind the ego's centre (Roach: 0.8)."""
     progress_window: float = 40.0
@@ -91,6 +102,8 @@ class RulesConfig:
             raise ValueError(f"off_route_fraction must be in (0, 1], got {self.off_route_fraction}")
         if self.idle_time is not None and self.idle_time <= 0:
             raise ValueError(f"idle_time must be positive or None, got {self.idle_time}")
+        if self.pedestrian_box_scale is not None and self.pedestrian_box_scale <= 0:
+            raise ValueError(f"pedestrian_box_scale must be positive or None, got {self.pedestrian_box_scale}")
         if self.max_time is not None and self.max_time <= 0:
             raise ValueError(f"max_time must be positive or None, got {self.max_time}")
         if self.blocked_speed < 0 or self.stop_speed < 0 or self.offroad_tolerance < 0:
@@ -212,6 +225,15 @@ class RuleChecker:
 
     def ego_corners(self, ego: EgoState) -> np.ndarray:
         return box_corners_one(ego.x, ego.y, ego.yaw, self.length, self.width)
+
+    def pedestrian_collisions(self, time: float, ego: EgoState, pedestrians: Boxes) -> tuple[str, ...]:
+        """Ids of pedestrians newly touching the ego, their boxes grown in training (``pedestrian_box_scale``)."""
+        scale = self.config.pedestrian_box_scale
+        if scale is not None and len(pedestrians):
+            least = 2 * PEDESTRIAN_MIN_HALF_EXTENT
+            pedestrians = dataclasses.replace(pedestrians, length=np.maximum(pedestrians.length * scale, least),
+                                              width=np.maximum(pedestrians.width * scale, least))
+        return self.collisions(time, ego, pedestrians)
 
     def collisions(self, time: float, ego: EgoState, others: Boxes) -> tuple[str, ...]:
         """Ids of agents newly touching the ego."""

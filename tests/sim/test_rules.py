@@ -52,6 +52,20 @@ def test_collisions_find_a_long_vehicle_touching_by_its_end_and_not_the_agents_b
     assert rules.collisions(1.1, ego, others) == ()  # the same contact is not a new collision
 
 
+def test_training_counts_a_walker_passed_within_its_drawn_box_as_hit_and_evaluation_does_not():
+    area = DrivableArea(np.ones((1, 1), np.uint8), (0.0, 0.0), 1.0)
+    training = RuleChecker(RulesConfig(), area, 4.0, 2.0)
+    evaluation = RuleChecker(RulesConfig(pedestrian_box_scale=None), area, 4.0, 2.0)
+    # 0.5 x 0.5 m walkers beside the ego's flank (half-width 1 m): b0's own edge is 0.35 m clear, but drawn
+    # 1.6 m wide (twice its size, at least 0.8 m each side of its centre) it reaches 0.2 m into the ego;
+    # b1 stays 1.15 m clear even drawn
+    walkers = boxes((0.0, 1.6, 0.0, 0.5, 0.5), (0.0, 2.95, 0.0, 0.5, 0.5))
+    assert training.pedestrian_collisions(1.0, ego_state(), walkers) == ("b0",)
+    assert evaluation.pedestrian_collisions(1.0, ego_state(), walkers) == ()
+    with pytest.raises(ValueError, match="pedestrian_box_scale"):
+        RulesConfig(pedestrian_box_scale=0.0)
+
+
 def test_segments_cross():
     assert segments_cross((0, -1), (0, 1), (-1, 0), (1, 0))
     assert not segments_cross((0, 0.5), (0, 1), (-1, 0), (1, 0))
