@@ -7,7 +7,7 @@ Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation
 line per scored checkpoint) of each ``planrl up`` or ``planrl train`` run and writes
 ``training_return.png``, ``training_reward_per_step.png``, ``learning_rate.png`` and
 ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled actions; one line per run,
-named after its folder) to ``--out``, with ``evaluation.json``: the scores per run and checkpoint, for a
+named after its folder, and per suite where a run was scored on several) to ``--out``, with ``evaluation.json``: the scores per run and checkpoint, for a
 table.
 """
 
@@ -37,6 +37,21 @@ def scores(run_dir: Path) -> list[dict]:
     return sorted(rows, key=lambda row: row["step"])
 
 
+def score_curves(rows: list[dict]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """DS by step, a line per run, acting (mode, sampled) and, where the rows hold several, suite: a resumed
+    run may change its suite, and scores of two suites do not compare."""
+    suites = sorted({row["suite"] for row in rows})
+    curves = {}
+    for run in dict.fromkeys(row["run"] for row in rows):
+        for suite in suites:
+            scored = [row for row in rows if row["run"] == run and row["suite"] == suite]
+            for kind, key in (("mode", "driving_score"), ("sampled", "sampled/driving_score")):
+                label = f"{run}, {suite}, {kind}" if len(suites) > 1 else f"{run}, {kind}"
+                curves[label] = [(np.array([row["step"] for row in scored if key in row], float),
+                                  np.array([row[key] for row in scored if key in row], float))]
+    return curves
+
+
 def write(run_dirs: list[Path], out: Path) -> list[Path]:
     """The PNGs that have data and evaluation.json, in ``out``; returns the paths written."""
     out.mkdir(parents=True, exist_ok=True)
@@ -57,15 +72,10 @@ def write(run_dirs: list[Path], out: Path) -> list[Path]:
     if plot(out / "learning_rate.png", "learning rate (KL schedule)", "Adam step size",
             {name: [(rows["step"], rows["learning_rate"])] for name, rows in progress.items() if "learning_rate" in rows}):
         written.append(out / "learning_rate.png")
-    rows, curves = [], {}
-    for run_dir in run_dirs:
-        scored = scores(run_dir)
-        rows += [{"run": run_dir.name, **row} for row in scored]
-        for kind, key in (("mode", "driving_score"), ("sampled", "sampled/driving_score")):
-            curves[f"{run_dir.name}, {kind}"] = [(np.array([row["step"] for row in scored if key in row], float),
-                                                  np.array([row[key] for row in scored if key in row], float))]
+    rows = [{"run": run_dir.name, **row} for run_dir in run_dirs for row in scores(run_dir)]
     suites = sorted({row["suite"] for row in rows})
-    if plot(out / "evaluation_driving_score.png", f"driving score on {', '.join(suites)}", "DS %", curves):
+    if plot(out / "evaluation_driving_score.png", f"driving score on {' and '.join(suites)}", "DS %",
+            score_curves(rows)):
         written.append(out / "evaluation_driving_score.png")
     (out / "evaluation.json").write_text(json.dumps(rows, indent=1) + "\n")
     return [*written, out / "evaluation.json"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from benchmarks.run_curves import main
+from benchmarks.run_curves import main, score_curves
 
 
 def test_curves_and_scores_of_a_run(tmp_path):
@@ -33,6 +33,15 @@ def test_curves_and_scores_of_a_run(tmp_path):
     assert main([str(run), str(other), "--out", str(tmp_path / "both")]) == 0
     assert [row["run"] for row in json.loads((tmp_path / "both" / "evaluation.json").read_text())] == ["run", "run"]
     assert (tmp_path / "both" / "training_return.png").stat().st_size > 0
+
+
+def test_a_run_scored_on_two_suites_gets_a_line_for_each():
+    rows = [{"run": "up", "step": step, "suite": suite, "driving_score": score}
+            for step, suite, score in ((100, "regular", 90.0), (200, "regular", 95.0), (300, "dense", 60.0))]
+    curves = {label: lines[0] for label, lines in score_curves(rows).items() if len(lines[0][0])}
+    assert sorted(curves) == ["up, dense, mode", "up, regular, mode"]
+    assert curves["up, regular, mode"][0].tolist() == [100, 200] and curves["up, dense, mode"][1].tolist() == [60]
+    assert list(score_curves(rows[:2])) == ["up, mode", "up, sampled"]
 
 
 def test_runs_of_the_same_folder_name_are_refused(tmp_path, capsys):
