@@ -7,8 +7,8 @@ Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation
 line per scored checkpoint) of each ``planrl up`` or ``planrl train`` run and writes
 ``training_return.png``, ``training_reward_per_step.png``, ``learning_rate.png`` and
 ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled actions; one line per run,
-named after its folder, and per suite where a run was scored on several) to ``--out``, with ``evaluation.json``: the scores per run and checkpoint, for a
-table.
+named after its folder, and per suite where a run was scored on several) to ``--out``, with
+``evaluation.json``: the scores per run and checkpoint, for a table.
 """
 
 from __future__ import annotations
