@@ -132,7 +132,7 @@ def evaluate_suite(
     driver: Any, env_id: str, env_kwargs: Mapping[str, Any], num_envs: int, seed: int,
     routes: Sequence[int] | None = None, in_process: bool = False,
     on_record: Callable[[RouteRecord], None] | None = None, sample: bool = False, pool: Any = None,
-    repetitions: int = 1,
+    repetitions: int = 1, driven: Sequence[RouteRecord] = (),
 ) -> tuple[dict[str, float], list[RouteRecord]]:
     """(leaderboard summary, per-route records in route order) of ``driver`` on the suite the env kwargs
     name (``mode="eval"``, ``suite``, ``carla_dir``): ``routes`` (default all), ``num_envs`` worker
@@ -145,6 +145,8 @@ def evaluate_suite(
     ``pool``: a ``common.route_workers.RoutePool`` built with the same env to drive in (its workers then
     stay for the next call) instead of ``num_envs`` new processes.
     ``on_record(record)`` is called as each route finishes (progress displays).
+    ``driven``: records of an earlier, interrupted call of the same evaluation; those drives are not made
+    again and their records join the summary.
     """
     from common.route_workers import DriverSpec, drive_routes, drive_routes_here
 
@@ -160,14 +162,15 @@ def evaluate_suite(
         raise ValueError(f"repetitions must be at least 1, got {repetitions}")
     spec = DriverSpec.of(driver, sample)
     kwargs = {**env_kwargs, "mode": "eval"}
-    runs = [(index, repetition) for repetition in range(repetitions) for index in routes]
+    by_run = {(record.route_index, record.repetition): record for record in driven}
+    runs = [(index, repetition) for repetition in range(repetitions) for index in routes
+            if (index, repetition) not in by_run]
     if pool is not None:
         found = pool.drive(spec, runs, seed)
     elif in_process:
         found = drive_routes_here(spec, env_id, kwargs, runs, seed)
     else:
         found = drive_routes(spec, env_id, kwargs, runs, num_envs, seed)
-    by_run: dict[tuple[int, int], RouteRecord] = {}
     for record in found:
         record = suite_record(record, entries)
         by_run[(record.route_index, record.repetition)] = record

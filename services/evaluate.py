@@ -13,7 +13,9 @@ and rule brake follow the run's saved settings) or ``scripted``, the privileged 
 is listed; the exit status is 0 whenever the suite ran, 2 for bad input. ``--repetitions N`` drives each
 route N times with other traffic seeds and prints each column as mean ± std over the repetitions. The
 ``--out`` file holds one record per route and repetition, the commit the code ran on, the world's
-revision (``common.env_id.WORLD_REVISION``) and the policy file's sha256.
+revision (``common.env_id.WORLD_REVISION``) and the policy file's sha256. Beside it, ``OUT.partial``
+gets each drive as it finishes: the same command run again after an interruption drives only what is
+left (``DriveLog``).
 """
 
 from __future__ import annotations
@@ -155,19 +157,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         suite = load_suite(args.suite, data_dir if is_carla_suite(args.suite) else None)
         routes = parse_routes(args.routes, len(suite.entries))
         driver, env_id, env, who = _driver(args, base_env)
-        if args.out is not None:
-            args.out.parent.mkdir(parents=True, exist_ok=True)  # a bad --out fails now, not after the suite
+        log = None if args.out is None else DriveLog.open(args.out, _identity(args, env))
     except (ValueError, OSError, TownError) as error:  # DriverError, ConfigError, unknown suites: ValueErrors
         print(f"planrl evaluate: {error}", file=sys.stderr)
         return 2
     times = f" × {args.repetitions} repetitions" if args.repetitions > 1 else ""
     print(f"{args.suite}: {len(routes)} of {len(suite.entries)} routes{times}, {who}, {args.envs} env process(es)",
           file=sys.stderr)
+    driven = [] if log is None else log.driven(routes, args.repetitions)
+    if driven:
+        print(f"resuming: {len(driven)} drives found in {log.path}", file=sys.stderr)
     try:
-        summary, records, seconds = _run(driver, env_id, env, routes, args)
+        summary, records, seconds = _run(driver, env_id, env, routes, args, driven, log)
     except RuntimeError as error:  # a bug in a worker (routes that cannot be driven are records, not errors)
         print(f"planrl evaluate: {error}", file=sys.stderr)
         return 1
+    finally:
+        if log is not None:
+            log.close()
     print(f"\n{args.suite}  ({who})")
     print(table(summary))
     unsuccessful = [record for record in records if not record.success]
@@ -175,37 +182,103 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("routes not passed:")
         print("\n".join(_route_line(record) for record in unsuccessful))
     print(f"wall time {seconds:.0f} s")
-    if args.out is not None:
-        _write(args, who, env, summary, records, seconds)
+    if log is not None:
+        _write(args, log.identity, who, summary, records, seconds, len(driven))
+        log.path.unlink()
         print(f"wrote {args.out}")
     return 0
 
 
-def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args: argparse.Namespace
-         ) -> tuple[dict[str, float], list[RouteRecord], float]:
+def _run(driver: Any, env_id: str, env: dict[str, Any], routes: list[int], args: argparse.Namespace,
+         driven: list[RouteRecord], log: DriveLog | None) -> tuple[dict[str, float], list[RouteRecord], float]:
     from tqdm import tqdm
 
     from common.evaluation import evaluate_suite
 
     started = time.monotonic()
-    scores: list[float] = []
-    with tqdm(total=len(routes) * args.repetitions, unit="route", desc=Path(args.suite).stem, disable=args.no_progress,
-              dynamic_ncols=True, file=sys.stderr) as bar:
+    scores = [record.driving_score for record in driven]
+    with tqdm(total=len(routes) * args.repetitions, initial=len(driven), unit="route", desc=Path(args.suite).stem,
+              disable=args.no_progress, dynamic_ncols=True, file=sys.stderr) as bar:
         def done(record: RouteRecord) -> None:
+            if log is not None:
+                log.add(record)
             scores.append(record.driving_score)
             bar.set_postfix_str(f"DS {sum(scores) / len(scores):.1f}", refresh=False)
             bar.update(1)
 
         summary, records = evaluate_suite(driver, env_id, env, args.envs, args.seed, routes, on_record=done,
-                                          sample=args.sample, repetitions=args.repetitions)
+                                          sample=args.sample, repetitions=args.repetitions, driven=driven)
     return summary, records, time.monotonic() - started
 
 
-def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dict[str, float],
-           records: list[RouteRecord], seconds: float) -> None:
-    from common.atomic_file import write_atomically
+def _identity(args: argparse.Namespace, env: dict[str, Any]) -> dict[str, Any]:
+    """What makes two calls the same evaluation, so that one may go on with the other's drives."""
     from common.env_id import WORLD_REVISION
     from common.results import code_commit, sha256_of
+
+    return {"suite": args.suite, "policy_sha256": None if args.policy == "scripted" else sha256_of(args.policy),
+            "sample": args.sample, "seed": args.seed, "env": env, "commit": code_commit(), "world": WORLD_REVISION}
+
+
+class DriveLog:
+    """``OUT.partial``: a line naming the evaluation (``_identity``), then one record per finished drive,
+    each written through at once, so that a killed evaluation loses at most the routes it was driving.
+    Opened by a later call of the same evaluation, it hands back those drives; opened by another, it is
+    refused rather than mixed in."""
+
+    def __init__(self, path: Path, identity: dict[str, Any], stream: Any, found: list[dict[str, Any]]) -> None:
+        self.path, self.identity, self._stream, self._found = path, identity, stream, found
+
+    @classmethod
+    def open(cls, out: Path, identity: dict[str, Any]) -> DriveLog:
+        path = out.with_name(out.name + ".partial")
+        out.parent.mkdir(parents=True, exist_ok=True)  # a bad --out fails now, not after the suite
+        identity = json.loads(json.dumps(identity))  # as it reads back: tuples are lists
+        found: list[dict[str, Any]] = []
+        lines = path.read_text().splitlines() if path.exists() else []
+        if lines:
+            try:
+                header = json.loads(lines[0])
+            except json.JSONDecodeError:
+                header = None
+            if not isinstance(header, dict) or set(header) != set(identity):
+                raise ValueError(f"{path} is not an interrupted evaluation's drives; remove it, or give another --out")
+            differing = [key for key in identity if header[key] != identity[key]]
+            if differing:
+                raise ValueError(f"{path} holds drives of another evaluation ({', '.join(differing)} "
+                                 "differ); remove it to start over, or give another --out")
+            for line in lines[1:]:
+                try:
+                    found.append(json.loads(line))
+                except json.JSONDecodeError:  # the line being written when the run was killed
+                    break
+        stream = open(path, "a" if lines else "w", encoding="utf-8")
+        if not lines:
+            stream.write(json.dumps(identity) + "\n")
+            stream.flush()
+        return cls(path, identity, stream, found)
+
+    def driven(self, routes: list[int], repetitions: int) -> list[RouteRecord]:
+        """The logged drives among ``routes`` × ``repetitions``."""
+        from common.sim.metrics import record_from_dict
+
+        wanted = {(index, repetition) for index in routes for repetition in range(repetitions)}
+        records = {(r.route_index, r.repetition): r for r in map(record_from_dict, self._found)}
+        return [record for run, record in records.items() if run in wanted]
+
+    def add(self, record: RouteRecord) -> None:
+        from common.sim.metrics import record_to_dict
+
+        self._stream.write(json.dumps(record_to_dict(record, flat=False)) + "\n")
+        self._stream.flush()
+
+    def close(self) -> None:
+        self._stream.close()
+
+
+def _write(args: argparse.Namespace, identity: dict[str, Any], who: str, summary: dict[str, float],
+           records: list[RouteRecord], seconds: float, resumed: int) -> None:
+    from common.atomic_file import write_atomically
     from common.sim.metrics import record_to_dict
 
     table_keys = {c.key for c in PAPER_COLUMNS} | {f"{c.key}/std" for c in PAPER_COLUMNS} | {
@@ -213,12 +286,12 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
     report = {
         "suite": args.suite,
         "policy": args.policy,
-        "policy_sha256": None if args.policy == "scripted" else sha256_of(args.policy),
-        "commit": code_commit(),
-        "world": WORLD_REVISION,
+        "policy_sha256": identity["policy_sha256"],
+        "commit": identity["commit"],
+        "world": identity["world"],
         "repetitions": args.repetitions,
         "driver": who,
-        "env": env,
+        "env": identity["env"],
         "seed": args.seed,
         "summary": {key: value for key, value in summary.items() if key in table_keys},
         "failures": {
@@ -227,6 +300,7 @@ def _write(args: argparse.Namespace, who: str, env: dict[str, Any], summary: dic
                             if k.startswith("infractions/")},
         },
         "wall_seconds": seconds,
+        "drives_resumed": resumed,
         "routes": [record_to_dict(record, flat=False) for record in records],
     }
     text = (json.dumps(report, indent=1) + "\n").encode()

@@ -6,6 +6,8 @@ import hashlib
 import json
 import re
 import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -151,6 +153,45 @@ def test_a_nocrash_route_is_scored_on_its_carla_town(carla_dir, tmp_path, capsys
     (record,) = json.loads(out.read_text())["routes"]
     assert record["town"] == "Town02" and record["route_id"].startswith("Town02_")
     assert record["route_length"] > 100 and record["ended_by"]
+
+
+@pytest.mark.slow
+def test_a_killed_evaluation_run_again_drives_only_what_is_left(tmp_path, capsys):
+    suite = write_suite(tmp_path / "three.toml", [("a", SHORT, 0), ("b", SMOKE_0, 0), ("c", SMOKE_0, 0)])
+    out = tmp_path / "three.json"
+    partial = tmp_path / "three.json.partial"
+    argv = ["--suite", str(suite), "--out", str(out)]
+    first = subprocess.Popen([sys.executable, "-m", "services.evaluate", *argv, "--no-progress"],
+                             cwd=Path(command.__file__).parents[1], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while not (partial.exists() and len(partial.read_text().splitlines()) >= 2) and first.poll() is None:
+        assert time.monotonic() < deadline, "the first route never finished"
+        time.sleep(0.05)
+    first.kill()
+    first.communicate()
+    assert not out.exists(), "killed after its first route, not at the end"
+    (header, logged, *_) = partial.read_text().splitlines()
+    assert json.loads(logged)["route_id"] == "a"
+
+    status, printed, errors = run(capsys, *argv)
+    assert status == 0 and "resuming: 1 drives found" in errors
+    report = json.loads(out.read_text())
+    assert [r["route_id"] for r in report["routes"]] == ["a", "b", "c"] and report["drives_resumed"] == 1
+    assert report["routes"][0] == json.loads(logged) and report["summary"]["routes"] == 3
+    assert not partial.exists()
+
+
+def test_drives_of_another_evaluation_are_not_mixed_in(tmp_path, capsys):
+    suite = write_suite(tmp_path / "one.toml", [("a", SHORT, 0)])
+    partial = tmp_path / "one.json.partial"
+    partial.write_text(json.dumps({"suite": str(suite), "policy_sha256": None, "sample": False, "seed": 7,
+                                   "env": {}, "commit": "", "world": WORLD_REVISION}) + "\n")
+    status, _, errors = run(capsys, "--suite", str(suite), "--out", str(tmp_path / "one.json"))
+    assert status == 2 and "holds drives of another evaluation (seed, env, commit differ)" in errors
+    partial.write_text("a line of something else\n")
+    status, _, errors = run(capsys, "--suite", str(suite), "--out", str(tmp_path / "one.json"))
+    assert status == 2 and "is not an interrupted evaluation's drives" in errors
+    assert not (tmp_path / "one.json").exists()
 
 
 def test_bad_input_is_a_message_and_status_2(tmp_path, capsys):
