@@ -26,7 +26,15 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from common.sim.state import Boxes, EgoState, RoadMap, Signal, Snapshot
+from common.sim.state import (
+    MIN_DRAWN_HALF_EXTENT,
+    Boxes,
+    EgoState,
+    RoadMap,
+    Signal,
+    Snapshot,
+    drawn_half_extents,
+)
 
 CHANNELS = 15
 _SHIFT = 3
@@ -67,8 +75,8 @@ class BevConfig:
     """Box size factor for vehicles."""
     pedestrian_scale: float = 2.0
     """Box size factor for pedestrians (paper: twice the actual size)."""
-    min_half_extent_m: float = 0.8
-    """Lower bound on each half-extent after scaling [m] (Roach), so a pedestrian is at least 1.6 m wide."""
+    min_half_extent_m: float = MIN_DRAWN_HALF_EXTENT
+    """Lower bound on each half-extent after scaling [m] (Roach)."""
     signal_thickness_px: int | None = None
     """Width of drawn stop lines [px]; unset: 1.2 m (Roach), 6 px at 5 px/m."""
     signal_range_m: float = 50.0
@@ -308,14 +316,14 @@ def _draw_boxes(out: np.ndarray, groups: Sequence[tuple[int, Boxes, float]], ego
         return
     ppm = config.pixels_per_metre
     xy = np.concatenate([boxes.xy for _, boxes, _ in groups])
-    half_scale = np.concatenate([np.full(len(boxes), scale / 2) for _, boxes, scale in groups])
+    scale = np.concatenate([np.full(len(boxes), scale) for _, boxes, scale in groups])
     channels = np.concatenate([np.full(len(boxes), channel) for channel, boxes, _ in groups])
     length = np.concatenate([boxes.length for _, boxes, _ in groups])
     width = np.concatenate([boxes.width for _, boxes, _ in groups])
     yaw = np.concatenate([boxes.yaw for _, boxes, _ in groups])
     centre = world_to_pixels(xy, ego.x, ego.y, ego.yaw, config)
-    half_length = np.maximum(length * half_scale, config.min_half_extent_m) * ppm
-    half_width = np.maximum(width * half_scale, config.min_half_extent_m) * ppm
+    half_length, half_width = drawn_half_extents(length, width, scale, config.min_half_extent_m)
+    half_length, half_width = half_length * ppm, half_width * ppm
     relative_yaw = yaw - ego.yaw
     cos_yaw, sin_yaw = np.cos(relative_yaw), np.sin(relative_yaw)
     # the box's forward and left axes in image (column, row) space, scaled to its half-extents

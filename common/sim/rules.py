@@ -31,12 +31,14 @@ import numpy as np
 
 from common.polyline import nearest_on_segments
 from common.sim.drivable import DrivableArea
-from common.sim.state import Boxes, EgoState, Route, RouteProgress, StopLine  # StopLine re-exported
-
-
-PEDESTRIAN_MIN_HALF_EXTENT = 0.8
-"""Training's grown pedestrian boxes are at least this wide and long on each side of their centre [m], as
-the BEV draws them (Roach)."""
+from common.sim.state import (  # StopLine re-exported
+    Boxes,
+    EgoState,
+    Route,
+    RouteProgress,
+    StopLine,
+    drawn_half_extents,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,10 +80,10 @@ class RulesConfig:
     short of stop signs, and through green lights by the mode of their distribution. Time at a red light
     or behind a car does not count, nor is it reset: missed greens add up."""
     pedestrian_box_scale: float | None = 2.0
-    """Training: pedestrians' boxes grow by this factor, each half-extent at least
-    ``PEDESTRIAN_MIN_HALF_EXTENT``, before the collision test: Roach's training-only collision_px, the
-    ego touching a walker as the BEV draws it. An ego that passes a walker that close ends its episode
-    as for a collision. None: real boxes (evaluation)."""
+    """Training: pedestrians' boxes are grown by this factor as the BEV draws them
+    (``common.sim.state.drawn_half_extents``) before the collision test: Roach's training-only
+    collision_px, the ego touching a walker as the BEV draws it. An ego that passes a walker that close
+    ends its episode as for a collision. None: real boxes (evaluation)."""
     red_light_rear_fraction: float = 0.8
     """The red-light test point sits this many half-lengths behind the ego's centre (Roach: 0.8)."""
     progress_window: float = 40.0
@@ -230,9 +232,8 @@ class RuleChecker:
         """Ids of pedestrians newly touching the ego, their boxes grown in training (``pedestrian_box_scale``)."""
         scale = self.config.pedestrian_box_scale
         if scale is not None and len(pedestrians):
-            least = 2 * PEDESTRIAN_MIN_HALF_EXTENT
-            pedestrians = dataclasses.replace(pedestrians, length=np.maximum(pedestrians.length * scale, least),
-                                              width=np.maximum(pedestrians.width * scale, least))
+            half_length, half_width = drawn_half_extents(pedestrians.length, pedestrians.width, scale)
+            pedestrians = dataclasses.replace(pedestrians, length=2 * half_length, width=2 * half_width)
         return self.collisions(time, ego, pedestrians)
 
     def collisions(self, time: float, ego: EgoState, others: Boxes) -> tuple[str, ...]:

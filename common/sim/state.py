@@ -49,6 +49,18 @@ class Boxes:
         return len(self.ids)
 
 
+MIN_DRAWN_HALF_EXTENT = 0.8
+"""Roach draws every agent's box at least this far from its centre on each side [m], so that a walker
+is at least 1.6 m wide."""
+
+
+def drawn_half_extents(length: np.ndarray, width: np.ndarray, scale: float | np.ndarray,
+                       min_half_extent: float = MIN_DRAWN_HALF_EXTENT) -> tuple[np.ndarray, np.ndarray]:
+    """(half-lengths, half-widths) [m] of boxes as the BEV draws them: grown by ``scale``, each at least
+    ``min_half_extent``. Training's walker collisions test the same boxes (``RulesConfig``)."""
+    return np.maximum(length * scale / 2, min_half_extent), np.maximum(width * scale / 2, min_half_extent)
+
+
 @dataclasses.dataclass(frozen=True)
 class StopLine:
     """The end of an incoming lane at a junction controlled by a light or a stop sign."""
