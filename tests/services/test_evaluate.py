@@ -117,8 +117,9 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_the_shipped_model_drives_a_route(tmp_path, capsys):
-    model = Path(__file__).parents[2] / "models" / "planrl-compact.pt"
+@pytest.mark.parametrize("name", ["planrl-compact.pt", "planrl-carla.pt"])
+def test_the_shipped_models_drive_a_route(tmp_path, capsys, name):
+    model = Path(__file__).parents[2] / "models" / name
     suite = write_suite(tmp_path / "smoke.toml", [("smoke_0", SMOKE_0, 0)])
     out = tmp_path / "shipped.json"
     status, _, _ = run(capsys, "--policy", str(model), "--suite", str(suite), "--sample", "--out", str(out))
