@@ -316,13 +316,13 @@ def _draw_boxes(out: np.ndarray, groups: Sequence[tuple[int, Boxes, float]], ego
         return
     ppm = config.pixels_per_metre
     xy = np.concatenate([boxes.xy for _, boxes, _ in groups])
-    scale = np.concatenate([np.full(len(boxes), scale) for _, boxes, scale in groups])
+    scales = np.concatenate([np.full(len(boxes), scale) for _, boxes, scale in groups])
     channels = np.concatenate([np.full(len(boxes), channel) for channel, boxes, _ in groups])
     length = np.concatenate([boxes.length for _, boxes, _ in groups])
     width = np.concatenate([boxes.width for _, boxes, _ in groups])
     yaw = np.concatenate([boxes.yaw for _, boxes, _ in groups])
     centre = world_to_pixels(xy, ego.x, ego.y, ego.yaw, config)
-    half_length, half_width = drawn_half_extents(length, width, scale, config.min_half_extent_m)
+    half_length, half_width = drawn_half_extents(length, width, scales, config.min_half_extent_m)
     half_length, half_width = half_length * ppm, half_width * ppm
     relative_yaw = yaw - ego.yaw
     cos_yaw, sin_yaw = np.cos(relative_yaw), np.sin(relative_yaw)

@@ -82,8 +82,8 @@ class RulesConfig:
     pedestrian_box_scale: float | None = 2.0
     """Training: pedestrians' boxes are grown by this factor as the BEV draws them
     (``common.sim.state.drawn_half_extents``) before the collision test: Roach's training-only
-    collision_px, the ego touching a walker as the BEV draws it. An ego that passes a walker that close
-    ends its episode as for a collision. None: real boxes (evaluation)."""
+    collision_px. An ego that passes a walker that close ends its episode as for a collision. None:
+    real boxes (evaluation)."""
     red_light_rear_fraction: float = 0.8
     """The red-light test point sits this many half-lengths behind the ego's centre (Roach: 0.8)."""
     progress_window: float = 40.0
