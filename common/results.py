@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 from common.atomic_file import write_atomically
 from common.env_id import WORLD_REVISION
+from common.json_lines import append_json, complete_lines, cut_torn_line
 from common.wire.schema import EvaluationResult, WireError
 
 log = logging.getLogger(__name__)
@@ -106,16 +107,16 @@ class ResultStore:
         """The world's revision new lines are scored in; only results of it compete for best."""
         self._results: dict[int, EvaluationResult] = {}
         self._worlds: dict[int, int | None] = {}
-        if self.path.exists():
-            for number, line in enumerate(self.path.read_text().splitlines(), 1):
-                try:
-                    data = json.loads(line)
-                    result = result_from_json(data)
-                except (json.JSONDecodeError, TypeError, KeyError, WireError) as error:
-                    log.warning("%s line %d unreadable, ignored: %s", self.path, number, error)
-                    continue
-                self._results[result.step] = result
-                self._worlds[result.step] = data.get("world")
+        cut_torn_line(self.path)
+        for number, line in complete_lines(self.path):
+            try:
+                data = json.loads(line)
+                result = result_from_json(data)
+            except (json.JSONDecodeError, TypeError, KeyError, WireError) as error:
+                log.warning("%s line %d unreadable, ignored: %s", self.path, number, error)
+                continue
+            self._results[result.step] = result
+            self._worlds[result.step] = data.get("world")
         apart = len(self._results) - len(self._competing())
         if apart:
             log.info("%s: %d of %d results were scored on another suite than %s or in another world than "
@@ -174,8 +175,7 @@ class ResultStore:
             with self.path.open("a") as stream:
                 line = {**result_to_json(result), "commit": self.commit, "world": self.world,
                         "policy_sha256": sha256_of(checkpoint) if checkpoint is not None else None}
-                stream.write(json.dumps(line) + "\n")
-                stream.flush()
+                append_json(stream, line)
                 os.fsync(stream.fileno())
         except BaseException:
             del self._results[result.step], self._worlds[result.step]

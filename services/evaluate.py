@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from common.env_id import DEFAULT_ENV_ID
+from common.json_lines import append_json, complete_lines, cut_torn_line
 from common.results import PAPER_COLUMNS
 from services.drivers import (
     CARLA_DIR_VARIABLE,
@@ -234,11 +235,11 @@ class DriveLog:
         path = out.with_name(out.name + ".partial")
         out.parent.mkdir(parents=True, exist_ok=True)  # a bad --out fails now, not after the suite
         identity = json.loads(json.dumps(identity))  # as it reads back: tuples are lists
+        lines = complete_lines(path)
         found: list[dict[str, Any]] = []
-        lines = path.read_text().splitlines() if path.exists() else []
-        if lines:
+        if path.exists() and path.stat().st_size:
             try:
-                header = json.loads(lines[0])
+                header = json.loads(lines[0][1]) if lines else None
             except json.JSONDecodeError:
                 header = None
             if not isinstance(header, dict) or set(header) != set(identity):
@@ -247,15 +248,16 @@ class DriveLog:
             if differing:
                 raise ValueError(f"{path} holds drives of another evaluation ({', '.join(differing)} "
                                  "differ); remove it to start over, or give another --out")
-            for line in lines[1:]:
+            for number, line in lines[1:]:
                 try:
                     found.append(json.loads(line))
-                except json.JSONDecodeError:  # the line being written when the run was killed
-                    break
+                except json.JSONDecodeError as error:
+                    raise ValueError(f"{path} line {number} is unreadable ({error}); remove the line, or the file "
+                                     "to start over") from None
+        cut_torn_line(path)  # only now: the file is known to be this evaluation's
         stream = open(path, "a" if lines else "w", encoding="utf-8")
         if not lines:
-            stream.write(json.dumps(identity) + "\n")
-            stream.flush()
+            append_json(stream, identity)
         return cls(path, identity, stream, found)
 
     def driven(self, routes: list[int], repetitions: int) -> list[RouteRecord]:
@@ -269,8 +271,7 @@ class DriveLog:
     def add(self, record: RouteRecord) -> None:
         from common.sim.metrics import record_to_dict
 
-        self._stream.write(json.dumps(record_to_dict(record, flat=False)) + "\n")
-        self._stream.flush()
+        append_json(self._stream, record_to_dict(record, flat=False))
 
     def close(self) -> None:
         self._stream.close()

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from torch.utils.tensorboard import SummaryWriter
 
+from common.json_lines import cut_torn_line
+
 CSV_NAME = "progress.csv"
 
 log = logging.getLogger("planrl.training_log")
@@ -46,6 +48,7 @@ class TrainingLog:
         self.directory.mkdir(parents=True, exist_ok=True)
         self.csv_path = self.directory / CSV_NAME
         self._columns: list[str] = ["step"]
+        cut_torn_line(self.csv_path)  # a row torn by a kill would swallow the next one
         if self.csv_path.exists():
             with self.csv_path.open(newline="") as stream:
                 header = next(csv.reader(stream), None)

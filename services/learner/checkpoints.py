@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
+from common.json_lines import append_json, complete_lines, cut_torn_line
 from common.ppo.checkpoint import RUN_SETTINGS, list_checkpoints
 from common.ppo.training import Checkpoints
 from common.ppo.update import Learner
@@ -37,19 +38,20 @@ class CheckpointIndex:
         self.path = directory / "announcements.jsonl"
         self._lock = threading.Lock()
         self._announcements: dict[int, CheckpointAnnouncement] = {}
-        if self.path.exists():
-            for line in self.path.read_text().splitlines():
-                try:
-                    announcement = CheckpointAnnouncement(**json.loads(line))
-                except (json.JSONDecodeError, TypeError, WireError):
-                    continue  # a torn last line after a crash
-                self._announcements[announcement.step] = announcement
+        cut_torn_line(self.path)
+        for number, line in complete_lines(self.path):
+            try:
+                announcement = CheckpointAnnouncement(**json.loads(line))
+            except (json.JSONDecodeError, TypeError, WireError) as error:
+                log.warning("%s line %d unreadable, ignored: %s", self.path, number, error)
+                continue
+            self._announcements[announcement.step] = announcement
 
     def add(self, announcement: CheckpointAnnouncement) -> None:
         with self._lock:
             self._announcements[announcement.step] = announcement
             with self.path.open("a") as stream:
-                stream.write(json.dumps(dataclasses.asdict(announcement)) + "\n")
+                append_json(stream, dataclasses.asdict(announcement))
 
     def answer(self, query: zenoh.Query) -> None:
         existing = {str(path) for path in list_checkpoints(self.path.parent)}
