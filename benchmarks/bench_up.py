@@ -12,6 +12,9 @@ ended); from the first such moment, after ``--window`` seconds the next one clos
 it: learned env steps/s (end to end: collection, batching, the update and weight publication), the
 env steps all actors collected per second, and the share of the collected experience that was learned
 (the rest went stale or surplus while the learner was busy). Actor efficiency = rate(N) / (N x rate(1)).
+Under each row, where the CPU went over the same interval: each service's processes' CPU time (Linux
+/proc; env processes counted with the service that started them) per learned env step and as a share
+of one core.
 Presets run one after the other, so a busy neighbour does not hit them alike: rerun and compare ratios.
 The issue's target on 2 cores: compact >= 150 learned env steps/s on PlanRL/Town-v0.
 """
@@ -36,6 +39,31 @@ from common.wire.session import WireConfig, free_tcp_endpoint, open_session
 REPO = Path(__file__).resolve().parents[1]
 
 
+SERVICES = ("learner", "actor", "evaluator", "router")
+CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
+
+
+def cpu_by_service(root: int) -> dict[str, float]:
+    """CPU seconds so far of ``root``'s process tree, by the service each process belongs to ("up" for
+    root itself); {} where /proc cannot be read."""
+    spent: dict[str, float] = {}
+    todo = [(root, "up")]
+    while todo:
+        pid, owner = todo.pop()
+        try:
+            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+            children = [int(child) for task in Path(f"/proc/{pid}/task").iterdir()
+                        for child in (task / "children").read_text().split()]
+        except (OSError, ValueError, IndexError):
+            continue  # gone meanwhile, or no /proc
+        role = next((name for name in SERVICES if f"services.cli {name}" in command), owner)
+        # fields after the command name: utime and stime are the 12th and 13th
+        spent[role] = spent.get(role, 0.0) + (int(fields[11]) + int(fields[12])) * CLOCK_TICK_S
+        todo += [(child, role) for child in children]
+    return spent
+
+
 def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -> dict[str, float]:
     """Learned and collected env steps/s of one ``planrl up`` run, between two update ends."""
     port = free_tcp_endpoint().rsplit(":", 1)[1]
@@ -47,8 +75,9 @@ def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -
     argv += [arg for setting in args.set for arg in ("--set", setting)]
     up = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     latest: dict[str, dict] = {}
-    changes: list[tuple[float, int, int]] = []
-    """(time, learned env steps, collected env steps) whenever the learned count changed."""
+    changes: list[tuple[float, int, int, dict[str, float]]] = []
+    """(time, learned env steps, collected env steps, CPU seconds by service) whenever the learned count
+    changed."""
     lock = threading.Lock()
 
     def on_sample(sample) -> None:
@@ -61,7 +90,7 @@ def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -
             learned = int(latest.get("learner/learner", {}).get("env_steps", 0))
             if learned and (not changes or learned != changes[-1][1]):
                 collected = sum(int(s.get("env_steps", 0)) for n, s in latest.items() if n.startswith("actor/"))
-                changes.append((time.monotonic(), learned, collected))
+                changes.append((time.monotonic(), learned, collected, cpu_by_service(up.pid)))
 
     def wait_for(condition, seconds: float, what: str) -> None:
         deadline = time.monotonic() + seconds
@@ -94,8 +123,11 @@ def measure(preset: str, actors: int, args: argparse.Namespace, run_dir: Path) -
             up.wait()
     elapsed = last[0] - first[0]
     learned, collected = (last[1] - first[1]) / elapsed, (last[2] - first[2]) / elapsed
+    steps = last[1] - first[1]
+    cpu = {role: seconds - first[3].get(role, 0.0) for role, seconds in last[3].items()}
     return {"learned": learned, "collected": collected, "share": learned / collected if collected else 0.0,
-            "seconds": elapsed}
+            "seconds": elapsed, "cpu_ms_per_step": {role: 1e3 * value / steps for role, value in cpu.items()},
+            "cores": {role: value / elapsed for role, value in cpu.items()}}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,6 +160,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{preset:>8}  {count:>6}  {result['learned']:>15.0f}  {result['collected']:>17.0f}  "
                       f"{result['share']:>13.0%}  {result['learned'] / first:>7.2f}x  "
                       f"{result['collected'] / (count * base):>10.0%}  {result['seconds']:>10.0f}", flush=True)
+                if result["cpu_ms_per_step"]:
+                    shares = ", ".join(f"{role} {result['cpu_ms_per_step'][role]:.2f} ms ({result['cores'][role]:.0%})"
+                                       for role in (*SERVICES, "up") if role in result["cpu_ms_per_step"])
+                    print(f"{'':>18}CPU per learned env step (share of a core): {shares}; in all "
+                          f"{sum(result['cpu_ms_per_step'].values()):.2f} ms, {sum(result['cores'].values()):.2f} "
+                          "cores", flush=True)
     return 0
 
 
