@@ -12,9 +12,8 @@ ended); from the first such moment, after ``--window`` seconds the next one clos
 it: learned env steps/s (end to end: collection, batching, the update and weight publication), the
 env steps all actors collected per second, and the share of the collected experience that was learned
 (the rest went stale or surplus while the learner was busy). Actor efficiency = rate(N) / (N x rate(1)).
-Under each row, where the CPU went over the same interval: each service's processes' CPU time (Linux
-/proc; env processes counted with the service that started them) per learned env step and as a share
-of one core.
+Under each row, where the CPU went over the same interval: each service's CPU time (Linux /proc; the
+processes a service started, its env processes, apart) per learned env step and as a share of one core.
 Presets run one after the other, so a busy neighbour does not hit them alike: rerun and compare ratios.
 The issue's target on 2 cores: compact >= 150 learned env steps/s on PlanRL/Town-v0.
 """
@@ -40,12 +39,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 SERVICES = ("learner", "actor", "evaluator", "router")
+CHILDREN = "'s env processes"
+"""What a service's own processes are counted as (the actor's and the evaluator's env processes)."""
 CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 0.01
 
 
 def cpu_by_service(root: int) -> dict[str, float]:
     """CPU seconds so far of ``root``'s process tree, by the service each process belongs to ("up" for
-    root itself); {} where /proc cannot be read."""
+    root itself, "actor's env processes" for what an actor started); {} where /proc cannot be read."""
     spent: dict[str, float] = {}
     todo = [(root, "up")]
     while todo:
@@ -60,7 +61,7 @@ def cpu_by_service(root: int) -> dict[str, float]:
         role = next((name for name in SERVICES if f"services.cli {name}" in command), owner)
         # fields after the command name: utime and stime are the 12th and 13th
         spent[role] = spent.get(role, 0.0) + (int(fields[11]) + int(fields[12])) * CLOCK_TICK_S
-        todo += [(child, role) for child in children]
+        todo += [(child, role if role == "up" or role.endswith(CHILDREN) else role + CHILDREN) for child in children]
     return spent
 
 
@@ -161,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{result['share']:>13.0%}  {result['learned'] / first:>7.2f}x  "
                       f"{result['collected'] / (count * base):>10.0%}  {result['seconds']:>10.0f}", flush=True)
                 if result["cpu_ms_per_step"]:
-                    shares = ", ".join(f"{role} {result['cpu_ms_per_step'][role]:.2f} ms ({result['cores'][role]:.0%})"
-                                       for role in (*SERVICES, "up") if role in result["cpu_ms_per_step"])
+                    shares = ", ".join(f"{role} {ms:.2f} ms ({result['cores'][role]:.0%})"
+                                       for role, ms in sorted(result["cpu_ms_per_step"].items(), key=lambda item: -item[1]))
                     print(f"{'':>18}CPU per learned env step (share of a core): {shares}; in all "
                           f"{sum(result['cpu_ms_per_step'].values()):.2f} ms, {sum(result['cores'].values()):.2f} "
                           "cores", flush=True)
