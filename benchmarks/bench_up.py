@@ -162,8 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{result['share']:>13.0%}  {result['learned'] / first:>7.2f}x  "
                       f"{result['collected'] / (count * base):>10.0%}  {result['seconds']:>10.0f}", flush=True)
                 if result["cpu_ms_per_step"]:
-                    shares = ", ".join(f"{role} {ms:.2f} ms ({result['cores'][role]:.0%})"
-                                       for role, ms in sorted(result["cpu_ms_per_step"].items(), key=lambda item: -item[1]))
+                    largest_first = sorted(result["cpu_ms_per_step"].items(), key=lambda item: -item[1])
+                    shares = ", ".join(f"{role} {ms:.2f} ms ({result['cores'][role]:.0%})" for role, ms in largest_first)
                     print(f"{'':>18}CPU per learned env step (share of a core): {shares}; in all "
                           f"{sum(result['cpu_ms_per_step'].values()):.2f} ms, {sum(result['cores'].values()):.2f} "
                           "cores", flush=True)
