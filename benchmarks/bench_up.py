@@ -36,8 +36,6 @@ from common.wire.schema import Heartbeat, WireError
 from common.wire.session import WireConfig, free_tcp_endpoint, open_session
 
 REPO = Path(__file__).resolve().parents[1]
-
-
 SERVICES = ("learner", "actor", "evaluator", "router")
 CHILDREN = "'s env processes"
 """What a service's own processes are counted as (the actor's and the evaluator's env processes)."""
