@@ -23,23 +23,28 @@ def complete_lines(path: Path) -> list[tuple[int, str]]:
         data = path.read_bytes()
     except FileNotFoundError:
         return []
-    whole = data[:data.rfind(b"\n") + 1]
-    return list(enumerate(whole.decode("utf-8", errors="replace").splitlines(), 1))
+    return _numbered(data[:data.rfind(b"\n") + 1])
 
 
-def cut_torn_line(path: Path) -> None:
-    """Cut a last line without its newline off ``path``: for its one writer, before it appends (a reader
-    beside a live writer must not, the line may be being written)."""
+def cut_torn_line(path: Path) -> list[tuple[int, str]]:
+    """Cut a last line without its newline off ``path`` and return the complete lines kept, as
+    ``complete_lines`` does: for its one writer, before it appends (a reader beside a live writer must not
+    cut, the line may be being written)."""
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        return
+        return []
     end = data.rfind(b"\n") + 1
     if end < len(data):
         log.warning("%s: its last line was cut short (a process stopped while writing it); its %d bytes are "
                     "dropped", path, len(data) - end)
         with path.open("r+b") as stream:
             stream.truncate(end)
+    return _numbered(data[:end])
+
+
+def _numbered(whole: bytes) -> list[tuple[int, str]]:
+    return list(enumerate(whole.decode("utf-8", errors="replace").splitlines(), 1))
 
 
 def append_json(stream: IO[str], value: Any) -> None:

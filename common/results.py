@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 from common.atomic_file import write_atomically
 from common.env_id import WORLD_REVISION
-from common.json_lines import append_json, complete_lines, cut_torn_line
+from common.json_lines import append_json, cut_torn_line
 from common.wire.schema import EvaluationResult, WireError
 
 log = logging.getLogger(__name__)
@@ -107,8 +107,7 @@ class ResultStore:
         """The world's revision new lines are scored in; only results of it compete for best."""
         self._results: dict[int, EvaluationResult] = {}
         self._worlds: dict[int, int | None] = {}
-        cut_torn_line(self.path)
-        for number, line in complete_lines(self.path):
+        for number, line in cut_torn_line(self.path):
             try:
                 data = json.loads(line)
                 result = result_from_json(data)

@@ -30,7 +30,7 @@ def test_a_torn_line_is_not_read_and_is_cut_only_by_its_writer(tmp_path):
     path.write_text('{"a": 1}\n{"b": 2}\n' + TORN)
     assert complete_lines(path) == [(1, '{"a": 1}'), (2, '{"b": 2}')]
     assert path.read_text().endswith(TORN), "reading leaves the file alone"
-    cut_torn_line(path)
+    assert cut_torn_line(path) == [(1, '{"a": 1}'), (2, '{"b": 2}')], "the writer gets the lines it keeps"
     assert path.read_text() == '{"a": 1}\n{"b": 2}\n'
     cut_torn_line(path)
     assert path.read_text() == '{"a": 1}\n{"b": 2}\n'

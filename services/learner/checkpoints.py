@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import zenoh
 
-from common.json_lines import append_json, complete_lines, cut_torn_line
+from common.json_lines import append_json, cut_torn_line
 from common.ppo.checkpoint import RUN_SETTINGS, list_checkpoints
 from common.ppo.training import Checkpoints
 from common.ppo.update import Learner
@@ -38,8 +38,7 @@ class CheckpointIndex:
         self.path = directory / "announcements.jsonl"
         self._lock = threading.Lock()
         self._announcements: dict[int, CheckpointAnnouncement] = {}
-        cut_torn_line(self.path)
-        for number, line in complete_lines(self.path):
+        for number, line in cut_torn_line(self.path):
             try:
                 announcement = CheckpointAnnouncement(**json.loads(line))
             except (json.JSONDecodeError, TypeError, WireError) as error:
