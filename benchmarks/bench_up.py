@@ -56,10 +56,11 @@ def cpu_by_service(root: int) -> dict[str, float]:
                         for child in (task / "children").read_text().split()]
         except (OSError, ValueError, IndexError):
             continue  # gone meanwhile, or no /proc
-        role = next((name for name in SERVICES if f"services.cli {name}" in command), owner)
+        service = next((name for name in SERVICES if f"services.cli {name}" in command), None)
+        role = service or owner
         # fields after the command name: utime and stime are the 12th and 13th
         spent[role] = spent.get(role, 0.0) + (int(fields[11]) + int(fields[12])) * CLOCK_TICK_S
-        todo += [(child, role if role == "up" or role.endswith(CHILDREN) else role + CHILDREN) for child in children]
+        todo += [(child, service + CHILDREN if service else role) for child in children]
     return spent
 
 
