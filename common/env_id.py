@@ -15,11 +15,12 @@ if TYPE_CHECKING:
 
 DEFAULT_ENV_ID = "PlanRL/Town-v0"
 
-WORLD_REVISION = 3
+WORLD_REVISION = 4
 """The revision of the world behind ``DEFAULT_ENV_ID``, raised whenever a change makes scores before and
 after it incomparable, so that a run's evaluator does not rank checkpoints across it:
 2: CARLA's Town03 and Town05 got their traffic lights (9b24c8e); 3: CARLA's towns cycle their lights as
-CARLA does, one approach green at a time (eea603c)."""
+CARLA does, one approach green at a time (eea603c); 4: a walker that gave up waiting for a standing ego
+goes round it instead of walking into it (``common.sim.sumo.walkers``)."""
 
 REGISTERING_MODULE = "common.sim"
 """The module whose import registers ``DEFAULT_ENV_ID`` with gymnasium (common/sim/__init__.py)."""

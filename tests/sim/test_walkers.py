@@ -14,6 +14,7 @@ from common.sim.routes import LanePiece
 from common.sim.state import Route
 from common.sim.referee import refereed
 from common.sim.sumo.world import World, WorldConfig
+from common.sim.sumo.world_config import WalkerYieldConfig
 from common.vehicle import VehicleControl
 
 
@@ -116,3 +117,28 @@ def test_the_first_snapshot_after_reset_shows_the_spawned_traffic(world):
     assert math.isclose(snapshot.time, 0.0)
     assert len(snapshot.vehicles) > 0 and len(snapshot.pedestrians) > 0
 
+
+
+def test_a_walker_that_gave_up_waiting_for_a_standing_ego_does_not_walk_into_it(town_cache):
+    # The ego's centre short of the crossing's middle and its body over the crossing: walkers at the far
+    # kerb stand ahead of its centre and wait for it, while the ego (say, its emergency brake) waits too.
+    # Walkers used to give in after max_wait and walk across the crossing through the ego's body.
+    config = WorldConfig(cache_dir=town_cache, walkers=WalkerYieldConfig(max_wait=3.0))
+    with refereed(World(config)) as world:
+        world.reset("grid_two_lane", seed=0)
+        net = read_net(world.town.net_path)
+        crossing, start, goal = _crossing_with_sidewalks(net)
+        world.reset("grid_two_lane", seed=0, route=_leaving_over(crossing, net, past=-1.5))
+        waiting = [f"w{k}" for k in range(4)]
+        for k, name in enumerate(waiting):
+            stages = libsumo.simulation.findIntermodalRoute(start.getID(), goal.getID(),
+                                                            departPos=max(start.getLength() - 1.0 - k, 0.0))
+            libsumo.person.add(name, start.getID(), max(start.getLength() - 1.0 - k, 0.0))
+            for stage in stages:
+                libsumo.person.appendStage(name, stage)
+        hits = []
+        for _ in range(300):  # 30 s standing, ten times max_wait
+            hits += world.step(VehicleControl(brake=1.0)).events.collision_pedestrian
+        assert hits == []
+        assert set(waiting) - set(libsumo.person.getIDList()), \
+            "the walkers ahead that waited max_wait for the standing ego should have gone round it (out of the town)"

@@ -17,7 +17,10 @@ crossing: it slides along the ego's box, kept at its distance, towards the side 
 SUMO re-maps such a move unpredictably, so walkers there only wait). Without that the ego,
 whose hazard rule waits for a walker next to its front, and the walker waiting for the ego would block
 each other. A walker ahead of the ego's centre that has waited ``max_wait`` seconds for an ego that
-stood still all that time walks on, and is left alone until the ego moves again.
+stood still all that time has gone round it: SUMO cannot walk it round a car on a walking area, so it is
+taken out of the town (``Traffic.replenish`` adds another elsewhere, as for the NPCs ``remove_stuck``
+takes out). It used to walk on through the ego's body, so an ego that waited for it, as its hazard rule or
+an emergency brake asks, was charged a pedestrian collision for waiting.
 """
 
 from __future__ import annotations
@@ -55,8 +58,6 @@ class WalkerYield:
         self._crossings = {edge: (_densify(shape, 0.5), width / 2) for edge, (shape, width) in crossings.items()}
         self._paused: dict[str, float] = {}
         """Walker → the time it was paused."""
-        self._released: set[str] = set()
-        """Walkers that waited ``max_wait`` for an ego that stood all along: not paused again until it moves."""
         self._still_since = 0.0
         """When the ego last stood up from ``standing_speed``."""
         self.resumed: list[str] = []
@@ -64,7 +65,6 @@ class WalkerYield:
 
     def reset(self) -> None:
         self._paused.clear()
-        self._released.clear()
         self._still_since = 0.0
 
     @property
@@ -81,22 +81,25 @@ class WalkerYield:
         standing = ego.speed < cfg.standing_speed
         if not standing:
             self._still_since = time
-            self._released.clear()  # the ego moves: whoever gave up on it waits for it again
         present = set()
         for walker in walkers:
             if math.hypot(walker.x - ego.x, walker.y - ego.y) > cfg.radius:
                 continue
             present.add(walker.id)
-            wait = walker.id not in self._released and self._must_wait(walker, ego, length, width)
+            wait = self._must_wait(walker, ego, length, width)
             since = self._paused.get(walker.id)
             ahead = (walker.x - ego.x) * math.cos(ego.yaw) + (walker.y - ego.y) * math.sin(ego.yaw) > 0.0
             if wait and ahead and since is not None and min(time - since, time - self._still_since) >= cfg.max_wait:
-                # Ahead of the ego, where its hazard rule may wait for the walker in turn: the walker gives
-                # in (and may well touch the ego). Behind it the ego waits for something else: no deadlock.
-                wait = False
-                self._released.add(walker.id)
+                # Ahead of the ego, where its hazard rule may wait for the walker in turn: it goes round.
+                # Behind it the ego waits for something else: no deadlock.
+                del self._paused[walker.id]
+                libsumo.person.remove(walker.id)
+                continue
             if wait and since is None:
-                libsumo.person.setSpeed(walker.id, 0.0)
+                try:
+                    libsumo.person.setSpeed(walker.id, 0.0)
+                except libsumo.TraCIException:
+                    continue  # another ego of the town took it out this step
                 self._paused[walker.id] = time
             elif not wait and since is not None:
                 self._resume(walker.id)

@@ -65,7 +65,8 @@ class WalkerYieldConfig:
     slide_speed: float = 1.0
     """Walking speed around the ego [m/s]."""
     max_wait: float = 30.0
-    """The longest a walker waits for an ego that does not move before walking on [s]."""
+    """The longest a walker ahead of an ego that does not move waits for it before going round it (it is
+    taken out of the town) [s]."""
 
     def __post_init__(self) -> None:
         if min(self.radius, self.lookahead, self.max_wait) <= 0 or min(self.margin, self.kerb_distance) < 0:
