@@ -32,10 +32,14 @@ def test_a_standing_policy_is_scored_blocked_on_the_full_route_length():
     assert summary["ended/blocked"] == 1.0 and summary["infractions/blocked"] == 1.0
     (blocked,) = record.infractions
     assert blocked.kind == "blocked" and blocked.time == pytest.approx(3.0, abs=0.5)
+    assert blocked.speed is not None and blocked.speed < 0.1  # blocked means standing
     assert record.steps > 0 and record.episode_return != 0.0 and record.failure == ""
     flat = record_to_dict(record)  # once to the wire's form, once back
     assert json.loads(flat["infractions"])[0]["kind"] == "blocked" and flat["success"] == 0
     assert flat["length"] == record.steps and record_from_dict(flat) == record
+    older = {**flat, "infractions": json.dumps([{k: v for k, v in i.items() if k != "speed"}
+                                                 for i in json.loads(flat["infractions"])])}
+    assert record_from_dict(older).infractions[0].speed is None  # files written before speeds were kept
     EvaluationResult(1, 1, "x.pt", "procedural_smoke", summary, (flat,))  # fits the wire
 
 

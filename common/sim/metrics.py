@@ -67,6 +67,9 @@ class Infraction:
     y: float
     actor: str = ""
     """The vehicle or pedestrian hit, for collisions with one."""
+    speed: float | None = None
+    """The ego's speed then [m/s]: a walker that walks into a standing ego and one the ego runs into look
+    alike otherwise. None in records written before it was kept."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,7 +168,7 @@ class RouteRecorder:
             kind = _RECORD_NAMES[name]
             self.counts[kind] += 1
             self.infractions.append(Infraction(kind, round(float(time), 2), round(float(ego.x), 2),
-                                               round(float(ego.y), 2), str(actor)))
+                                               round(float(ego.y), 2), str(actor), round(float(ego.speed), 2)))
         self.completion = max(self.completion, snapshot.progress.completion)
         self.completed = self.completed or events.route_completed
         self.duration = snapshot.time
