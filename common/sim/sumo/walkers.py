@@ -93,7 +93,10 @@ class WalkerYield:
                 # Ahead of the ego, where its hazard rule may wait for the walker in turn: it goes round.
                 # Behind it the ego waits for something else: no deadlock.
                 del self._paused[walker.id]
-                libsumo.person.remove(walker.id)
+                try:
+                    libsumo.person.remove(walker.id)
+                except libsumo.TraCIException:
+                    pass  # another ego of the town took it out this step
                 continue
             if wait and since is None:
                 try:
