@@ -275,7 +275,8 @@ class PlanRLEnv(gymnasium.Env):
             raise ValueError(f"action must be 2 finite numbers within {low} .. {high}, got {action!r}")
         action = np.clip(action, low, high)
         snapshot = self._history[-1]
-        fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.ego_geometry, self.config.rule)
+        fired = self.config.rule_brake and emergency_brake_needed(snapshot, self.ego_geometry, self.config.rule,
+                                                                  self._route, self._route_arc)
         if fired:
             action = brake_action(action, self.action_space.low)
 
