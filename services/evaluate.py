@@ -123,8 +123,8 @@ def _route_line(record: RouteRecord) -> str:
     if record.failure:
         return f"  {name}: not driven ({record.failure})"
     infractions = record.infractions
-    shown = [f"{i.kind} at ({i.x:.0f}, {i.y:.0f}) t {i.time:.0f} s" + (f" {i.speed:.1f} m/s" if i.speed is not None else "")
-             for i in infractions[:3]]
+    shown = [f"{i.kind} at ({i.x:.0f}, {i.y:.0f}) t {i.time:.0f} s"
+             + ("" if i.speed is None else f" {i.speed:.1f} m/s") for i in infractions[:3]]
     more = f" and {len(infractions) - 3} more" if len(infractions) > 3 else ""
     return (f"  {name}: RC {record.route_completion:.0f} %, DS {record.driving_score:.0f}, "
             f"ended by {record.ended_by or 'nothing'}" + (f"; {'; '.join(shown)}{more}" if shown else ""))

@@ -118,7 +118,6 @@ def test_the_first_snapshot_after_reset_shows_the_spawned_traffic(world):
     assert len(snapshot.vehicles) > 0 and len(snapshot.pedestrians) > 0
 
 
-
 def test_a_walker_that_gave_up_waiting_for_a_standing_ego_does_not_walk_into_it(town_cache):
     # The ego's centre short of the crossing's middle and its body over the crossing: walkers at the far
     # kerb stand ahead of its centre and wait for it, while the ego (say, its emergency brake) waits too.
