@@ -21,7 +21,7 @@ import math
 
 import numpy as np
 
-from common.polyline import cut
+from common.sim.bev import route_ahead
 from common.sim.rules import box_corners, boxes_overlap
 from common.sim.state import Route, Snapshot
 from common.vehicle import VehicleGeometry
@@ -62,10 +62,7 @@ def emergency_brake_needed(snapshot: Snapshot, geometry: VehicleGeometry = Vehic
     arc = None if route is None else route.arc_length if route_arc is None else route_arc
     if arc is not None and start + 1.0 < arc[-1]:  # else straight on: the bumper is at the goal
         # from the bumper itself, which a lateral offset puts beside the route, onto the route a metre on
-        low, high = np.searchsorted(arc, [start + 1.0, start + length])
-        low, high = max(int(low) - 1, 0), min(int(high) + 1, len(arc))
-        path = np.concatenate([front[None], cut(route.points[low:high], start + 1.0 - arc[low],
-                                                  start + length - arc[low])])
+        path = np.concatenate([front[None], route_ahead(route.points, arc, start + 1.0, length - 1.0)])
     corridor = None
     kinds = (snapshot.vehicles, snapshot.pedestrians) if config.pedestrians else (snapshot.vehicles,)
     for boxes in kinds:
