@@ -58,7 +58,7 @@ FIXED = ("env_id", "env", "preset", "policy", "ppo")
 HOW_NOT_WHAT = ("policy.channels_last", "policy.bf16_convolutions")
 """Settings in FIXED that change how the network computes, not its weights: a resumed run may change them."""
 
-RUN_WIDE_OF_A_LEARNER = ("env_id", "env", "preset", "total_steps", "policy", "ppo")
+RUN_WIDE_OF_A_LEARNER = ("env_id", "env", "preset", "total_steps", "init_from", "policy", "ppo")
 """The run's settings a learner's own config (the service's, planrl train's) has fields for."""
 
 
@@ -158,6 +158,10 @@ class RunConfig:
     Roach's CNN and schedule), "small" (earlier CPU preset); "auto": paper where a GPU is, else compact."""
     total_steps: int = dataclasses.field(default=10_000_000, metadata=flag("--steps"))
     """Env-step budget of the learner (paper: 10M)."""
+    init_from: str = dataclasses.field(default="", metadata=flag("--init-from"))
+    """A policy file (a checkpoint, an evaluator's best.pt, or planrl export's file) the run starts from
+    instead of fresh weights, its env steps counted toward the budget; a run that has checkpoints of its
+    own resumes from them instead. The file's network and BEV must be the run's."""
     policy: PolicyConfig = dataclasses.field(default=PolicyConfig(), metadata=flag(""))
     """The network (the preset's, with any changes: policy.KEY=VALUE)."""
     ppo: PpoConfig = dataclasses.field(default=PpoConfig(), metadata=flag(""))

@@ -58,6 +58,8 @@ class TrainConfig:
     """Env processes (Roach: 6, one per town)."""
     total_steps: int = 10_000_000
     """Env-step budget of the run (paper: 10M)."""
+    init_from: str = ""
+    """A policy file a run with no checkpoint starts from (common/run_config.py RunConfig.init_from)."""
     seed: int = dataclasses.field(default=2021, metadata=flag("--seed"))
     """Seed of the policy init, the shuffling and the envs (Roach: 2021)."""
     device: str = dataclasses.field(default="auto", metadata=flag("--device"))
@@ -102,8 +104,9 @@ def build_config(preset: str | None, path: Path | None, overrides: list[str], de
     except (RuntimeError, TypeError) as error:
         raise ConfigError(f"device: {error}") from None
     run = RunConfig.load(path, shared, gpu=gpu)
-    return from_dict(TrainConfig, {**data, "env": run.env, "total_steps": run.total_steps, "policy": run.policy,
-                                   "ppo": run.ppo, "preset": run.preset, "run_config": to_dict(run)})
+    return from_dict(TrainConfig, {**data, "env": run.env, "total_steps": run.total_steps, "init_from": run.init_from,
+                                   "policy": run.policy, "ppo": run.ppo, "preset": run.preset,
+                                   "run_config": to_dict(run)})
 
 
 def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: bool = True, in_process: bool = False,
@@ -131,6 +134,13 @@ def train(config: TrainConfig, run_dir: Path, resume: bool = True, progress: boo
             return 2
         if resumed is not None:
             print(f"resumed from {resumed} at {learner.env_steps} env steps", file=sys.stderr)
+        elif config.init_from:
+            try:
+                training.start_from(config.init_from)
+            except ValueError as error:
+                print(f"planrl train: cannot start from {error}", file=sys.stderr)
+                return 2
+            print(f"started from {config.init_from} at {learner.env_steps} env steps", file=sys.stderr)
         collector = RolloutCollector(envs, policy, config.segment_length,
                                      seed=env_seed(config.seed, learner.update_count, config.num_envs))
         bar = tqdm(total=config.total_steps, initial=learner.env_steps, unit="step", disable=not progress, dynamic_ncols=True)
@@ -166,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="planrl train", description=__doc__.split("\n\n")[0])
     parser.add_argument("--local", action="store_true", help="run env processes and the learner here, in one command")
     parser.add_argument("--run-dir", type=Path, default=Path("runs/local"), help="where checkpoints, progress.csv and TensorBoard files go")
-    add_options(parser, RunConfig, only=("env", "preset", "total_steps"))
+    add_options(parser, RunConfig, only=("env", "preset", "total_steps", "init_from"))
     add_options(parser, TrainConfig, only=OWN)
     parser.add_argument("--config", type=Path, help="TOML file of the run's settings, as planrl up reads (common/run_config.py; "
                         "e.g. an up run's run.toml): env_id, [env], preset, [policy], [ppo], total_steps; the rest is up's")

@@ -106,5 +106,5 @@ def test_a_learner_on_its_own_records_its_run_wide_settings_as_the_runs():
     assert recorded_settings(LearnerConfig(run_config=to_dict(given))) == to_dict(given)
     alone = recorded_settings(LearnerConfig(env=EnvSpec(settings={"action_mode": "control"}), preset="compact",
                                             total_steps=7))
-    assert alone.keys() == {"env_id", "env", "preset", "total_steps", "policy", "ppo"}
+    assert alone.keys() == {"env_id", "env", "preset", "total_steps", "init_from", "policy", "ppo"}
     assert alone["env"] == {"action_mode": "control"} and alone["total_steps"] == 7

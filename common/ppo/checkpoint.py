@@ -249,13 +249,50 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     return extra
 
 
+HOW_THE_NETWORK_COMPUTES = ("channels_last", "bf16_convolutions")
+"""PolicyConfig fields that change how the network computes, not its weights."""
+
+
+def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Give a new run's ``learner`` the policy in ``path`` (a training checkpoint or ``planrl export``'s
+    file): its weights, its update and env-step counts (the run's budget counts on from them) and its
+    learning rate where the file has one; the optimiser starts afresh. Returns the file's extra.
+    ValueError naming the difference when its network or its observation (``env``'s BEV) is not the run's."""
+    name, payload = read_payload(Path(path))
+    state = payload["learner"]
+    saved = from_dict(PolicyConfig, payload["policy_config"])
+    now = learner.policy.config
+    differs = [f"{field}: {getattr(saved, field)!r} -> {getattr(now, field)!r}"
+               for field in PolicyConfig.__dataclass_fields__
+               if field not in HOW_THE_NETWORK_COMPUTES and getattr(saved, field) != getattr(now, field)]
+    saved_bev, bev = _observation_settings(payload).get("bev") or {}, (env or {}).get("bev") or {}
+    differs += [f"env.bev.{key}: {saved_bev.get(key)!r} -> {bev.get(key)!r}"
+                for key in sorted(set(saved_bev) | set(bev)) if saved_bev.get(key) != bev.get(key)]
+    if differs:
+        preset = payload.get("preset") or "unrecorded"
+        raise ValueError(f"{name}: its network (preset {preset}) is not this run's ({'; '.join(differs)}); "
+                         f"start the run with the file's preset and settings")
+    try:
+        learner.policy.load_state_dict(state["policy"])
+        update_count, env_steps = int(state["update_count"]), int(state["env_steps"])
+    except (KeyError, RuntimeError) as error:
+        raise _damaged(path, error) from None
+    learner.update_count, learner.env_steps = update_count, env_steps
+    learner.learning_rate = float(state.get("learning_rate", learner.learning_rate))
+    for group in learner.optimizer.param_groups:
+        group["lr"] = learner.learning_rate
+    extra = payload.get("extra")
+    return extra if isinstance(extra, dict) else {}
+
+
 def _damaged(path: str | Path, error: BaseException) -> CheckpointReadError:
     what = f"no {error.args[0]!r}" if isinstance(error, KeyError) else str(error).splitlines()[0]
     return CheckpointReadError(f"{path}: its learner state is incomplete or of another network ({what})")
 
 
 POLICY_ONLY = ("policy", "update_count", "env_steps", "config")
-"""What an exported checkpoint keeps of the learner's state: enough to act, evaluate and say its budget."""
+"""What an exported checkpoint keeps of the learner's state: enough to act, evaluate and say its budget;
+with the learning rate where it has one, for a run that starts from it (``start_from_policy``)."""
 
 
 def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", origin: str = "") -> Path:
@@ -268,7 +305,8 @@ def export_policy(source: str | Path | bytes, out: str | Path, note: str = "", o
     missing = [key for key in POLICY_ONLY if key not in learner]
     if missing:
         raise ValueError(f"{name}: no {', '.join(missing)} in its learner state; not a PlanRL training checkpoint")
-    exported = {**payload, "learner": {key: learner[key] for key in POLICY_ONLY}, "rng": {},
+    kept = {key: learner[key] for key in (*POLICY_ONLY, "learning_rate") if key in learner}
+    exported = {**payload, "learner": kept, "rng": {},
                 "extra": {**payload.get("extra", {}), "exported_from": origin or name, "note": note}}
     buffer = io.BytesIO()
     torch.save(_in_file(exported), buffer)

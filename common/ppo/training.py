@@ -44,6 +44,7 @@ from common.ppo.checkpoint import (
     list_checkpoints,
     load_checkpoint,
     save_checkpoint,
+    start_from_policy,
 )
 from common.ppo.rollout import RolloutCollector
 from common.ppo.segment import Segment
@@ -234,6 +235,16 @@ class Training:
             raise NoReadableCheckpoint(f"none of the {len(found)} checkpoints in {self.checkpoints.directory} can be "
                                        f"read: {'; '.join(self.unreadable)}")
         return None
+
+    def start_from(self, path: str | Path) -> None:
+        """Start from the policy in ``path`` instead of fresh weights (``start_from_policy``: weights,
+        counters, learning rate, a fresh optimiser) with its recent episode returns; for a run with no
+        checkpoint of its own. ValueError when it does not fit this run or has spent the budget already."""
+        extra = start_from_policy(path, self.learner, self.checkpoints.env)
+        if self.learner.env_steps >= self.total_steps:
+            raise ValueError(f"{path} has learned from {self.learner.env_steps} env steps already, the run's budget "
+                             f"is {self.total_steps}: give a larger total_steps")
+        self.recent_returns.extend(float(value) for value in extra.get("recent_returns", []))
 
     def run(self, source: ExperienceSource, hooks: Hooks | None = None, stop: Stop | None = None,
             save_first: bool = False) -> bool:

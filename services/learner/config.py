@@ -40,6 +40,8 @@ class LearnerConfig:
     """CPU threads for the update; 0: torch's default."""
     resume: bool = True
     """Continue from the newest checkpoint in run_dir when there is one."""
+    init_from: str = ""
+    """A policy file a run with no checkpoint starts from (common/run_config.py RunConfig.init_from)."""
     max_checkpoint_failures: int = 3
     """Checkpoint writes failing in a row before the learner stops."""
     intake_max_mib: int = 1024

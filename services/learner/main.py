@@ -191,6 +191,14 @@ def run_learner(config: LearnerConfig, stop: StopSignal) -> int:
         return EXIT_CONFIG
     if resumed is not None:
         log.info("resumed from %s: version %d, %d env steps", resumed, learner.update_count, learner.env_steps)
+    elif config.init_from:
+        try:
+            training.start_from(config.init_from)
+        except ValueError as error:  # an unreadable file is a CheckpointReadError, a ValueError too
+            log.error("cannot start from %s", error)
+            return EXIT_CONFIG
+        log.info("started from %s: version %d, %d env steps, learning rate %.3g", config.init_from,
+                 learner.update_count, learner.env_steps, learner.learning_rate)
     try:
         config.checkpoint_dir.mkdir(parents=True, exist_ok=True)
     except OSError as error:

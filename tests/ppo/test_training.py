@@ -205,3 +205,46 @@ def test_resume_skips_an_unreadable_newest_checkpoint_for_the_next_older(tmp_pat
         with local_training(tmp_path, updates=3, every=1):
             pass
     assert "weights_only" not in str(refused.value)
+
+
+def test_a_new_run_starts_from_an_exported_policy_and_counts_on_from_its_steps(tmp_path):
+    from common.ppo.checkpoint import export_policy, start_from_policy
+
+    with local_training(tmp_path / "first", updates=3, every=1) as (training, source):
+        training.run(source, Record(training))
+        training.learner.learning_rate = 2.5e-4  # as the KL rule leaves it
+        exported = export_policy(training.checkpoints.save(training.learner, training.recent_returns),
+                                 tmp_path / "policy.pt")
+        weights = {name: value.clone() for name, value in training.learner.policy.state_dict().items()}
+        returns = list(training.recent_returns)
+
+    with local_training(tmp_path / "second", updates=5, every=1) as (training, source):
+        training.start_from(exported)
+        learner = training.learner
+        assert (learner.update_count, learner.env_steps, learner.learning_rate) == (3, 3 * SAMPLES, 2.5e-4)
+        assert learner.optimizer.param_groups[0]["lr"] == 2.5e-4 and not learner.optimizer.state_dict()["state"]
+        for name, value in learner.policy.state_dict().items():
+            torch.testing.assert_close(value, weights[name], rtol=0, atol=0)
+        assert list(training.recent_returns) == returns
+        record = Record(training)
+        training.run(source, record, save_first=True)
+    assert record.events == [("checkpoint", 3), ("checkpoint", 4), ("update", 4), ("checkpoint", 5), ("update", 5)]
+    assert saved(tmp_path / "second") == [3, 4, 5]
+
+    with local_training(tmp_path / "third", updates=3, every=1) as (training, _):
+        with pytest.raises(ValueError, match="learned from 192 env steps already, the run's budget is 192"):
+            training.start_from(exported)
+    other = Learner(Policy.build(PolicyConfig(head_hidden=16, mlp_hidden=(32,)), *training_spaces()), PPO, "cpu")
+    with pytest.raises(ValueError, match=r"is not this run's \(head_hidden: 32 -> 16\)"):
+        start_from_policy(exported, other)
+    same = Learner(Policy.build(PolicyConfig(head_hidden=32, mlp_hidden=(32,)), *training_spaces()), PPO, "cpu")
+    with pytest.raises(ValueError, match=r"env.bev.size_px: None -> 96"):
+        start_from_policy(exported, same, env={"bev": {"size_px": 96}})
+
+
+def training_spaces():
+    envs = make_vector_env(ENV_ID, 1, asynchronous=False)
+    try:
+        return envs.single_observation_space, envs.single_action_space
+    finally:
+        envs.close()

@@ -64,6 +64,24 @@ def test_train_local_runs_writes_checkpoints_and_csv_then_resumes(tmp_path):
     assert [int(r["step"]) for r in read_csv(run_dir / "progress.csv")] == [256]
 
 
+def test_a_new_run_starts_from_another_runs_policy_and_says_so(tmp_path):
+    first = run_train([*TINY, "--run-dir", str(tmp_path / "first"), "--steps", "512"])
+    assert first.returncode == 0, first.stderr
+    policy = tmp_path / "first" / "checkpoints" / "checkpoint_000000002.pt"
+    second = run_train([*TINY, "--run-dir", str(tmp_path / "second"), "--steps", "1024", "--init-from", str(policy)])
+    assert second.returncode == 0, second.stderr
+    assert f"started from {policy} at 512 env steps" in second.stderr
+    assert [int(r["step"]) for r in read_csv(tmp_path / "second" / "progress.csv")] == [768, 1024]
+    assert sorted(p.name for p in (tmp_path / "second" / "checkpoints").iterdir()) == ["checkpoint_000000004.pt"]
+
+    other = run_train([*TINY, "--run-dir", str(tmp_path / "third"), "--steps", "1024", "--init-from", str(policy),
+                       "--set", "policy.head_hidden=16"])
+    assert other.returncode == 2
+    assert other.stderr.strip().splitlines()[-1] == (
+        f"planrl train: cannot start from {policy}: its network (preset small) is not this run's "
+        "(head_hidden: 32 -> 16); start the run with the file's preset and settings")
+
+
 def test_sigterm_saves_a_checkpoint_before_the_run_stops(tmp_path):
     run_dir = tmp_path / "run"
     process = subprocess.Popen([sys.executable, "-m", "services.cli", "train", *TINY, "--run-dir", str(run_dir),

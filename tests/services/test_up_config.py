@@ -76,7 +76,7 @@ def test_a_run_dir_copied_elsewhere_is_its_own_and_a_broken_run_toml_is_named(tm
 
 def test_each_service_gets_its_own_config_file(tmp_path):
     run = RunConfig.load(None, [f"run_dir={str(tmp_path)!r}", f"env_id={TOY_ENV!r}", "preset=compact",
-                                "actor.wire.client_wait_s=5.0", "topology.actors=2"])
+                                "actor.wire.client_wait_s=5.0", "topology.actors=2", "init_from='models/x.pt'"])
     files = up.write_run(run)
     assert sorted(files) == ["actor-0", "actor-1", "evaluator", "learner"]
     commands = up.service_commands(run, files)
@@ -87,6 +87,7 @@ def test_each_service_gets_its_own_config_file(tmp_path):
     assert actor["wire"] == {"client_wait_s": 5.0} and "wire" not in read_file(files["learner"])
     assert RunConfig.load(tmp_path / "run.toml") == run
     assert read_file(files["learner"])["run_config"]["topology"]["actors"] == 2
+    assert read_file(files["learner"])["init_from"] == "models/x.pt" and "init_from" not in actor
     assert sorted(up.write_run(dataclasses.replace(run, topology=Topology(actors=1)))) == ["actor-0", "evaluator", "learner"]
     assert not (tmp_path / "services" / "actor-1.toml").exists()
 
