@@ -89,6 +89,9 @@ def load_run_config(path: str | Path | None, overrides: list[str]) -> RunConfig:
         if changed:
             raise ConfigError(f"{config.run_dir} was started with other settings ({'; '.join(changed)}); its "
                               f"checkpoints hold a network trained with those: drop the changes, or use a new --run-dir")
+    starts_afresh = not any((Path(config.run_dir) / "checkpoints").glob("checkpoint_*.pt"))
+    if config.init_from and starts_afresh and not Path(config.init_from).is_file():
+        raise ConfigError(f"init_from: {config.init_from} is not a file")
     service_configs(config)
     return config
 

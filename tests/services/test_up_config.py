@@ -74,6 +74,11 @@ def test_a_run_dir_copied_elsewhere_is_its_own_and_a_broken_run_toml_is_named(tm
     assert f"{tmp_path / 'b' / 'run.toml'}: topology.actors must be at least 1, got -1" in error, error
 
 
+def test_a_policy_to_start_from_that_is_not_there_is_named_before_anything_starts(tmp_path, capsys):
+    error = refusal(capsys, ["--run-dir", str(tmp_path / "run"), "--init-from", str(tmp_path / "gone.pt")])
+    assert error == f"planrl up: init_from: {tmp_path / 'gone.pt'} is not a file\n", error
+
+
 def test_each_service_gets_its_own_config_file(tmp_path):
     run = RunConfig.load(None, [f"run_dir={str(tmp_path)!r}", f"env_id={TOY_ENV!r}", "preset=compact",
                                 "actor.wire.client_wait_s=5.0", "topology.actors=2", "init_from='models/x.pt'"])
