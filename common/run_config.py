@@ -40,7 +40,7 @@ from typing import Any
 from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
 from common.env_id import DEFAULT_ENV_ID
 from common.env_spec import FLAT, EnvSpec
-from common.policy import PolicyConfig
+from common.policy import SPEED_SETTINGS, PolicyConfig
 from common.ppo.update import PpoConfig
 from common.presets import PRESETS, default_preset, get_preset, merged
 from common.wire import keys
@@ -55,7 +55,7 @@ RUN_WIDE = ("env", "policy", "ppo")
 FIXED = ("env_id", "env", "preset", "policy", "ppo")
 """Keys of a run.toml a resumed run cannot change: its checkpoints hold a network and an optimiser trained with them."""
 
-HOW_NOT_WHAT = ("policy.channels_last", "policy.bf16_convolutions")
+HOW_NOT_WHAT = tuple(f"policy.{name}" for name in SPEED_SETTINGS)
 """Settings in FIXED that change how the network computes, not its weights: a resumed run may change them."""
 
 RUN_WIDE_OF_A_LEARNER = ("env_id", "env", "preset", "total_steps", "init_from", "policy", "ppo")

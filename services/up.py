@@ -105,9 +105,8 @@ def service_configs(run: RunConfig) -> dict[str, Any]:
     # The learner refuses rollouts longer than the actors make.
     segment_length = run.actor.get("segment_length", ActorConfig.__dataclass_fields__["segment_length"].default)
     own = {**shared, "run_dir": str(run_dir), "total_steps": run.total_steps, "init_from": run.init_from,
-           "policy": run.policy, "ppo": run.ppo,
-           "preset": run.preset, "run_config": to_dict(run), "segment_length": segment_length,
-           "torch_threads": LEARNER_THREADS if _few_cores() else 0}
+           "policy": run.policy, "ppo": run.ppo, "preset": run.preset, "run_config": to_dict(run),
+           "segment_length": segment_length, "torch_threads": LEARNER_THREADS if _few_cores() else 0}
     learner = from_dict(LearnerConfig, merged(own, run.learner), where="learner")
     configs: dict[str, Any] = {"learner": learner}
     # On one machine actors and learner share the cores: each actor collects its share of the learner's

@@ -68,6 +68,10 @@ class PolicyConfig:
             raise ConfigError(f"bf16_convolutions must be auto, on or off, got {self.bf16_convolutions!r}")
 
 
+SPEED_SETTINGS = ("channels_last", "bf16_convolutions")
+"""PolicyConfig fields that change how the network computes, not its weights."""
+
+
 def cpu_has_native_bf16() -> bool:
     """True where oneDNN runs bf16 natively on this CPU (the only case where bf16 beats fp32)."""
     try:

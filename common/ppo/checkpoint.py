@@ -32,7 +32,7 @@ import torch
 
 from common.atomic_file import write_atomically
 from common.config import from_dict, to_dict
-from common.policy import Policy, PolicyConfig
+from common.policy import SPEED_SETTINGS, Policy, PolicyConfig
 from common.ppo.update import Learner
 from common.wire.schema import WireError
 from common.wire.tensors import policy_from_bytes, policy_to_bytes, state_dict_from_weights
@@ -249,10 +249,6 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
     return extra
 
 
-HOW_THE_NETWORK_COMPUTES = ("channels_last", "bf16_convolutions")
-"""PolicyConfig fields that change how the network computes, not its weights."""
-
-
 def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | None = None) -> dict[str, Any]:
     """Give a new run's ``learner`` the policy in ``path`` (a training checkpoint or ``planrl export``'s
     file): its weights, its update and env-step counts (the run's budget counts on from them) and its
@@ -264,7 +260,7 @@ def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | 
     now = learner.policy.config
     differs = [f"{field}: {getattr(saved, field)!r} -> {getattr(now, field)!r}"
                for field in PolicyConfig.__dataclass_fields__
-               if field not in HOW_THE_NETWORK_COMPUTES and getattr(saved, field) != getattr(now, field)]
+               if field not in SPEED_SETTINGS and getattr(saved, field) != getattr(now, field)]
     saved_bev, bev = _observation_settings(payload).get("bev") or {}, (env or {}).get("bev") or {}
     differs += [f"env.bev.{key}: {saved_bev.get(key)!r} -> {bev.get(key)!r}"
                 for key in sorted(set(saved_bev) | set(bev)) if saved_bev.get(key) != bev.get(key)]
