@@ -117,7 +117,7 @@ def test_a_checkpoint_drives_in_the_mode_it_was_trained_in(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["planrl-compact.pt", "planrl-carla.pt"])
+@pytest.mark.parametrize("name", ["planrl-compact.pt", "planrl-carla.pt", "planrl-carla-6066k.pt"])
 def test_the_shipped_models_drive_a_route(tmp_path, capsys, name):
     model = Path(__file__).parents[2] / "models" / name
     suite = write_suite(tmp_path / "smoke.toml", [("smoke_0", SMOKE_0, 0)])
