@@ -158,6 +158,17 @@ def _convert(hint: Any, value: Any, where: str) -> Any:
     return value
 
 
+def differences(old: Any, new: Any, key: str = "") -> list[tuple[str, tuple[Any, Any]]]:
+    """(dotted key, (old, new)) of every leaf in which two plain-data tables differ, in key order; a
+    leaf only one of them has is None in the other."""
+    if isinstance(old, Mapping) and isinstance(new, Mapping):
+        found = []
+        for name in sorted(set(old) | set(new)):
+            found += differences(old.get(name), new.get(name), f"{key}.{name}" if key else name)
+        return found
+    return [] if old == new else [(key, (old, new))]
+
+
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
     """Return ``data`` with each ``dotted.key=value`` applied; values are TOML literals, else strings."""
     result = _deep_copy(data)

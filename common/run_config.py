@@ -37,7 +37,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from common.config import ConfigError, apply_overrides, from_dict, read_file, to_dict
+from common.config import ConfigError, apply_overrides, differences, from_dict, read_file, to_dict
 from common.env_id import DEFAULT_ENV_ID
 from common.env_spec import FLAT, EnvSpec
 from common.policy import SPEED_SETTINGS, PolicyConfig
@@ -225,7 +225,7 @@ class RunConfig:
         """The FIXED settings in which this config differs from ``saved``, as ``key: saved -> now`` lines."""
         lines, old_table, new_table = [], to_dict(saved), to_dict(self)
         for name in FIXED:
-            for key, (old, new) in _differences(old_table.get(name), new_table.get(name), name):
+            for key, (old, new) in differences(old_table.get(name), new_table.get(name), name):
                 if key not in HOW_NOT_WHAT:
                     lines.append(f"{key}: {old!r} -> {new!r}")
         return lines
@@ -259,12 +259,3 @@ def _hoisted_override(override: str) -> str:
     if sep and len(parts) > 2 and parts[0] in SERVICES and parts[1] in RUN_WIDE:
         return f"{'.'.join(parts[1:])}={value}"
     return override
-
-
-def _differences(old: Any, new: Any, key: str) -> list[tuple[str, tuple[Any, Any]]]:
-    if isinstance(old, Mapping) and isinstance(new, Mapping):
-        found = []
-        for name in sorted(set(old) | set(new)):
-            found += _differences(old.get(name), new.get(name), f"{key}.{name}")
-        return found
-    return [] if old == new else [(key, (old, new))]

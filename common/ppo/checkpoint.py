@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from common.atomic_file import write_atomically
-from common.config import from_dict, to_dict
+from common.config import differences, from_dict, to_dict
 from common.policy import SPEED_SETTINGS, Policy, PolicyConfig
 from common.ppo.update import Learner
 from common.wire.schema import WireError
@@ -256,14 +256,9 @@ def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | 
     ValueError naming the difference when its network or its observation (``env``'s BEV) is not the run's."""
     name, payload = read_payload(Path(path))
     state = payload["learner"]
-    saved = from_dict(PolicyConfig, payload["policy_config"])
-    now = learner.policy.config
-    differs = [f"{field}: {getattr(saved, field)!r} -> {getattr(now, field)!r}"
-               for field in PolicyConfig.__dataclass_fields__
-               if field not in SPEED_SETTINGS and getattr(saved, field) != getattr(now, field)]
-    saved_bev, bev = _observation_settings(payload).get("bev") or {}, (env or {}).get("bev") or {}
-    differs += [f"env.bev.{key}: {saved_bev.get(key)!r} -> {bev.get(key)!r}"
-                for key in sorted(set(saved_bev) | set(bev)) if saved_bev.get(key) != bev.get(key)]
+    saved = _network(from_dict(PolicyConfig, payload["policy_config"]), _observation_settings(payload).get("bev"))
+    now = _network(learner.policy.config, (env or {}).get("bev"))
+    differs = [f"{key}: {old!r} -> {new!r}" for key, (old, new) in differences(saved, now)]
     if differs:
         preset = payload.get("preset") or "unrecorded"
         raise ValueError(f"{name}: its network (preset {preset}) is not this run's ({'; '.join(differs)}); "
@@ -279,6 +274,12 @@ def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | 
         group["lr"] = learner.learning_rate
     extra = payload.get("extra")
     return extra if isinstance(extra, dict) else {}
+
+
+def _network(policy: PolicyConfig, bev: dict[str, Any] | None) -> dict[str, Any]:
+    """What shapes a policy's weights, as a run's settings name it: the network and the BEV."""
+    weights = {key: value for key, value in to_dict(policy).items() if key not in SPEED_SETTINGS}
+    return {"policy": weights, "env": {"bev": bev or {}}}
 
 
 def _damaged(path: str | Path, error: BaseException) -> CheckpointReadError:

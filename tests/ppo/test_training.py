@@ -235,7 +235,7 @@ def test_a_new_run_starts_from_an_exported_policy_and_counts_on_from_its_steps(t
         with pytest.raises(ValueError, match="learned from 192 env steps already, the run's budget is 192"):
             training.start_from(exported)
     other = Learner(Policy.build(PolicyConfig(head_hidden=16, mlp_hidden=(32,)), *training_spaces()), PPO, "cpu")
-    with pytest.raises(ValueError, match=r"is not this run's \(head_hidden: 32 -> 16\)"):
+    with pytest.raises(ValueError, match=r"is not this run's \(policy.head_hidden: 32 -> 16\)"):
         start_from_policy(exported, other)
     same = Learner(Policy.build(PolicyConfig(head_hidden=32, mlp_hidden=(32,)), *training_spaces()), PPO, "cpu")
     with pytest.raises(ValueError, match=r"env.bev.size_px: None -> 96"):

@@ -79,7 +79,7 @@ def test_a_new_run_starts_from_another_runs_policy_and_says_so(tmp_path):
     assert other.returncode == 2
     assert other.stderr.strip().splitlines()[-1] == (
         f"planrl train: cannot start from {policy}: its network (preset small) is not this run's "
-        "(head_hidden: 32 -> 16); start the run with the file's preset and settings")
+        "(policy.head_hidden: 32 -> 16); start the run with the file's preset and settings")
 
 
 def test_sigterm_saves_a_checkpoint_before_the_run_stops(tmp_path):
