@@ -13,6 +13,7 @@ import collections
 from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, NamedTuple
 
+import cv2
 import numpy as np
 import torch
 
@@ -98,8 +99,15 @@ def _chains(segments: Sequence[Segment]) -> list[list[Segment]]:
     return chains
 
 
-def batch_from_segments(segments: Sequence[Segment], config: PpoConfig) -> RolloutBatch:
-    """One PPO batch from any number of segments (of any lengths); see the module docstring."""
+def batch_from_segments(segments: Sequence[Segment], config: PpoConfig,
+                        pictures: dict[str, np.ndarray] | None = None) -> RolloutBatch:
+    """One PPO batch from any number of segments (of any lengths); see the module docstring.
+
+    ``pictures``, a dict the caller keeps from one call to the next, holds the stacked images: the batch's
+    image tensors are then views of it, valid until the next call with the same dict. A learner, done with
+    each batch before it builds the next, so stops allocating one afresh per update: the compact preset's
+    283 MB cost 0.4-3 s of page faults each time on a 2-core machine, against 0.08 s to fill a reused one.
+    """
     if not segments:
         raise ValueError("batch_from_segments needs at least one segment")
     keys = set(segments[0].observations)
@@ -126,7 +134,7 @@ def batch_from_segments(segments: Sequence[Segment], config: PpoConfig) -> Rollo
         return torch.from_numpy(np.concatenate([getattr(s, name) for s in ordered]))
 
     return RolloutBatch(
-        observations={key: _stacked([s.observations[key] for s in ordered]) for key in keys},
+        observations={key: _stacked([s.observations[key] for s in ordered], key, pictures) for key in keys},
         unit_actions=cat("unit_actions").float(),
         log_probs=cat("log_probs").float(),
         values=cat("values").float(),
@@ -138,18 +146,31 @@ def batch_from_segments(segments: Sequence[Segment], config: PpoConfig) -> Rollo
     )
 
 
-def _stacked(arrays: Sequence[np.ndarray]) -> torch.Tensor:
+def _stacked(arrays: Sequence[np.ndarray], key: str, pictures: dict[str, np.ndarray] | None) -> torch.Tensor:
     """The segments' rows in one tensor. Images (B, C, H, W) come out in channels_last memory (strides of
     B, H, W, C), the layout the CPU convolutions read: the layout change is made here, where every row is
-    copied anyway, and not once per minibatch (where it was a third of the update's time)."""
+    copied anyway, and not once per minibatch (where it was a third of the update's time). Each image is
+    one 2-D transpose, (C, H·W) to (H·W, C), which OpenCV makes 2-3x faster for uint8 than numpy's strided copy."""
     if arrays[0].ndim != 4:
         return torch.from_numpy(np.concatenate(arrays))
     _, channels, height, width = arrays[0].shape
-    stacked = np.empty((sum(len(a) for a in arrays), height, width, channels), arrays[0].dtype)
+    rows, dtype = sum(len(a) for a in arrays), arrays[0].dtype
+    stacked = None if pictures is None else pictures.get(key)
+    if stacked is None or len(stacked) < rows or stacked.shape[1:] != (height, width, channels) or stacked.dtype != dtype:
+        stacked = np.empty((rows, height, width, channels), dtype)
+        if pictures is not None:
+            pictures[key] = stacked
+    stacked = stacked[:rows]
+    flat = stacked.reshape(rows, height * width, channels)
     start = 0
     for array in arrays:
-        np.copyto(stacked[start : start + len(array)], array.transpose(0, 2, 3, 1))
-        start += len(array)
+        if dtype == np.uint8:
+            for image in array.reshape(len(array), channels, height * width):
+                cv2.transpose(image, dst=flat[start])
+                start += 1
+        else:  # OpenCV takes no bool or int64 matrices; numpy copies any dtype
+            np.copyto(stacked[start : start + len(array)], array.transpose(0, 2, 3, 1))
+            start += len(array)
     return torch.from_numpy(stacked).permute(0, 3, 1, 2)
 
 

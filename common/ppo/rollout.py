@@ -42,6 +42,11 @@ class RolloutCollector:
 
     The envs keep running across calls (episodes span segments); the first call resets them with
     ``seed``. Set ``policy_version`` whenever new weights are loaded into ``policy``.
+
+    With ``reuse_buffers`` the segments' observations are views of buffers that the next ``collect``
+    overwrites, for a caller done with them (encoded, copied) by then, as the actor is. A call's buffers
+    hold every env's steps (283 MB for 16 envs of the compact preset), and filling fresh ones cost
+    0.1-0.3 s of page faults per call on a 2-core machine, against 0.03 s for kept ones.
     """
 
     def __init__(
@@ -51,6 +56,7 @@ class RolloutCollector:
         segment_length: int,
         actor_id: str = "local",
         seed: int | None = None,
+        reuse_buffers: bool = False,
     ) -> None:
         if segment_length < 1:
             raise ValueError(f"segment_length must be at least 1, got {segment_length}")
@@ -65,6 +71,8 @@ class RolloutCollector:
         self.env_steps = 0
         """Env steps collected so far, all envs together."""
         self._observations: Any = None
+        self._reuse_buffers = reuse_buffers
+        self._buffers: dict[str, np.ndarray] = {}
         self._sequence = 0
         self._episode_returns = np.zeros(envs.num_envs)
         self._episode_lengths = np.zeros(envs.num_envs, np.int64)
@@ -78,7 +86,7 @@ class RolloutCollector:
             name: [] for name in ("unit_actions", "log_probs", "values", "rewards", "terminated", "truncated")
         }
         # Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy.
-        observations: dict[str, np.ndarray] = {}
+        observations: dict[str, np.ndarray] = self._buffers if self._reuse_buffers else {}
         events = np.zeros((length, num_envs), np.int8)
         truncation_values = np.zeros((length, num_envs), np.float32)
         finished: list[list[tuple[float, int, str | None]]] = [[] for _ in range(num_envs)]

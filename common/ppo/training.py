@@ -208,6 +208,8 @@ class Training:
         """Updates dropped because they made weights or optimiser state non-finite."""
         self.unreadable: list[str] = []
         """Why each checkpoint the resume skipped could not be read."""
+        self._pictures: dict[str, np.ndarray] = {}
+        """The batch's stacked images, reused by every update (``batch_from_segments``)."""
 
     @property
     def mean_return(self) -> float | None:
@@ -294,7 +296,7 @@ class Training:
         try:
             with hooks.learning(segments), stop.interrupting():
                 with hooks.phase("batch"):
-                    batch = batch_from_segments(segments, learner.config)
+                    batch = batch_from_segments(segments, learner.config, self._pictures)
                 with hooks.phase("update"):
                     metrics = learner.update(batch)
         except Interrupted as stopped:

@@ -219,7 +219,7 @@ def _collector(
     # their own id so the batch builder never chains them to the previous incarnation's.
     incarnation = f"{config.actor_id}.{str(session.zid())[:8]}.{restarts}"
     collector = RolloutCollector(envs, policy, config.segment_length, actor_id=incarnation,
-                                 seed=config.env_seed + 1000 * restarts)
+                                 seed=config.env_seed + 1000 * restarts, reuse_buffers=True)
     collector.policy_version = max(0, version)
     return collector
 

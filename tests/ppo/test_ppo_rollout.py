@@ -12,11 +12,11 @@ from common.ppo.vector_env import make_vector_env
 from tests.toy_envs import MAX_STEPS, STEP_SCALE, TARGET_REACH_BEV_ID, TARGET_REACH_ID
 
 
-def collector_for(env_id, num_envs, length, asynchronous=False, **env_kwargs):
+def collector_for(env_id, num_envs, length, asynchronous=False, reuse_buffers=False, **env_kwargs):
     envs = make_vector_env(f"tests.toy_envs:{env_id}", num_envs, env_kwargs, asynchronous=asynchronous)
     torch.manual_seed(0)
     policy = Policy.build(PolicyConfig(head_hidden=32, bf16_convolutions="off"), envs.single_observation_space, envs.single_action_space)
-    return RolloutCollector(envs, policy, length, actor_id="test", seed=3), policy
+    return RolloutCollector(envs, policy, length, actor_id="test", seed=3, reuse_buffers=reuse_buffers), policy
 
 
 def test_segments_record_steps_episode_ends_events_and_truncation_values():
@@ -84,3 +84,23 @@ def test_next_step_autoreset_envs_are_refused():
     with pytest.raises(ValueError, match="SAME_STEP"):
         RolloutCollector(envs, policy, 4)
     envs.close()
+
+
+def test_reused_buffers_give_the_same_segments_and_are_overwritten_by_the_next_collect():
+    def collect_twice(reuse_buffers):
+        collector, _ = collector_for(TARGET_REACH_BEV_ID, 2, 5, reuse_buffers=reuse_buffers)
+        try:
+            first = collector.collect()
+            copies = [s.observations["bev"].copy() for s in first]
+            second = collector.collect()
+        finally:
+            collector.envs.close()
+        return first, copies, second
+
+    first, copies, second = collect_twice(reuse_buffers=True)
+    fresh_first, _, fresh_second = collect_twice(reuse_buffers=False)
+    for a, b in zip(copies + [s.observations["bev"] for s in second],
+                    [s.observations["bev"] for s in fresh_first + fresh_second], strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.shares_memory(first[0].observations["bev"], second[0].observations["bev"])
+    assert not np.array_equal(first[0].observations["bev"], copies[0]), "the next collect wrote into the same buffer"

@@ -5,6 +5,7 @@ import dataclasses
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 
 from common.policy import Policy, PolicyConfig
@@ -42,6 +43,22 @@ def test_the_batch_keeps_pictures_channels_last_with_their_values():
     ordered = sorted(segments, key=lambda s: s.env_index)  # one chain per env, in the order batch_from_segments keeps
     np.testing.assert_array_equal(bev.numpy(), np.concatenate([s.observations["bev"] for s in ordered]))
     assert batch.observations["measurements"].is_contiguous()
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_a_kept_picture_buffer_holds_each_new_batch_exactly(dtype):
+    pictures: dict[str, np.ndarray] = {}
+    for seed, lengths in ((0, (21, 21, 21)), (7, (9, 30)), (11, (5,))):  # larger, then smaller batches
+        segments = [picture_segment(length, env_index=i, seed=seed) for i, length in enumerate(lengths)]
+        segments = [dataclasses.replace(s, observations={**s.observations, "bev": s.observations["bev"].astype(dtype)})
+                    for s in segments]
+        batch = batch_from_segments(segments, PpoConfig(), pictures)
+        bev = batch.observations["bev"]
+        assert bev.is_contiguous(memory_format=torch.channels_last)
+        assert np.shares_memory(bev.numpy(), pictures["bev"])
+        fresh = batch_from_segments(segments, PpoConfig())
+        np.testing.assert_array_equal(bev.numpy(), fresh.observations["bev"].numpy())
+    assert len(pictures["bev"]) == 63  # the largest batch's rows, allocated once
 
 
 def test_minibatcher_gives_the_plain_minibatches_in_reused_buffers():
