@@ -108,6 +108,8 @@ class ProcessVectorEnv(gym.vector.VectorEnv):
         self._memory = memory  # held: the children attach to it by name after this returns
         self._observations = read_from_shared_memory(self.single_observation_space, memory, self.num_envs)
         self._pipes, self._processes = [], []
+        self._unsent: set[int] = set()
+        """Processes whose pipe broke on the last send: their answer is an error, not a read."""
         for index in range(processes):
             parent, child = context.Pipe()
             process = context.Process(
@@ -126,11 +128,27 @@ class ProcessVectorEnv(gym.vector.VectorEnv):
 
     def step(self, actions):
         actions = np.asarray(actions)
-        results = self._exchange([("step", actions[index * self._width:(index + 1) * self._width])
-                                  for index in range(len(self._pipes))])
+        results = self._exchange([("step", actions[rows]) for rows in self.parts])
         rewards, terminated, truncated = (np.concatenate([result[k] for result in results]) for k in range(3))
         infos = concat_infos([result[3] for result in results], self._width)
         return copy.deepcopy(self._observations), rewards, terminated, truncated, infos
+
+    @property
+    def parts(self) -> list[slice]:
+        """The slots of each env process: ``send_actions(p, …)`` steps those of process p alone."""
+        return [slice(index * self._width, (index + 1) * self._width) for index in range(len(self._pipes))]
+
+    def send_actions(self, index: int, actions: np.ndarray) -> None:
+        """Start a step of env process ``index``'s envs; ``receive_step(index)`` waits for it. A collector
+        acts for one process while the others step, so the policy and the envs work at the same time."""
+        self._send(index, ("step", np.asarray(actions)))
+
+    def receive_step(self, index: int) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """(observations, rewards, terminated, truncated, infos) of process ``index``'s step, for its slots
+        only. The observations are views of the shared memory, valid until that process steps again."""
+        [(rewards, terminated, truncated, infos)] = _checked([self._answer(index)])
+        observations = _rows(self._observations, self.parts[index])
+        return observations, rewards, terminated, truncated, infos
 
     def close_extras(self, timeout: float | None = None, terminate: bool = False, **kwargs: Any) -> None:
         for pipe, process in zip(self._pipes, self._processes):
@@ -151,26 +169,39 @@ class ProcessVectorEnv(gym.vector.VectorEnv):
 
     def _exchange(self, messages: list[tuple]) -> list[Any]:
         """Send each process its message, then take every answer (all of them, so none is left unread)."""
-        sent = []
-        for pipe, message in zip(self._pipes, messages):
-            try:
-                pipe.send(message)
-                sent.append(True)
-            except (BrokenPipeError, ConnectionResetError):
-                sent.append(False)
-        answers = []
-        for index, pipe in enumerate(self._pipes):
-            try:
-                if not sent[index]:
-                    raise EOFError
-                answers.append(pipe.recv())
-            except (EOFError, ConnectionResetError):
-                self._processes[index].join(timeout=1.0)
-                answers.append(("error", f"env process {index} died (exit code {self._processes[index].exitcode})"))
-        failed = [value for status, value in answers if status == "error"]
-        if failed:
-            raise RuntimeError(f"an env process failed: {failed[0]}")
-        return [value for _, value in answers]
+        for index, message in enumerate(messages):
+            self._send(index, message)
+        return _checked([self._answer(index) for index in range(len(self._pipes))])
+
+    def _send(self, index: int, message: tuple) -> None:
+        try:
+            self._pipes[index].send(message)
+        except (BrokenPipeError, ConnectionResetError):
+            self._unsent.add(index)
+
+    def _answer(self, index: int) -> tuple[str, Any]:
+        """("ok", value) or ("error", why) from process ``index`` for the message sent to it last."""
+        try:
+            if index in self._unsent:
+                raise EOFError
+            return self._pipes[index].recv()
+        except (EOFError, ConnectionResetError):
+            self._unsent.discard(index)
+            self._processes[index].join(timeout=1.0)
+            return "error", f"env process {index} died (exit code {self._processes[index].exitcode})"
+
+
+def _checked(answers: list[tuple[str, Any]]) -> list[Any]:
+    failed = [value for status, value in answers if status == "error"]
+    if failed:
+        raise RuntimeError(f"an env process failed: {failed[0]}")
+    return [value for _, value in answers]
+
+
+def _rows(observations: Any, rows: slice) -> Any:
+    if isinstance(observations, Mapping):
+        return {key: _rows(value, rows) for key, value in observations.items()}
+    return observations[rows]
 
 
 def _serve(env_id: str, kwargs: dict[str, Any], count: int, offset: int, total: int, space: gym.Space,

@@ -12,19 +12,22 @@ from common.ppo.vector_env import make_vector_env
 from tests.toy_envs import MAX_STEPS, STEP_SCALE, TARGET_REACH_BEV_ID, TARGET_REACH_ID
 
 
-def collector_for(env_id, num_envs, length, asynchronous=False, reuse_buffers=False, **env_kwargs):
-    envs = make_vector_env(f"tests.toy_envs:{env_id}", num_envs, env_kwargs, asynchronous=asynchronous)
+def collector_for(env_id, num_envs, length, asynchronous=False, reuse_buffers=False, egos_per_env=1, **env_kwargs):
+    envs = make_vector_env(f"tests.toy_envs:{env_id}", num_envs, env_kwargs, asynchronous, egos_per_env)
     torch.manual_seed(0)
     policy = Policy.build(PolicyConfig(head_hidden=32, bf16_convolutions="off"), envs.single_observation_space, envs.single_action_space)
     return RolloutCollector(envs, policy, length, actor_id="test", seed=3, reuse_buffers=reuse_buffers), policy
 
 
-def test_segments_record_steps_episode_ends_events_and_truncation_values():
-    # A small arena makes the random initial policy leave it sometimes: a "collision" event.
-    collector, policy = collector_for(TARGET_REACH_ID, 3, 40, arena_half_width=1.05)
+@pytest.mark.parametrize("processes, egos", [(3, 1), (2, 2)], ids=["one vector env", "env processes stepped apart"])
+def test_segments_record_steps_episode_ends_events_and_truncation_values(processes, egos):
+    # A small arena makes the random initial policy leave it sometimes: a "collision" event. Two env
+    # processes of two envs each: the collector acts for one process while the other steps.
+    collector, policy = collector_for(TARGET_REACH_ID, processes, 40, asynchronous=egos > 1, egos_per_env=egos,
+                                      arena_half_width=1.05)
     first, second = collector.collect(), collector.collect()
     collector.envs.close()
-    assert [s.env_index for s in first] == [0, 1, 2] and {s.sequence for s in first} == {0} and {s.sequence for s in second} == {1}
+    assert [s.env_index for s in first] == list(range(processes * egos)) and {s.sequence for s in first} == {0} and {s.sequence for s in second} == {1}
     assert all(s.actor_id == "test" and s.length == 40 and s.observations["obs"].shape == (40, 4) for s in first)
     segments = first + second
     events = np.concatenate([s.events for s in segments])
