@@ -107,3 +107,14 @@ def test_reused_buffers_give_the_same_segments_and_are_overwritten_by_the_next_c
         np.testing.assert_array_equal(a, b)
     assert np.shares_memory(first[0].observations["bev"], second[0].observations["bev"])
     assert not np.array_equal(first[0].observations["bev"], copies[0]), "the next collect wrote into the same buffer"
+
+
+def test_an_env_process_that_dies_while_its_part_steps_is_named():
+    collector, _ = collector_for(TARGET_REACH_ID, 2, 6, asynchronous=True, egos_per_env=2)
+    try:
+        collector.collect()
+        collector.envs._processes[1].terminate()
+        with pytest.raises(RuntimeError, match="env process 1 died"):
+            collector.collect()
+    finally:
+        collector.envs.close(terminate=True)
