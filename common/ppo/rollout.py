@@ -20,7 +20,7 @@ from gymnasium.vector import AutoresetMode
 
 from common.policy import FLAT_OBSERVATION_KEY, Policy
 from common.ppo.segment import EVENTS, Segment, event_code
-from common.ppo.vector_env import ProcessVectorEnv
+from common.ppo.vector_env import ProcessVectorEnv, observation_rows
 
 EPISODE_INFO_KEYS = ("route_completion", "distance_driven")
 """Numeric info entries read at each episode's end, when the env reports them, for the training log."""
@@ -38,12 +38,6 @@ def _stack_final(final_observations: np.ndarray, rows: np.ndarray) -> Any:
     if isinstance(picked[0], Mapping):
         return {key: np.stack([o[key] for o in picked]) for key in picked[0]}
     return np.stack(picked)
-
-
-def _rows(observations: Any, rows: slice) -> Any:
-    if isinstance(observations, Mapping):
-        return {key: value[rows] for key, value in observations.items()}
-    return observations[rows]
 
 
 class _Steps:
@@ -121,7 +115,7 @@ class RolloutCollector:
         parts = self._stepper.parts
         if self._observations is None:
             observations, _ = self.envs.reset(seed=self.seed)
-            self._observations = [_rows(observations, rows) for rows in parts]
+            self._observations = [observation_rows(observations, rows) for rows in parts]
         steps = _Steps(length, num_envs, self.envs.single_action_space.shape)
         # Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy.
         observations: dict[str, np.ndarray] = self._buffers if self._reuse_buffers else {}

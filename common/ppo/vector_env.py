@@ -147,7 +147,7 @@ class ProcessVectorEnv(gym.vector.VectorEnv):
         """(observations, rewards, terminated, truncated, infos) of process ``index``'s step, for its slots
         only. The observations are views of the shared memory, valid until that process steps again."""
         [(rewards, terminated, truncated, infos)] = _checked([self._answer(index)])
-        observations = _rows(self._observations, self.parts[index])
+        observations = observation_rows(self._observations, self.parts[index])
         return observations, rewards, terminated, truncated, infos
 
     def close_extras(self, timeout: float | None = None, terminate: bool = False, **kwargs: Any) -> None:
@@ -198,9 +198,10 @@ def _checked(answers: list[tuple[str, Any]]) -> list[Any]:
     return [value for _, value in answers]
 
 
-def _rows(observations: Any, rows: slice) -> Any:
+def observation_rows(observations: Any, rows: slice) -> Any:
+    """The given rows of a batch of observations (a Dict space's too), as views."""
     if isinstance(observations, Mapping):
-        return {key: _rows(value, rows) for key, value in observations.items()}
+        return {key: observation_rows(value, rows) for key, value in observations.items()}
     return observations[rows]
 
 
