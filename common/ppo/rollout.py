@@ -114,8 +114,8 @@ class RolloutCollector:
         num_envs, length = self.envs.num_envs, self.segment_length
         parts = self._stepper.parts
         if self._observations is None:
-            observations, _ = self.envs.reset(seed=self.seed)
-            self._observations = [observation_rows(observations, rows) for rows in parts]
+            first, _ = self.envs.reset(seed=self.seed)
+            self._observations = [observation_rows(first, rows) for rows in parts]
         steps = _Steps(length, num_envs, self.envs.single_action_space.shape)
         # Per key (N, T, ...): each env's steps are contiguous, so a segment's BEVs are a view, not a copy.
         observations: dict[str, np.ndarray] = self._buffers if self._reuse_buffers else {}
