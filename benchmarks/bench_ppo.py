@@ -7,10 +7,12 @@ entropy, clipped surrogate, exploration KL, value loss, backward, grad-norm clip
 median and p99 throughput, the speed-up over the first setting and the minutes one update of the
 preset's own schedule takes (samples per update × epochs sample passes). Settings: the paper preset
 (192 px BEV, Roach's CNN) and the compact one (96 px, compact CNN; common/presets.py), each in fp32
-eager and with channels_last + bf16 autocast over the convolutions (the default on a CPU with native
-bf16). ``--schedule`` then times whole updates of the compact preset's own schedule (2048 samples × 2
-epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out). Issue 18's
-target on 2 CPU cores: compact ≥ 1,500 samples/s (cl + bf16). Figures on a shared machine are noisy:
+eager, channels_last fp32 (the default on a CPU without native bf16) and channels_last with bf16
+autocast over the convolutions (the default on a CPU with it: AVX512-BF16 or AMX). On an AVX2-only CPU
+bf16 is emulated: on 2026-12-25 (AMD EPYC, AVX2) compact cl + bf16 ran 156 samples/s against 553 for
+fp32 eager. ``--schedule`` then times whole updates of the compact preset's own schedule (2048 samples × 2
+epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out) with this
+CPU's default. Issue 18's target on 2 CPU cores: compact ≥ 1,500 samples/s. Figures on a shared machine are noisy:
 compare settings within one run (they take turns step by step), and old code with new in one session.
 Where other processes keep both cores busy, ``--threads 2`` can run 4x slower than ``--threads 1`` (each
 op ends in a barrier that waits for the preempted thread): on 2026-12-20, load 3-7, compact cl + bf16 gave
@@ -28,6 +30,7 @@ import numpy as np
 import torch
 
 from common.policy import Policy
+from common.policy.network import cpu_has_native_bf16
 from common.ppo.batch import RolloutBatch
 from common.ppo.update import Learner, PpoConfig
 from common.presets import get_preset
@@ -68,8 +71,10 @@ def synthetic_batch(size: int, bev_size: int = 192) -> RolloutBatch:
 SETTINGS = (
     # (name, preset, channels_last, bf16 convolutions)
     ("paper 192 px fp32 eager", "paper", False, False),
+    ("paper 192 px cl + fp32", "paper", True, False),
     ("paper 192 px cl + bf16", "paper", True, True),
     ("compact 96 px fp32 eager", "compact", False, False),
+    ("compact 96 px cl + fp32", "compact", True, False),
     ("compact 96 px cl + bf16", "compact", True, True),
 )
 
@@ -98,7 +103,7 @@ def timed_step(learner: Learner, batch: RolloutBatch) -> float:
 def time_schedule(device: str, updates: int) -> None:
     """Seconds per update of the compact preset's own schedule (the KL early stop off, so every epoch runs)."""
     schedule = dataclasses.replace(get_preset("compact").ppo, target_kl=0.0)
-    learner = Learner(build_policy("compact", True, True), schedule, device)
+    learner = Learner(build_policy("compact", True, cpu_has_native_bf16()), schedule, device)
     batch = synthetic_batch(schedule.samples_per_update, get_preset("compact").bev.size_px)
     learner.update(batch)  # warm-up
     seconds = []
@@ -143,7 +148,9 @@ def main() -> None:
         schedule = get_preset(preset).ppo
         minutes = schedule.samples_per_update * schedule.epochs / median / 60
         print(f"{name:<26} {median:>17.0f} {slow:>9.0f} {median / first:>8.2f}x {minutes:>25.2f}")
-    print("issue 18 target on 2 CPU cores: compact >= 1500 samples/s (cl + bf16)")
+    chosen = "cl + bf16" if cpu_has_native_bf16() else "cl + fp32 (no native bf16 on this CPU)"
+    print(f"the policy's default here (bf16_convolutions = auto): {chosen}")
+    print("issue 18 target on 2 CPU cores: compact >= 1500 samples/s with the default")
     if args.schedule:
         time_schedule(args.device, args.schedule)
 

@@ -80,6 +80,13 @@ def cpu_has_native_bf16() -> bool:
         return False
 
 
+def has_native_bf16(device: torch.device) -> bool:
+    """Whether bf16 convolutions beat fp32 on ``device``: a GPU that supports bf16, or a CPU with native bf16."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    return device.type == "cpu" and cpu_has_native_bf16()
+
+
 class ActOutput(NamedTuple):
     """What ``Policy.act`` returns for a batch of B observations (numpy, on the CPU)."""
 

@@ -136,3 +136,12 @@ def test_a_fast_update_moves_the_weights_as_the_plain_one():
         assert plain_step.norm() > 0  # every weight moved, so the comparison below means something
         # Adam divides by √v, so rounding shows most where a gradient is near 0: compare whole steps.
         assert ((fast_step - plain_step).norm() / plain_step.norm()).item() < 1e-3
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_the_learner_chooses_bf16_for_its_device_where_the_policy_leaves_it_to_auto(native, monkeypatch):
+    monkeypatch.setattr("common.ppo.update.has_native_bf16", lambda device: native)
+    automatic = Learner(Policy.build(PolicyConfig(encoder="compact"), SPACE, ACTIONS), PpoConfig(), "cpu")
+    assert automatic.policy.bev_encoder.bf16_convolutions is native
+    chosen = Learner(Policy.build(PolicyConfig(encoder="compact", bf16_convolutions="off"), SPACE, ACTIONS), PpoConfig(), "cpu")
+    assert chosen.policy.bev_encoder.bf16_convolutions is False
