@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import io
+import math
 import pickle
 import random
 import re
@@ -251,8 +252,9 @@ def load_checkpoint(path: str | Path, learner: Learner, restore_rng: bool = True
 
 def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | None = None) -> dict[str, Any]:
     """Give a new run's ``learner`` the policy in ``path`` (a training checkpoint or ``planrl export``'s
-    file): its weights, its update and env-step counts (the run's budget counts on from them) and its
-    learning rate where the file has one; the optimiser starts afresh. Returns the file's extra.
+    file): its weights, its update and env-step counts (the run's budget counts on from them) and, where
+    the run keeps the file's ``ppo.learning_rate``, the rate its KL rule had reached (a run that sets a
+    rate of its own starts at that rate); the optimiser starts afresh. Returns the file's extra.
     ValueError naming the difference when its network or its observation (``env``'s BEV) is not the run's."""
     name, payload = read_payload(Path(path))
     state = payload["learner"]
@@ -269,11 +271,18 @@ def start_from_policy(path: str | Path, learner: Learner, env: dict[str, Any] | 
     except (KeyError, RuntimeError) as error:
         raise _damaged(path, error) from None
     learner.update_count, learner.env_steps = update_count, env_steps
-    learner.learning_rate = float(state.get("learning_rate", learner.learning_rate))
+    if "learning_rate" in state and math.isclose(_configured_rate(state), learner.config.learning_rate):
+        learner.learning_rate = float(state["learning_rate"])
     for group in learner.optimizer.param_groups:
         group["lr"] = learner.learning_rate
     extra = payload.get("extra")
     return extra if isinstance(extra, dict) else {}
+
+
+def _configured_rate(state: dict[str, Any]) -> float:
+    """The ``ppo.learning_rate`` the file's run was given (NaN where the file does not say)."""
+    config = state.get("config")
+    return float(config.get("learning_rate", math.nan)) if isinstance(config, dict) else math.nan
 
 
 def _network(policy: PolicyConfig, bev: dict[str, Any] | None) -> dict[str, Any]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 import sys
@@ -240,6 +241,12 @@ def test_a_new_run_starts_from_an_exported_policy_and_counts_on_from_its_steps(t
     same = Learner(Policy.build(PolicyConfig(head_hidden=32, mlp_hidden=(32,)), *training_spaces()), PPO, "cpu")
     with pytest.raises(ValueError, match=r"env.bev.size_px: None -> 96"):
         start_from_policy(exported, same, env={"bev": {"size_px": 96}})
+
+    # A branch that sets a learning rate of its own starts at it, not at the rate the file's KL rule reached.
+    branch = Learner(same.policy, dataclasses.replace(PPO, learning_rate=1e-5), "cpu")
+    start_from_policy(exported, branch)
+    assert branch.learning_rate == 1e-5 and branch.optimizer.param_groups[0]["lr"] == 1e-5
+    assert branch.env_steps == 3 * SAMPLES
 
 
 def training_spaces():
