@@ -5,7 +5,7 @@
 
 Reads ``<run-dir>/progress.csv`` (one row per update) and ``<run-dir>/evaluation/results.jsonl`` (one
 line per scored checkpoint) of each ``planrl up`` or ``planrl train`` run and writes
-``training_return.png``, ``training_reward_per_step.png``, ``learning_rate.png`` and
+``training_return.png``, ``training_reward_per_step.png``, ``learning_rate.png``, ``approx_kl.png`` and
 ``evaluation_driving_score.png`` (by the mode and, where scored, by sampled actions; one line per run,
 named after its folder, and per suite where a run was scored on several) to ``--out``, with
 ``evaluation.json``: the scores per run and checkpoint, for a table.
@@ -72,6 +72,11 @@ def write(run_dirs: list[Path], out: Path) -> list[Path]:
     if plot(out / "learning_rate.png", "learning rate (KL schedule)", "Adam step size",
             {name: [(rows["step"], rows["learning_rate"])] for name, rows in progress.items() if "learning_rate" in rows}):
         written.append(out / "learning_rate.png")
+    # Beside the rate: where the approximate KL per update sits against the early-stop bound shows
+    # whether the KL rule still has room or has lowered the rate until the policy hardly moves.
+    if plot(out / "approx_kl.png", "approximate KL per update (mean of 5 updates)", "KL",
+            {name: [smoothed_curve(rows, "approx_kl")] for name, rows in progress.items()}):
+        written.append(out / "approx_kl.png")
     rows = [{"run": run_dir.name, **row} for run_dir in run_dirs for row in scores(run_dir)]
     suites = sorted({row["suite"] for row in rows})
     if plot(out / "evaluation_driving_score.png", f"driving score on {' and '.join(suites)}", "DS %",

@@ -10,8 +10,8 @@ from benchmarks.run_curves import main, score_curves
 def test_curves_and_scores_of_a_run(tmp_path):
     run = tmp_path / "run"
     (run / "evaluation").mkdir(parents=True)
-    rows = ["step,episode_return,episode_length,learning_rate",
-            *(f"{2048 * k},{10.0 * k},{20 * k},0.0001" for k in range(1, 8))]
+    rows = ["step,episode_return,episode_length,learning_rate,approx_kl",
+            *(f"{2048 * k},{10.0 * k},{20 * k},0.0001,0.01" for k in range(1, 8))]
     (run / "progress.csv").write_text("\n".join(rows) + "\n")
     results = [{"step": step, "suite": "procedural_eval",
                 "metrics": {"driving_score": score, "sampled/driving_score": score / 2, "ended/blocked": 1.0}}
@@ -20,7 +20,7 @@ def test_curves_and_scores_of_a_run(tmp_path):
 
     assert main([str(run), "--out", str(tmp_path / "out")]) == 0
     names = {path.name for path in (tmp_path / "out").iterdir()}
-    assert names == {"training_return.png", "training_reward_per_step.png", "learning_rate.png",
+    assert names == {"training_return.png", "training_reward_per_step.png", "learning_rate.png", "approx_kl.png",
                      "evaluation_driving_score.png", "evaluation.json"}
     scores = json.loads((tmp_path / "out" / "evaluation.json").read_text())
     assert [(row["run"], row["step"], row["driving_score"], row["sampled/driving_score"]) for row in scores] == [
