@@ -11,8 +11,8 @@ eager, channels_last fp32 (the default on a CPU without native bf16) and channel
 autocast over the convolutions (the default on a CPU with it: AVX512-BF16 or AMX). On an AVX2-only CPU
 bf16 is emulated: on 2026-12-25 (AMD EPYC, AVX2) compact cl + bf16 ran 156 samples/s against 553 for
 fp32 eager. ``--schedule`` then times whole updates of the compact preset's own schedule (2048 samples × 2
-epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out) with this
-CPU's default. Issue 18's target on 2 CPU cores: compact ≥ 1,500 samples/s. Figures on a shared machine are noisy:
+epochs in minibatches of 256, from a batch laid out as ``batch_from_segments`` lays it out) with the
+default for its device. Issue 18's target on 2 CPU cores: compact ≥ 1,500 samples/s. Figures on a shared machine are noisy:
 compare settings within one run (they take turns step by step), and old code with new in one session.
 Where other processes keep both cores busy, ``--threads 2`` can run 4x slower than ``--threads 1`` (each
 op ends in a barrier that waits for the preempted thread): on 2026-12-20, load 3-7, compact cl + bf16 gave
@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from common.policy import Policy
-from common.policy.network import cpu_has_native_bf16
+from common.policy.network import has_native_bf16
 from common.ppo.batch import RolloutBatch
-from common.ppo.update import Learner, PpoConfig
+from common.ppo.update import Learner, PpoConfig, resolve_device
 from common.presets import get_preset
 
 ACTIONS = gym.spaces.Box(np.array([-3.2, -3.5], np.float32), np.array([3.5, 3.5], np.float32))
@@ -79,10 +79,12 @@ SETTINGS = (
 )
 
 
-def build_policy(preset: str, channels_last: bool, bf16: bool) -> Policy:
+def build_policy(preset: str, channels_last: bool, bf16: bool | None) -> Policy:
+    """None for bf16: "auto", settled by the learner for its device."""
     torch.manual_seed(0)
     chosen = get_preset(preset)
-    config = dataclasses.replace(chosen.policy, channels_last=channels_last, bf16_convolutions="on" if bf16 else "off")
+    setting = "auto" if bf16 is None else "on" if bf16 else "off"
+    config = dataclasses.replace(chosen.policy, channels_last=channels_last, bf16_convolutions=setting)
     return Policy.build(config, observations(chosen.bev.size_px), ACTIONS)
 
 
@@ -103,7 +105,7 @@ def timed_step(learner: Learner, batch: RolloutBatch) -> float:
 def time_schedule(device: str, updates: int) -> None:
     """Seconds per update of the compact preset's own schedule (the KL early stop off, so every epoch runs)."""
     schedule = dataclasses.replace(get_preset("compact").ppo, target_kl=0.0)
-    learner = Learner(build_policy("compact", True, cpu_has_native_bf16()), schedule, device)
+    learner = Learner(build_policy("compact", True, None), schedule, device)
     batch = synthetic_batch(schedule.samples_per_update, get_preset("compact").bev.size_px)
     learner.update(batch)  # warm-up
     seconds = []
@@ -113,8 +115,10 @@ def time_schedule(device: str, updates: int) -> None:
         seconds.append(time.perf_counter() - started)
     median = float(np.median(seconds))
     passes = schedule.samples_per_update * schedule.epochs
+    precision = "bf16" if learner.policy.bev_encoder.bf16_convolutions else "fp32"
     print(f"compact schedule ({schedule.samples_per_update} samples x {schedule.epochs} epochs, minibatch "
-          f"{schedule.minibatch_size}): {median:.2f} s per update (median of {updates}), {passes / median:.0f} samples/s")
+          f"{schedule.minibatch_size}, cl + {precision}): {median:.2f} s per update (median of {updates}), "
+          f"{passes / median:.0f} samples/s")
 
 
 def main() -> None:
@@ -148,7 +152,8 @@ def main() -> None:
         schedule = get_preset(preset).ppo
         minutes = schedule.samples_per_update * schedule.epochs / median / 60
         print(f"{name:<26} {median:>17.0f} {slow:>9.0f} {median / first:>8.2f}x {minutes:>25.2f}")
-    chosen = "cl + bf16" if cpu_has_native_bf16() else "cl + fp32 (no native bf16 on this CPU)"
+    device = resolve_device(args.device)
+    chosen = "cl + bf16" if has_native_bf16(device) else f"cl + fp32 (no native bf16 on this {device.type})"
     print(f"the policy's default here (bf16_convolutions = auto): {chosen}")
     print("issue 18 target on 2 CPU cores: compact >= 1500 samples/s with the default")
     if args.schedule:
