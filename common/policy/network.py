@@ -87,6 +87,11 @@ def has_native_bf16(device: torch.device) -> bool:
     return device.type == "cpu" and cpu_has_native_bf16()
 
 
+def bf16_convolutions_on(config: PolicyConfig, device: torch.device) -> bool:
+    """Whether ``config``'s BEV convolutions run in bf16 on ``device`` ("auto": where it is native there)."""
+    return config.bf16_convolutions == "on" or (config.bf16_convolutions == "auto" and has_native_bf16(device))
+
+
 class ActOutput(NamedTuple):
     """What ``Policy.act`` returns for a batch of B observations (numpy, on the CPU)."""
 
@@ -179,9 +184,7 @@ class Policy(nn.Module):
                 raise ValueError(
                     f"bev must be (C, H, W) and measurements (M,), got {bev_space.shape} and {measurement_space.shape}"
                 )
-            bf16 = config.bf16_convolutions == "on" or (
-                config.bf16_convolutions == "auto" and cpu_has_native_bf16()
-            )
+            bf16 = bf16_convolutions_on(config, torch.device("cpu"))  # built on the CPU; a learner may move it
             trunk: nn.Module = ENCODERS[config.encoder](
                 tuple(bev_space.shape),
                 measurement_space.shape[0],

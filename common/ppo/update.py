@@ -62,7 +62,7 @@ import torch
 
 from common.config import ConfigError, from_dict, to_dict
 from common.policy import Policy
-from common.policy.network import has_native_bf16
+from common.policy.network import bf16_convolutions_on
 from common.ppo import losses
 from common.ppo.batch import Minibatcher, RolloutBatch
 from common.ppo.segment import EVENTS
@@ -167,8 +167,7 @@ class Learner:
         self.config = config
         self.device = resolve_device(device)
         self.policy = policy.to(self.device)
-        if policy.config.bf16_convolutions == "auto":  # Policy.build chose for the CPU; the device decides here
-            self.policy.set_bf16_convolutions(has_native_bf16(self.device))
+        self.policy.set_bf16_convolutions(bf16_convolutions_on(policy.config, self.device))
         # The fused kernel: one pass per parameter instead of ~10 (a third of foreach's time on CPU).
         self.optimizer = torch.optim.Adam(
             self.policy.parameters(), lr=config.learning_rate, eps=config.adam_eps, fused=self.device.type in ("cpu", "cuda")

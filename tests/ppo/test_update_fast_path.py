@@ -140,8 +140,8 @@ def test_a_fast_update_moves_the_weights_as_the_plain_one():
 
 @pytest.mark.parametrize("native", [True, False])
 def test_the_learner_chooses_bf16_for_its_device_where_the_policy_leaves_it_to_auto(native, monkeypatch):
-    monkeypatch.setattr("common.ppo.update.has_native_bf16", lambda device: native)
-    automatic = Learner(Policy.build(PolicyConfig(encoder="compact"), SPACE, ACTIONS), PpoConfig(), "cpu")
-    assert automatic.policy.bev_encoder.bf16_convolutions is native
-    chosen = Learner(Policy.build(PolicyConfig(encoder="compact", bf16_convolutions="off"), SPACE, ACTIONS), PpoConfig(), "cpu")
-    assert chosen.policy.bev_encoder.bf16_convolutions is False
+    automatic = Policy.build(PolicyConfig(encoder="compact"), SPACE, ACTIONS)  # settled for this CPU
+    chosen = Policy.build(PolicyConfig(encoder="compact", bf16_convolutions="off"), SPACE, ACTIONS)
+    monkeypatch.setattr("common.policy.network.has_native_bf16", lambda device: native)  # the learner's device
+    assert Learner(automatic, PpoConfig(), "cpu").policy.bev_encoder.bf16_convolutions is native
+    assert Learner(chosen, PpoConfig(), "cpu").policy.bev_encoder.bf16_convolutions is False
